@@ -1,0 +1,6 @@
+//! The `hdsac` command.
+
+fn main() -> anyhow::Result<()> {
+    println!("hdsac: under construction");
+    Ok(())
+}
