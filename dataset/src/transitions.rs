@@ -1,0 +1,136 @@
+//! Transitions in columnar form: the one shape that flows from the transition assembler
+//! (`ingest`), through replay tables on disk, into the in-memory replay buffers and minibatches.
+
+/// Sizes of one transition's vectors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Dims {
+    pub obs: usize,
+    pub action: usize,
+}
+
+/// A set of transitions, one entry per row in every column. Vectors are row-major:
+/// `obs[i * dims.obs .. (i + 1) * dims.obs]` is row `i`'s observation.
+///
+/// `action_human` is all zeros and `has_human[i] == false` where no human action was given.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TransitionColumns {
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub episode_id: Vec<u64>,
+    pub step: Vec<u32>,
+    pub stamp_ns: Vec<i64>,
+    pub vehicle_id: Vec<String>,
+    /// Where the row came from (recording name or "live").
+    pub source: Vec<String>,
+    pub obs: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    /// a_n: the novice (policy) action.
+    pub action_novice: Vec<f32>,
+    /// a_h: the human action, valid where `has_human`.
+    pub action_human: Vec<f32>,
+    pub has_human: Vec<bool>,
+    /// a_b: the executed (behaviour) action.
+    pub action_behavior: Vec<f32>,
+    pub takeover: Vec<bool>,
+    pub takeover_start: Vec<bool>,
+    pub reward: Vec<f32>,
+    pub cost: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub policy_version: Vec<u64>,
+}
+
+impl TransitionColumns {
+    /// An empty set for the given dimensions.
+    #[must_use]
+    pub fn new(dims: Dims) -> Self {
+        Self {
+            obs_dim: dims.obs,
+            action_dim: dims.action,
+            ..Self::default()
+        }
+    }
+
+    #[must_use]
+    pub fn dims(&self) -> Dims {
+        Dims {
+            obs: self.obs_dim,
+            action: self.action_dim,
+        }
+    }
+
+    /// Number of rows.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.episode_id.len()
+    }
+
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.episode_id.is_empty()
+    }
+
+    /// Whether row `i` belongs in the human buffer (takeover or takeover_start), as in the
+    /// reference implementations.
+    #[must_use]
+    pub fn is_human_row(&self, i: usize) -> bool {
+        self.takeover.get(i).copied().unwrap_or(false)
+            || self.takeover_start.get(i).copied().unwrap_or(false)
+    }
+
+    /// Checks that every column has `len()` rows of the right width.
+    ///
+    /// # Errors
+    /// [`ColumnsError::Ragged`] naming the first column that disagrees.
+    pub fn validate(&self) -> Result<(), ColumnsError> {
+        let n = self.len();
+        let checks: [(&'static str, usize, usize); 17] = [
+            ("step", self.step.len(), n),
+            ("stamp_ns", self.stamp_ns.len(), n),
+            ("vehicle_id", self.vehicle_id.len(), n),
+            ("source", self.source.len(), n),
+            ("obs", self.obs.len(), n * self.obs_dim),
+            ("next_obs", self.next_obs.len(), n * self.obs_dim),
+            (
+                "action_novice",
+                self.action_novice.len(),
+                n * self.action_dim,
+            ),
+            ("action_human", self.action_human.len(), n * self.action_dim),
+            ("has_human", self.has_human.len(), n),
+            (
+                "action_behavior",
+                self.action_behavior.len(),
+                n * self.action_dim,
+            ),
+            ("takeover", self.takeover.len(), n),
+            ("takeover_start", self.takeover_start.len(), n),
+            ("reward", self.reward.len(), n),
+            ("cost", self.cost.len(), n),
+            ("terminated", self.terminated.len(), n),
+            ("truncated", self.truncated.len(), n),
+            ("policy_version", self.policy_version.len(), n),
+        ];
+        for (column, found, expected) in checks {
+            if found != expected {
+                return Err(ColumnsError::Ragged {
+                    column,
+                    found,
+                    expected,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Errors about the shape of a [`TransitionColumns`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ColumnsError {
+    #[error("column {column} has {found} values, expected {expected}")]
+    Ragged {
+        column: &'static str,
+        found: usize,
+        expected: usize,
+    },
+}
