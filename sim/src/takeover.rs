@@ -1,0 +1,227 @@
+//! The simulated human's takeover decision, with the knobs a real driver has.
+//!
+//! Two rules can trigger a takeover:
+//! - PVP's density rule: the expert's Gaussian density of the agent's action,
+//!   `p = prod_i N(a_i; m_i, s_i)`, falls below `1 - free_level`;
+//! - a safety rule: the agent's action, held for a short horizon, leads off the road or into
+//!   an object (the caller evaluates the prediction and passes the verdict in).
+//!
+//! A trigger only takes effect after `reaction_delay_steps` consecutive triggered steps (a driver
+//! needs time to react), and once engaged the human holds control for at least
+//! `min_hold_steps`; control returns when neither rule has triggered for the rest of the hold.
+
+/// Knobs of the simulated human.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TakeoverConfig {
+    /// Use PVP's density rule.
+    pub density_rule: bool,
+    /// PVP's `free_level`: take over when the density is below `1 - free_level`.
+    pub free_level: f64,
+    /// Use the safety (prediction) rule.
+    pub safety_rule: bool,
+    /// Prediction horizon of the safety rule, in env steps (0.1 s each).
+    pub safety_horizon_steps: usize,
+    /// Consecutive triggered steps before the human actually takes over.
+    pub reaction_delay_steps: u32,
+    /// Minimum number of steps the human keeps control once engaged.
+    pub min_hold_steps: u32,
+}
+
+impl Default for TakeoverConfig {
+    fn default() -> Self {
+        Self {
+            density_rule: true,
+            free_level: 0.95,
+            safety_rule: true,
+            safety_horizon_steps: 10,
+            reaction_delay_steps: 0,
+            min_hold_steps: 5,
+        }
+    }
+}
+
+/// What the human sees at one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TakeoverInput {
+    /// The agent's (novice) action.
+    pub agent_action: [f64; 2],
+    /// The expert's Gaussian over its action.
+    pub expert_mean: [f64; 2],
+    pub expert_std: [f64; 2],
+    /// Whether the agent's action, held for the safety horizon, ends off road or in a crash.
+    pub agent_action_unsafe: bool,
+}
+
+/// The human's decision for one step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TakeoverDecision {
+    /// The human controls the vehicle this step.
+    pub takeover: bool,
+    /// This is the first step of a takeover.
+    pub takeover_start: bool,
+}
+
+/// Stateful takeover logic for one vehicle; call [`TakeoverModel::reset`] between episodes.
+#[derive(Clone, Debug)]
+pub struct TakeoverModel {
+    config: TakeoverConfig,
+    triggered_for: u32,
+    engaged_for: Option<u32>,
+}
+
+impl TakeoverModel {
+    #[must_use]
+    pub fn new(config: TakeoverConfig) -> Self {
+        Self {
+            config,
+            triggered_for: 0,
+            engaged_for: None,
+        }
+    }
+
+    #[must_use]
+    pub fn config(&self) -> &TakeoverConfig {
+        &self.config
+    }
+
+    pub fn reset(&mut self) {
+        self.triggered_for = 0;
+        self.engaged_for = None;
+    }
+
+    /// Whether either enabled rule triggers on this input.
+    #[must_use]
+    pub fn triggers(&self, input: &TakeoverInput) -> bool {
+        let density = self.config.density_rule
+            && gaussian_density(input.agent_action, input.expert_mean, input.expert_std)
+                < 1.0 - self.config.free_level;
+        let safety = self.config.safety_rule && input.agent_action_unsafe;
+        density || safety
+    }
+
+    /// Advances one step and decides who drives.
+    pub fn decide(&mut self, input: &TakeoverInput) -> TakeoverDecision {
+        let triggered = self.triggers(input);
+        self.triggered_for = if triggered {
+            self.triggered_for.saturating_add(1)
+        } else {
+            0
+        };
+        match self.engaged_for {
+            Some(n) => {
+                let n = n.saturating_add(1);
+                if n >= self.config.min_hold_steps.max(1) && !triggered {
+                    self.engaged_for = None;
+                    TakeoverDecision {
+                        takeover: false,
+                        takeover_start: false,
+                    }
+                } else {
+                    self.engaged_for = Some(n);
+                    TakeoverDecision {
+                        takeover: true,
+                        takeover_start: false,
+                    }
+                }
+            }
+            None => {
+                if triggered && self.triggered_for > self.config.reaction_delay_steps {
+                    self.engaged_for = Some(0);
+                    TakeoverDecision {
+                        takeover: true,
+                        takeover_start: true,
+                    }
+                } else {
+                    TakeoverDecision {
+                        takeover: false,
+                        takeover_start: false,
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Density of `a` under independent Gaussians per dimension.
+#[must_use]
+pub fn gaussian_density(a: [f64; 2], mean: [f64; 2], std: [f64; 2]) -> f64 {
+    let mut p = 1.0;
+    for i in 0..2 {
+        let s = std[i].max(1e-6);
+        let z = (a[i] - mean[i]) / s;
+        p *= (-0.5 * z * z).exp() / (s * (2.0 * std::f64::consts::PI).sqrt());
+    }
+    p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(agent: [f64; 2], unsafe_: bool) -> TakeoverInput {
+        TakeoverInput {
+            agent_action: agent,
+            expert_mean: [0.0, 0.5],
+            expert_std: [0.2, 0.2],
+            agent_action_unsafe: unsafe_,
+        }
+    }
+
+    #[test]
+    fn density_matches_closed_form() {
+        // N(0;0,0.2) = 1/(0.2*sqrt(2pi)) = 1.99471; N(0.7;0.5,0.2) = 1.99471*exp(-0.5) = 1.20985
+        let p = gaussian_density([0.0, 0.7], [0.0, 0.5], [0.2, 0.2]);
+        assert!((p - 1.994_711_4 * 1.209_853_6).abs() < 1e-5, "{p}");
+    }
+
+    #[test]
+    fn density_rule_triggers_only_far_from_the_expert() {
+        let m = TakeoverModel::new(TakeoverConfig {
+            safety_rule: false,
+            ..Default::default()
+        });
+        assert!(!m.triggers(&input([0.0, 0.5], false)));
+        assert!(m.triggers(&input([0.9, -1.0], false)));
+        // the safety verdict is ignored when that rule is off
+        assert!(!m.triggers(&input([0.0, 0.5], true)));
+    }
+
+    #[test]
+    fn reaction_delay_and_minimum_hold() {
+        let cfg = TakeoverConfig {
+            reaction_delay_steps: 2,
+            min_hold_steps: 3,
+            ..Default::default()
+        };
+        let mut m = TakeoverModel::new(cfg);
+        let bad = input([0.9, -1.0], false);
+        let good = input([0.0, 0.5], false);
+        // two triggered steps pass before the human reacts on the third
+        assert!(!m.decide(&bad).takeover);
+        assert!(!m.decide(&bad).takeover);
+        let d = m.decide(&bad);
+        assert!(d.takeover && d.takeover_start);
+        // held for at least 3 steps even though the agent is now fine
+        let d = m.decide(&good);
+        assert!(d.takeover && !d.takeover_start);
+        assert!(m.decide(&good).takeover);
+        assert!(!m.decide(&good).takeover);
+        // released: a fresh trigger needs the delay again
+        assert!(!m.decide(&bad).takeover);
+    }
+
+    #[test]
+    fn stays_engaged_while_triggered() {
+        let mut m = TakeoverModel::new(TakeoverConfig {
+            min_hold_steps: 1,
+            ..Default::default()
+        });
+        let bad = input([0.0, 0.5], true);
+        assert!(m.decide(&bad).takeover_start);
+        for _ in 0..10 {
+            let d = m.decide(&bad);
+            assert!(d.takeover && !d.takeover_start);
+        }
+    }
+}
