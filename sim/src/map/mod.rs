@@ -1,12 +1,38 @@
 //! Maps: lanes, the road graph, and the procedural block generator (MetaDrive's PG maps).
 
+mod accidents;
+mod blocks;
+mod generate;
 pub mod lane;
 pub mod network;
+#[cfg(test)]
+mod tests;
 
 pub use lane::{Lane, LaneShape, LineType};
 pub use network::{LaneHit, LaneId, NodeId, Road, RoadId, RoadNetwork};
 
 use crate::geom::{OrientedBox, Vec2};
+
+/// Why a map could not be generated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MapError {
+    #[error("invalid map config: {field} = {value}")]
+    InvalidConfig { field: &'static str, value: f64 },
+    #[error("map config asks for {blocks} blocks; block indices are u16")]
+    TooManyBlocks { blocks: usize },
+    #[error(
+        "seed {seed}: placed only {placed} of {wanted} blocks without overlap after {attempts} candidates"
+    )]
+    NoRoom {
+        seed: u64,
+        placed: usize,
+        wanted: usize,
+        attempts: usize,
+    },
+}
+
+/// Points farther than this from every route lane have no route progress.
+pub const ROUTE_PROGRESS_MAX_DISTANCE: f64 = 50.0;
 
 /// MetaDrive's block types (`metadrive/component/pgblock`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -163,6 +189,102 @@ impl Map {
             spawn_longitudinal: 5.0,
             objects: Vec::new(),
         }
+    }
+
+    /// A procedural map (MetaDrive's PG map): a first block, then `config.blocks` blocks drawn
+    /// with MetaDrive's probabilities and parameter ranges, each attached at the previous
+    /// block's exit and resampled when it would overlap the road built so far; accident scenes on
+    /// straight, curve and ramp blocks. The same seed and config give the same map.
+    ///
+    /// # Errors
+    /// [`MapError::InvalidConfig`] for a lane count outside 1..=8, a lane width outside 2..=10 m
+    /// or a probability outside [0, 1]; [`MapError::NoRoom`] when the blocks cannot be placed.
+    pub fn generate(seed: u64, config: &MapConfig) -> Result<Self, MapError> {
+        generate::generate(seed, config)
+    }
+
+    /// Where `road` is on the route.
+    #[must_use]
+    pub fn route_index(&self, road: RoadId) -> Option<usize> {
+        self.route.iter().position(|&r| r == road)
+    }
+
+    /// A route road's contribution to the route length: the length of its lane 0.
+    fn route_road_length(&self, road: RoadId) -> f64 {
+        self.network
+            .lane(LaneId { road, index: 0 })
+            .map_or(0.0, Lane::length)
+    }
+
+    /// Total length of the route (sum of each route road's lane-0 length).
+    #[must_use]
+    pub fn route_length(&self) -> f64 {
+        self.route.iter().map(|&r| self.route_road_length(r)).sum()
+    }
+
+    /// Distance along the route of `p`: project `p` onto the closest lane of any route road, take
+    /// the fraction of that lane travelled and scale it to the road's lane-0 length, plus the
+    /// lengths of the route roads before it. Monotone along every lane of the route, 0 at the
+    /// start, [`Map::route_length`] at the end; `None` farther than
+    /// [`ROUTE_PROGRESS_MAX_DISTANCE`] from every route lane.
+    #[must_use]
+    pub fn route_progress(&self, p: Vec2) -> Option<f64> {
+        let mut offset = 0.0;
+        let mut best: Option<(f64, f64)> = None;
+        for &road_id in &self.route {
+            let road_len = self.route_road_length(road_id);
+            let Some(road) = self.network.road(road_id) else {
+                continue;
+            };
+            for lane in &road.lanes {
+                let len = lane.length();
+                if len <= 0.0 {
+                    continue;
+                }
+                let (s, _) = lane.local_coordinates(p);
+                let s = s.clamp(0.0, len);
+                let d = lane.position(s, 0.0).distance(p);
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, offset + s / len * road_len));
+                }
+            }
+            offset += road_len;
+        }
+        best.filter(|&(d, _)| d <= ROUTE_PROGRESS_MAX_DISTANCE)
+            .map(|(_, progress)| progress)
+    }
+
+    /// Lanes continuing `lane` in the network (see [`RoadNetwork::lane_successors`]).
+    #[must_use]
+    pub fn lane_successors(&self, lane: LaneId) -> Vec<LaneId> {
+        self.network.lane_successors(lane)
+    }
+
+    /// The lane of the next route road that continues `lane`; `None` when `lane` is not on the
+    /// route, is on the destination road, or ends without continuing on the route (an
+    /// acceleration lane).
+    #[must_use]
+    pub fn next_lane_on_route(&self, lane: LaneId) -> Option<LaneId> {
+        let k = self.route_index(lane.road)?;
+        let next = *self.route.get(k + 1)?;
+        self.network
+            .lane_successors(lane)
+            .into_iter()
+            .find(|l| l.road == next)
+    }
+
+    /// Index (into [`Map::blocks`]) of the block whose lane contains `p`, preferring route lanes
+    /// (for MetaDrive's trigger mode: traffic of a block starts when the ego enters it).
+    #[must_use]
+    pub fn block_at(&self, p: Vec2) -> Option<usize> {
+        let hits = self.network.lanes_at(p, 0.0);
+        let on_route = hits
+            .iter()
+            .find(|h| self.route_index(h.lane.road).is_some());
+        on_route
+            .or(hits.first())
+            .and_then(|h| self.network.road(h.lane.road))
+            .map(|r| usize::from(r.block))
     }
 
     /// The last lane-level target of the route: the destination road.

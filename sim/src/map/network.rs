@@ -116,6 +116,43 @@ impl RoadNetwork {
             .unwrap_or_default()
     }
 
+    /// Lanes that continue `lane`: lanes of the roads leaving its road's end node whose start
+    /// meets its end (within 1 mm) in the same direction. An acceleration lane that ends, or a
+    /// road's last lane at a dead end, has none; a lane before a junction has one per turn.
+    #[must_use]
+    pub fn lane_successors(&self, lane: LaneId) -> Vec<LaneId> {
+        let Some(l) = self.lane(lane) else {
+            return Vec::new();
+        };
+        let end = l.position(l.length(), 0.0);
+        let end_heading = l.heading_at(l.length());
+        let mut out = Vec::new();
+        for next in self.next_roads(lane.road) {
+            let Some(road) = self.road(next) else {
+                continue;
+            };
+            for (i, nl) in road.lanes.iter().enumerate() {
+                let aligned =
+                    crate::geom::wrap_angle(nl.heading_at(0.0) - end_heading).abs() < 1e-3;
+                if aligned && nl.position(0.0, 0.0).distance(end) < 1e-3 {
+                    out.push(LaneId {
+                        road: next,
+                        index: u16::try_from(i).unwrap_or(u16::MAX),
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Every road, with its id.
+    pub fn iter_roads(&self) -> impl Iterator<Item = (RoadId, &Road)> {
+        self.roads
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (RoadId(u32::try_from(i).unwrap_or(u32::MAX)), r))
+    }
+
     /// Every lane whose area (with `margin` metres of slack at the ends) contains `p`.
     #[must_use]
     pub fn lanes_at(&self, p: Vec2, margin: f64) -> Vec<LaneHit> {
