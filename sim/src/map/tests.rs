@@ -3,6 +3,7 @@
 use super::generate::{footprints_overlap, lane_footprint};
 use super::*;
 use std::collections::HashSet;
+use std::f64::consts::FRAC_PI_2;
 use std::sync::OnceLock;
 
 const SEEDS: u64 = 300;
@@ -420,4 +421,58 @@ fn intersections_have_turn_lanes_for_the_route() {
         }
     }
     assert!(turns > 20);
+}
+
+#[test]
+fn footprint_overlap_detects_crossings_but_not_roads_meeting_end_to_end() {
+    let lines = [LineType::Broken; 2];
+    let a = Lane::straight(Vec2::new(0.0, 0.0), Vec2::new(40.0, 0.0), 3.5, lines);
+    let follows = Lane::straight(Vec2::new(40.0, 0.0), Vec2::new(80.0, 0.0), 3.5, lines);
+    let crosses = Lane::straight(Vec2::new(20.0, -20.0), Vec2::new(20.0, 20.0), 3.5, lines);
+    // An arc leaving a's end turning left (radius 25, as tight as a curve block gets).
+    let bends = Lane::arc(
+        Vec2::new(40.0, 25.0),
+        25.0,
+        -FRAC_PI_2,
+        1.5,
+        false,
+        3.5,
+        lines,
+    );
+    let fp = |l: &Lane| vec![lane_footprint(l)];
+    assert!(footprints_overlap(&fp(&a), &fp(&crosses)));
+    assert!(!footprints_overlap(&fp(&a), &fp(&follows)));
+    assert!(!footprints_overlap(&fp(&a), &fp(&bends)));
+}
+
+#[test]
+fn generator_rejects_and_resamples_some_candidates() {
+    // With many blocks a random walk of blocks runs into itself; the generator must still
+    // produce overlap-free maps, which only works if it rejects candidates.
+    let config = MapConfig {
+        blocks: 12,
+        ..MapConfig::default()
+    };
+    for seed in 0..10 {
+        let m = Map::generate(seed, &config).unwrap();
+        assert_eq!(m.blocks.len(), 13);
+        let fps: Vec<Vec<_>> = m
+            .blocks
+            .iter()
+            .map(|b| {
+                b.roads
+                    .iter()
+                    .flat_map(|&r| m.network.road(r).unwrap().lanes.iter().map(lane_footprint))
+                    .collect()
+            })
+            .collect();
+        for i in 0..fps.len() {
+            for j in i + 1..fps.len() {
+                assert!(
+                    !footprints_overlap(&fps[i], &fps[j]),
+                    "seed {seed}: {i} {j}"
+                );
+            }
+        }
+    }
 }
