@@ -398,10 +398,29 @@ mod tests {
                 footprint: OrientedBox::new(p, lane.heading_at(0.0), 4.5, 1.9),
                 role: ActorRole::Ego,
             };
+            // A few traffic vehicles mid-lane on every block's spawn lanes, and an unobstructed
+            // 240-ray lidar fan around the ego, to see how actors and rays look.
+            let mut actors = vec![ego];
+            for b in &map.blocks {
+                for id in b.traffic_spawn_lanes.iter().step_by(2) {
+                    let l = map.network.lane(*id).unwrap();
+                    let s = l.length() / 2.0;
+                    actors.push(RenderActor {
+                        footprint: OrientedBox::new(l.position(s, 0.0), l.heading_at(s), 4.5, 1.9),
+                        role: ActorRole::Traffic,
+                    });
+                }
+            }
+            let lidar_rays = (0..240)
+                .map(|i| {
+                    let a = f64::from(i) * std::f64::consts::TAU / 240.0;
+                    (p, p + Vec2::from_angle(a) * 50.0)
+                })
+                .collect();
             let scene = RenderScene {
                 map: &map,
-                actors: vec![ego],
-                lidar_rays: Vec::new(),
+                actors,
+                lidar_rays,
             };
             render_scene(&scene, &dir.join(format!("seed-{seed}.png")), 1000).unwrap();
         }
