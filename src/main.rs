@@ -16,6 +16,10 @@ enum Command {
     Version,
 }
 
+// Not yet called by a command: the lead wires `render` into the CLI.
+#[allow(dead_code)]
+mod render;
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
