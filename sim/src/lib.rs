@@ -4,5 +4,18 @@
 //! lidar-state observation, the same `[steering, throttle_brake]` action, and the same reward,
 //! cost and termination rules, on seeded procedural maps built from MetaDrive's blocks.
 
+pub mod env;
+pub mod error;
 pub mod geom;
+pub mod lidar;
 pub mod map;
+mod navigation;
+pub mod observation;
+pub mod scenario;
+pub mod traffic;
+pub mod vehicle;
+
+pub use env::{EgoView, Env, EnvConfig, MapBuilder, Prediction, Scene, Step, StepInfo};
+pub use error::SimError;
+pub use observation::{OBS_DIM, Observation};
+pub use scenario::ScenarioSet;

@@ -1,0 +1,108 @@
+//! Scenario sets: which map/traffic seeds episodes are drawn from.
+
+use crate::error::SimError;
+
+/// A contiguous, inclusive range of scenario seeds. Episodes cycle through it in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ScenarioSet {
+    pub first: u64,
+    pub last: u64,
+}
+
+impl ScenarioSet {
+    /// H-DSAC's training scenarios: 20 seeds from 100 (the paper's `start_seed` 100).
+    pub const TRAIN: Self = Self {
+        first: 100,
+        last: 119,
+    };
+    /// Held-out evaluation seeds from 1000 (PVP's protocol).
+    pub const TEST: Self = Self {
+        first: 1000,
+        last: 1009,
+    };
+
+    /// Parses `"train"`, `"test"`, or an inclusive range `"A..B"` (A <= B).
+    ///
+    /// # Errors
+    /// [`SimError::InvalidScenarioSet`] for anything else.
+    pub fn parse(spec: &str) -> Result<Self, SimError> {
+        let bad = |reason| SimError::InvalidScenarioSet {
+            spec: spec.to_owned(),
+            reason,
+        };
+        match spec.trim() {
+            "train" => Ok(Self::TRAIN),
+            "test" => Ok(Self::TEST),
+            other => {
+                let (a, b) = other
+                    .split_once("..")
+                    .ok_or(bad("expected train, test or A..B"))?;
+                let first: u64 = a.trim().parse().map_err(|_| bad("A is not a seed"))?;
+                let last: u64 = b.trim().parse().map_err(|_| bad("B is not a seed"))?;
+                if first > last {
+                    return Err(bad("A must not exceed B"));
+                }
+                Ok(Self { first, last })
+            }
+        }
+    }
+
+    /// Number of seeds in the set.
+    #[must_use]
+    pub fn len(&self) -> u64 {
+        self.last - self.first + 1
+    }
+
+    /// Never empty (kept for clippy's `len_without_is_empty`).
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// The seed of the `episode`-th episode (0-based), cycling through the set.
+    #[must_use]
+    pub fn seed_for_episode(&self, episode: u64) -> u64 {
+        self.first + episode % self.len()
+    }
+
+    /// All seeds in order.
+    pub fn seeds(&self) -> impl Iterator<Item = u64> {
+        self.first..=self.last
+    }
+}
+
+impl std::str::FromStr for ScenarioSet {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_named_sets_and_ranges() {
+        let train = ScenarioSet::parse("train").unwrap();
+        assert_eq!(
+            train.seeds().collect::<Vec<_>>(),
+            (100..=119).collect::<Vec<_>>()
+        );
+        assert_eq!(ScenarioSet::parse("test").unwrap().len(), 10);
+        assert_eq!(
+            ScenarioSet::parse("5..7").unwrap(),
+            ScenarioSet { first: 5, last: 7 }
+        );
+        for bad in ["", "7..5", "x..3", "trainx", "1..", "..2"] {
+            assert!(ScenarioSet::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn episodes_cycle_through_seeds() {
+        let s = ScenarioSet::parse("10..12").unwrap();
+        let seeds: Vec<u64> = (0..7).map(|e| s.seed_for_episode(e)).collect();
+        assert_eq!(seeds, vec![10, 11, 12, 10, 11, 12, 10]);
+    }
+}
