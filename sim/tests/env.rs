@@ -1,0 +1,405 @@
+//! Environment-level behaviour: observation layout, reward/cost/termination, determinism.
+
+use hdsac_sim::geom::{OrientedBox, Vec2, wrap_angle};
+use hdsac_sim::map::{Map, MapConfig, ObjectKind, StaticObject};
+use hdsac_sim::{Env, EnvConfig, SimError};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn quiet_config() -> EnvConfig {
+    EnvConfig {
+        traffic_density: 0.0,
+        ..EnvConfig::default()
+    }
+}
+
+/// Keeps the lane centre at `target_kmh`.
+fn lane_follow(env: &Env, target_kmh: f64) -> [f32; 2] {
+    let ego = env.ego();
+    let (lat, lane_heading) = ego
+        .lane
+        .and_then(|h| {
+            env.map()
+                .network
+                .lane(h.lane)
+                .map(|l| (h.lateral, l.heading_at(h.longitudinal)))
+        })
+        .unwrap_or((0.0, ego.state.heading));
+    let steer = -0.25 * lat + 1.5 * wrap_angle(lane_heading - ego.state.heading);
+    let throttle = 0.3 * (target_kmh - ego.state.speed_kmh());
+    [
+        steer.clamp(-1.0, 1.0) as f32,
+        throttle.clamp(-1.0, 1.0) as f32,
+    ]
+}
+
+fn add_object(map: &mut Map, kind: ObjectKind, center: Vec2, size: (f64, f64)) {
+    map.objects.push(StaticObject {
+        kind,
+        footprint: OrientedBox::new(center, 0.0, size.0, size.1),
+    });
+}
+
+#[test]
+fn observation_layout_on_a_straight_lane() {
+    let env = Env::straight(quiet_config(), 200.0).unwrap();
+    let obs = *env.observation();
+    assert_eq!(obs.len(), 259);
+    let w = 3.5;
+    // Spawned on lane 0 centre, aligned: left edge (centre line) w/2 away, right 2.5 w away.
+    assert!((f64::from(obs[0]) - (w / 2.0) / 18.0).abs() < 1e-6);
+    assert!((f64::from(obs[1]) - (2.5 * w) / 18.0).abs() < 1e-6);
+    assert!((obs[2] - 0.5).abs() < 1e-6, "heading {}", obs[2]);
+    assert!((f64::from(obs[3]) - 1.0 / 81.0).abs() < 1e-6, "at rest");
+    assert_eq!(&obs[4..7], &[0.5, 0.5, 0.5]);
+    assert_eq!(obs[7], 0.0);
+    assert!((obs[8] - 0.5).abs() < 1e-6);
+    // Checkpoint: lane end, middle of the road, clipped to 50 m, in the ego frame.
+    let ego = env.ego().state.position;
+    let ckpt = Vec2::new(200.0, -1.5 * w);
+    let d = ckpt - ego;
+    let d = d * (50.0 / d.norm());
+    assert!((f64::from(obs[9]) - (d.x / 50.0 + 1.0) / 2.0).abs() < 1e-6);
+    assert!((f64::from(obs[10]) - (d.y / 50.0 + 1.0) / 2.0).abs() < 1e-6);
+    assert!(obs[10] < 0.5, "checkpoint lies to the right of lane 0");
+    for base in [9, 14] {
+        assert_eq!(&obs[base + 2..base + 5], &[0.0, 0.5, 0.5]);
+    }
+    assert!(
+        obs[19..].iter().all(|&v| v == 1.0),
+        "empty road: no lidar hit"
+    );
+}
+
+#[test]
+fn side_distances_and_lateral_follow_the_ego() {
+    // Spawn on lane 1: 1.5 w from the centre line.
+    let mut map = Map::straight(200.0, MapConfig::default());
+    map.spawn_lane.index = 1;
+    let mut env = Env::straight(quiet_config(), 200.0).unwrap();
+    let (obs, _) = env.reset_with_map(map, 0).unwrap();
+    assert!((f64::from(obs[0]) - 5.25 / 18.0).abs() < 1e-6);
+    assert!((f64::from(obs[1]) - 5.25 / 18.0).abs() < 1e-6);
+    // Steering left moves the ego left of its lane centre: index 8 (right positive) drops,
+    // index 2 rises above 0.5 while the nose points left.
+    let step = env.step([0.3, 0.5]).unwrap();
+    for _ in 0..5 {
+        env.step([0.3, 0.5]).unwrap();
+    }
+    let obs = env.step([0.0, 0.0]).unwrap().obs;
+    assert!(obs[2] > 0.5, "nose left: {}", obs[2]);
+    assert!(obs[8] < 0.5, "left of centre: {}", obs[8]);
+    assert!(obs[0] < step.obs[0], "closer to the left edge");
+}
+
+#[test]
+fn lidar_sees_a_box_at_a_known_bearing_and_range() {
+    let mut map = Map::straight(200.0, MapConfig::default());
+    let mut env = Env::straight(quiet_config(), 200.0).unwrap();
+    let ego = env.ego().state;
+    // 1 m cube 12 m to the left of the ego (bearing +90 deg = ray 60), near face at 11.5 m.
+    add_object(
+        &mut map,
+        ObjectKind::Barrier,
+        ego.position + Vec2::new(0.0, 12.0),
+        (1.0, 1.0),
+    );
+    let (obs, _) = env.reset_with_map(map, 0).unwrap();
+    let lidar = &obs[19..];
+    assert!(
+        (f64::from(lidar[60]) - 11.5 / 50.0).abs() < 1e-6,
+        "{}",
+        lidar[60]
+    );
+    let hit: Vec<usize> = (0..240).filter(|&i| lidar[i] < 1.0).collect();
+    assert!(hit.iter().all(|&i| (57..=63).contains(&i)), "{hit:?}");
+}
+
+#[test]
+fn driving_straight_earns_positive_dense_reward() {
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    let mut total = 0.0;
+    for _ in 0..100 {
+        let a = lane_follow(&env, 40.0);
+        let s = env.step(a).unwrap();
+        assert!(s.reward > 0.0 || s.info.speed_kmh < 1.0, "{s:?}");
+        assert_eq!(s.cost, 0.0);
+        assert!(!s.terminated);
+        total += s.reward;
+    }
+    let info = *env.info();
+    assert!(total > 5.0);
+    assert!((info.episode_reward - total).abs() < 1e-9);
+    assert!(info.route_completion > 0.1 && info.route_completion < 1.0);
+}
+
+#[test]
+fn driving_off_the_road_is_out_of_road_cost_and_terminal() {
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    let mut last = None;
+    for _ in 0..200 {
+        let s = env.step([-0.4, 0.6]).unwrap();
+        if s.terminated {
+            last = Some(s);
+            break;
+        }
+        assert!(!s.info.out_of_road);
+    }
+    let s = last.expect("must leave the road");
+    assert!(s.info.out_of_road && s.terminated);
+    assert_eq!(s.cost, 1.0);
+    assert_eq!(s.reward, -5.0);
+    assert!((s.info.total_cost - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn touching_the_centre_line_is_out_of_road() {
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    // Lane 0 is next to the continuous centre line: a gentle left drift crosses it at once
+    // after ~0.9 m, long before the ego centre leaves the lane.
+    let mut terminated_at_lateral = None;
+    for _ in 0..200 {
+        let s = env.step([0.1, 0.5]).unwrap();
+        if s.info.out_of_road {
+            terminated_at_lateral = env.ego().lane.map(|h| h.lateral);
+            break;
+        }
+    }
+    let lat = terminated_at_lateral.expect("on lane when touching the line");
+    assert!(lat > 0.5 && lat < 1.75, "{lat}");
+}
+
+#[test]
+fn hitting_a_cone_is_crash_object_cost_not_terminal() {
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    add_object(
+        &mut map,
+        ObjectKind::Cone,
+        lane.position(30.0, 0.0),
+        (0.4, 0.4),
+    );
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    let mut crash = None;
+    for _ in 0..200 {
+        let a = lane_follow(&env, 30.0);
+        let s = env.step(a).unwrap();
+        if s.info.crash_object {
+            crash = Some(s);
+            break;
+        }
+    }
+    let s = crash.expect("drove into the cone");
+    assert_eq!(s.cost, 1.0);
+    assert_eq!(s.reward, -5.0);
+    assert!(!s.terminated && !s.info.crash_vehicle && !s.info.out_of_road);
+    // Blocked: the ego stays short of the cone and pushing on is a crash again.
+    let s2 = env.step([0.0, 1.0]).unwrap();
+    assert!(s2.info.crash_object && s2.cost == 1.0);
+    assert!(env.ego().state.position.x < 30.0);
+}
+
+#[test]
+fn broken_down_vehicle_counts_as_vehicle_crash() {
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    add_object(
+        &mut map,
+        ObjectKind::BrokenDownVehicle,
+        lane.position(30.0, 0.0),
+        (4.5, 1.8),
+    );
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    let crashed = (0..200).any(|_| {
+        let a = lane_follow(&env, 30.0);
+        env.step(a).unwrap().info.crash_vehicle
+    });
+    assert!(crashed);
+}
+
+#[test]
+fn reaching_the_destination_arrives_with_success_reward() {
+    let mut env = Env::straight(quiet_config(), 80.0).unwrap();
+    let mut end = None;
+    for _ in 0..400 {
+        let a = lane_follow(&env, 40.0);
+        let s = env.step(a).unwrap();
+        if s.terminated {
+            end = Some(s);
+            break;
+        }
+    }
+    let s = end.expect("episode ends");
+    assert!(s.info.arrive_dest && !s.info.out_of_road, "{:?}", s.info);
+    assert_eq!(s.reward, 10.0);
+    assert_eq!(s.cost, 0.0);
+    assert!(s.info.route_completion > 0.9);
+}
+
+#[test]
+fn horizon_truncates() {
+    let config = EnvConfig {
+        horizon: Some(7),
+        ..quiet_config()
+    };
+    let mut env = Env::straight(config, 300.0).unwrap();
+    for k in 1..=7 {
+        let s = env.step([0.0, 0.0]).unwrap();
+        assert_eq!(s.truncated, k == 7);
+        assert!(!s.terminated);
+    }
+}
+
+#[test]
+fn non_finite_action_is_rejected_and_changes_nothing() {
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.step([0.2, 1.0]).unwrap();
+    let before = env.ego();
+    let err = env.step([f32::NAN, 0.0]).unwrap_err();
+    assert!(matches!(err, SimError::NonFiniteAction { index: 0, .. }));
+    let err = env.step([0.0, f32::INFINITY]).unwrap_err();
+    assert!(matches!(err, SimError::NonFiniteAction { index: 1, .. }));
+    assert_eq!(env.ego(), before);
+    assert_eq!(env.info().episode_length, 1);
+}
+
+fn traffic_config() -> EnvConfig {
+    EnvConfig {
+        traffic_density: 0.3,
+        first_block_traffic: true,
+        ..EnvConfig::default()
+    }
+}
+
+type Trajectory = Vec<(Vec<f32>, f64, f64)>;
+
+fn rollout(seed: u64, steps: usize) -> Result<Trajectory, SimError> {
+    let mut env = Env::straight(traffic_config(), 500.0)?;
+    env.reset(seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed + 7);
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let a = lane_follow(&env, 50.0);
+        let a = [a[0] + rng.random_range(-0.2..0.2), a[1]];
+        let s = env.step(a)?;
+        out.push((s.obs.to_vec(), s.reward, s.cost));
+        if s.terminated {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+#[test]
+fn same_seed_same_actions_same_trajectory() {
+    let a = rollout(3, 300).unwrap();
+    let b = rollout(3, 300).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(
+            x.0.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            y.0.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        assert_eq!(x.1.to_bits(), y.1.to_bits());
+        assert_eq!(x.2.to_bits(), y.2.to_bits());
+    }
+    // Different seeds give different traffic.
+    assert_ne!(a, rollout(4, 300).unwrap());
+}
+
+#[test]
+fn traffic_exists_and_the_lidar_sees_it() {
+    let mut env = Env::straight(traffic_config(), 500.0).unwrap();
+    env.reset(1).unwrap();
+    assert!(!env.traffic().is_empty());
+    assert!(
+        env.traffic().iter().all(|v| v.active),
+        "ego's block is triggered"
+    );
+    let mut seen = false;
+    for _ in 0..200 {
+        let a = lane_follow(&env, 40.0);
+        let s = env.step(a).unwrap();
+        seen |= s.obs[19..].iter().any(|&v| v < 1.0);
+        if s.terminated {
+            break;
+        }
+    }
+    assert!(seen);
+    let scene = env.scene();
+    assert_eq!(scene.vehicles.iter().filter(|v| v.1).count(), 1);
+    assert_eq!(scene.vehicles.len(), env.traffic().len() + 1);
+    assert_eq!(scene.rays.len(), 240);
+}
+
+#[test]
+fn observations_stay_finite_and_in_range_under_random_actions() {
+    let mut env = Env::straight(traffic_config(), 400.0).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    for seed in 0..25 {
+        let (obs, _) = env.reset(seed).unwrap();
+        assert!(obs.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+        for _ in 0..300 {
+            let a = [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)];
+            let s = env.step(a).unwrap();
+            assert!(
+                s.obs
+                    .iter()
+                    .all(|v| v.is_finite() && (0.0..=1.0).contains(v)),
+                "seed {seed}"
+            );
+            assert!(s.reward.is_finite() && s.info.route_completion.is_finite());
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn predict_ego_foresees_a_cone_without_touching_state() {
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    add_object(
+        &mut map,
+        ObjectKind::Cone,
+        lane.position(25.0, 0.0),
+        (0.4, 0.4),
+    );
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    for _ in 0..20 {
+        env.step([0.0, 0.5]).unwrap();
+    }
+    let before = (env.ego(), *env.observation(), *env.info());
+    let p = env.predict_ego([0.0, 0.5], 50);
+    assert!(
+        p.collision_at.is_some() && !p.collision_with_vehicle,
+        "{p:?}"
+    );
+    assert!(p.out_of_road_at.is_none());
+    let braking = env.predict_ego([0.0, -1.0], 50);
+    assert!(braking.is_safe(), "{braking:?}");
+    let off = env.predict_ego([-1.0, 0.5], 30);
+    assert!(off.out_of_road_at.is_some());
+    assert_eq!((env.ego(), *env.observation(), *env.info()), before);
+    // and the environment continues exactly as without the queries
+    let mut twin = Env::straight(quiet_config(), 300.0).unwrap();
+    let mut map2 = Map::straight(300.0, MapConfig::default());
+    add_object(
+        &mut map2,
+        ObjectKind::Cone,
+        lane.position(25.0, 0.0),
+        (0.4, 0.4),
+    );
+    twin.reset_with_map(map2, 0).unwrap();
+    for _ in 0..20 {
+        twin.step([0.0, 0.5]).unwrap();
+    }
+    assert_eq!(
+        twin.step([0.0, 0.5]).unwrap(),
+        env.step([0.0, 0.5]).unwrap()
+    );
+}
