@@ -37,7 +37,10 @@ fn main() -> Result<(), SimError> {
         .and_then(|s| s.parse().ok())
         .unwrap_or(200_000);
     let config = EnvConfig {
-        traffic_density: 0.1,
+        traffic_density: std::env::args()
+            .nth(2)
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(0.1),
         first_block_traffic: true,
         ..EnvConfig::default()
     };

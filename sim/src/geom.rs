@@ -38,7 +38,9 @@ impl Vec2 {
 
     #[must_use]
     pub fn norm(self) -> f64 {
-        self.x.hypot(self.y)
+        // Not `hypot`: libm's hypot is several times slower and map-scale values cannot
+        // overflow; the simulator's step spends a large share of its time here.
+        self.dot(self).sqrt()
     }
 
     #[must_use]

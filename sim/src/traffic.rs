@@ -142,6 +142,9 @@ pub struct Traffic {
     lane_objects: Vec<Vec<f64>>,
     accel: Vec<f64>,
     slots: Vec<(LaneId, f64)>,
+    /// Vehicle indices on each lane (dense lane index), rebuilt each step; inner vectors keep
+    /// their capacity so the hot path does not allocate.
+    by_lane: Vec<Vec<usize>>,
 }
 
 impl Traffic {
@@ -175,6 +178,8 @@ impl Traffic {
             n += r.lanes.len();
         }
         self.lane_objects = vec![Vec::new(); n];
+        self.by_lane.resize_with(n, Vec::new);
+        self.by_lane.truncate(n);
         for obj in &map.objects {
             let c = obj.footprint.center;
             for id in map.network.lanes_near(c) {
@@ -289,6 +294,7 @@ impl Traffic {
         &self,
         map: &Map,
         skip: usize,
+        from: Vec2,
         lane_id: LaneId,
         s: f64,
         next: Option<LaneId>,
@@ -311,18 +317,30 @@ impl Traffic {
                 back_d = Some(d);
             }
         };
-        for (j, o) in self.vehicles.iter().enumerate() {
-            if j == skip {
+        let bucket = |id: LaneId| {
+            self.dense(id)
+                .and_then(|d| self.by_lane.get(d))
+                .map_or(&[][..], Vec::as_slice)
+        };
+        for &j in bucket(lane_id) {
+            let Some(o) = self
+                .vehicles
+                .get(j)
+                .filter(|o| j != skip && o.lane == lane_id)
+            else {
                 continue;
+            };
+            if o.longitudinal > s {
+                front(o.longitudinal - s, o.speed);
+            } else {
+                back(s - o.longitudinal);
             }
-            if o.lane == lane_id {
-                if o.longitudinal > s {
-                    front(o.longitudinal - s, o.speed);
-                } else {
-                    back(s - o.longitudinal);
+        }
+        if let Some(nl) = next.filter(|_| near_end) {
+            for &j in bucket(nl) {
+                if let Some(o) = self.vehicles.get(j).filter(|o| j != skip && o.lane == nl) {
+                    front(len - s + o.longitudinal, o.speed);
                 }
-            } else if near_end && Some(o.lane) == next {
-                front(len - s + o.longitudinal, o.speed);
             }
         }
         let objects = |id: LaneId| self.dense(id).and_then(|d| self.lane_objects.get(d));
@@ -337,7 +355,7 @@ impl Traffic {
             }
         }
         // The ego, if inside this lane (or the successor) near us.
-        if ego.position.distance(lane.position(s, 0.0)) < 2.0 * MAX_LONG_DIST {
+        if (ego.position - from).norm_squared() < (2.0 * MAX_LONG_DIST).powi(2) {
             let (es, el) = lane.local_coordinates(ego.position);
             let along = ego.velocity.dot(Vec2::from_angle(lane.heading_at(es)));
             if el.abs() < lane.width * IN_LANE && es > -lane.width && es < len + lane.width {
@@ -361,6 +379,14 @@ impl Traffic {
     /// One env step of all active traffic: decisions from the current state (as MetaDrive's
     /// policies act before physics), then motion.
     pub(crate) fn step(&mut self, map: &Map, ego: &EgoObstacle, rng: &mut ChaCha8Rng) {
+        for b in &mut self.by_lane {
+            b.clear();
+        }
+        for (i, v) in self.vehicles.iter().enumerate() {
+            if let Some(b) = self.dense(v.lane).and_then(|d| self.by_lane.get_mut(d)) {
+                b.push(i);
+            }
+        }
         self.accel.clear();
         for i in 0..self.vehicles.len() {
             let v = self.vehicles[i];
@@ -368,7 +394,7 @@ impl Traffic {
                 self.accel.push(0.0);
                 continue;
             }
-            let sur = self.surround(map, i, v.lane, v.longitudinal, v.next_lane, ego);
+            let sur = self.surround(map, i, v.position, v.lane, v.longitudinal, v.next_lane, ego);
             let mut acc = idm(v.speed, sur.front);
             if let Some((lane, s)) = self.lane_change(map, i, &v, &sur, ego) {
                 let (Some(new_lane), Some(old_lane)) =
@@ -380,7 +406,7 @@ impl Traffic {
                 let world = old_lane.position(v.longitudinal, v.lateral);
                 let (_, lat) = new_lane.local_coordinates(world);
                 let next = self.pick_next(map, lane, rng);
-                let sur2 = self.surround(map, i, lane, s, next, ego);
+                let sur2 = self.surround(map, i, v.position, lane, s, next, ego);
                 acc = idm(v.speed, sur2.front);
                 let vm = &mut self.vehicles[i];
                 vm.lane = lane;
@@ -474,7 +500,7 @@ impl Traffic {
                     u16::try_from(r.lanes.len().saturating_sub(1)).unwrap_or(0)
                 })),
             });
-            let other = self.surround(map, i, id, s, next, ego);
+            let other = self.surround(map, i, v.position, id, s, next, ego);
             let safe = other.back.is_none_or(|b| b > SAFE_LANE_CHANGE_DISTANCE)
                 && other.front.is_none_or(|(d, _)| d > 5.0);
             if !safe {
