@@ -293,8 +293,7 @@ impl Traffic {
     fn surround(
         &self,
         map: &Map,
-        skip: usize,
-        from: Vec2,
+        (skip, from): (usize, Vec2),
         lane_id: LaneId,
         s: f64,
         next: Option<LaneId>,
@@ -394,7 +393,14 @@ impl Traffic {
                 self.accel.push(0.0);
                 continue;
             }
-            let sur = self.surround(map, i, v.position, v.lane, v.longitudinal, v.next_lane, ego);
+            let sur = self.surround(
+                map,
+                (i, v.position),
+                v.lane,
+                v.longitudinal,
+                v.next_lane,
+                ego,
+            );
             let mut acc = idm(v.speed, sur.front);
             if let Some((lane, s)) = self.lane_change(map, i, &v, &sur, ego) {
                 let (Some(new_lane), Some(old_lane)) =
@@ -406,7 +412,7 @@ impl Traffic {
                 let world = old_lane.position(v.longitudinal, v.lateral);
                 let (_, lat) = new_lane.local_coordinates(world);
                 let next = self.pick_next(map, lane, rng);
-                let sur2 = self.surround(map, i, v.position, lane, s, next, ego);
+                let sur2 = self.surround(map, (i, v.position), lane, s, next, ego);
                 acc = idm(v.speed, sur2.front);
                 let vm = &mut self.vehicles[i];
                 vm.lane = lane;
@@ -500,7 +506,7 @@ impl Traffic {
                     u16::try_from(r.lanes.len().saturating_sub(1)).unwrap_or(0)
                 })),
             });
-            let other = self.surround(map, i, v.position, id, s, next, ego);
+            let other = self.surround(map, (i, v.position), id, s, next, ego);
             let safe = other.back.is_none_or(|b| b > SAFE_LANE_CHANGE_DISTANCE)
                 && other.front.is_none_or(|(d, _)| d > 5.0);
             if !safe {
