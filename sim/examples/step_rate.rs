@@ -46,11 +46,14 @@ fn main() -> Result<(), SimError> {
     };
     let mut env = Env::straight(config, 2000.0)?;
     env.reset(100)?;
-    let (mut episodes, mut seen, mut cost) = (1_u64, 0_u64, 0.0);
+    let (mut episodes, mut seen, mut cost, mut arrived) = (1_u64, 0_u64, 0.0, 0_u64);
+    let mut traffic = 0_usize;
     let start = Instant::now();
     for _ in 0..steps {
         let s = env.step(drive(&env))?;
         cost += s.cost;
+        arrived += u64::from(s.info.arrive_dest);
+        traffic += env.traffic().len();
         seen += u64::from(s.obs[19..].iter().any(|&v| v < 1.0));
         if s.terminated || s.truncated {
             env.reset(100 + episodes % 20)?;
@@ -59,10 +62,10 @@ fn main() -> Result<(), SimError> {
     }
     let secs = start.elapsed().as_secs_f64();
     println!(
-        "{steps} steps in {secs:.3} s = {:.0} steps/s; {episodes} episodes, traffic {} now, \
-         lidar hit on {:.0}% of steps, cost {cost}",
+        "{steps} steps in {secs:.3} s = {:.0} steps/s; {episodes} episodes, mean traffic {:.1}, \
+         lidar hit on {:.0}% of steps, cost {cost}, arrived {arrived}",
         steps as f64 / secs,
-        env.traffic().len(),
+        traffic as f64 / steps as f64,
         100.0 * seen as f64 / steps as f64
     );
     Ok(())

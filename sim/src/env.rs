@@ -13,7 +13,7 @@ use crate::error::SimError;
 use crate::geom::{OrientedBox, Vec2};
 use crate::lidar::Lidar;
 use crate::map::{LaneHit, Map, MapConfig, ObjectKind, StaticObject};
-use crate::navigation::{Localisation, Route, localise, successor_table};
+use crate::navigation::{Localisation, Route, localise};
 use crate::observation::{self, OBS_DIM, ObsInput, Observation};
 use crate::traffic::{EgoObstacle, Traffic, TrafficVehicle};
 use crate::vehicle::{ENV_DT, EgoState, VehicleParams};
@@ -230,6 +230,17 @@ impl Env {
         Ok(env)
     }
 
+    /// MetaDrive's procedural maps (`Map::generate`), one per scenario seed.
+    ///
+    /// # Errors
+    /// As [`Env::new`].
+    pub fn generated(config: EnvConfig) -> Result<Self, SimError> {
+        Self::new(
+            config,
+            Box::new(|seed, cfg| Map::generate(seed, cfg).map_err(SimError::from)),
+        )
+    }
+
     /// An environment on a straight test road of `length` metres (`Map::straight`).
     ///
     /// # Errors
@@ -293,7 +304,6 @@ impl Env {
         self.params = VehicleParams::metadrive_default(engine, brake, self.config.max_speed_kmh);
         self.traffic.reset(
             &map,
-            successor_table(&map),
             self.config.traffic_density,
             self.config.first_block_traffic,
             ego.position,

@@ -1,6 +1,6 @@
 //! Errors of the simulator's public API.
 
-use crate::map::{LaneId, RoadId};
+use crate::map::{LaneId, MapError, RoadId};
 
 /// Everything that can go wrong when building or stepping an environment.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -15,6 +15,8 @@ pub enum SimError {
     BadRouteRoad { road: RoadId },
     #[error("spawn lane {lane:?} is not in the road network")]
     BadSpawnLane { lane: LaneId },
+    #[error("map generation failed: {0}")]
+    Map(#[from] MapError),
     #[error("map for seed {seed} could not be built: {reason}")]
     MapBuild { seed: u64, reason: String },
     #[error("invalid scenario set {spec:?}: {reason}")]

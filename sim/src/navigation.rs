@@ -122,13 +122,3 @@ pub(crate) fn localise(map: &Map, route: &Route, route_index: usize, p: Vec2) ->
         },
     }
 }
-
-/// Successor roads of every road (index = road id), excluding U-turns.
-pub(crate) fn successor_table(map: &Map) -> Vec<Vec<RoadId>> {
-    (0..map.network.roads.len())
-        .map(|i| {
-            map.network
-                .next_roads(RoadId(u32::try_from(i).unwrap_or(u32::MAX)))
-        })
-        .collect()
-}

@@ -136,7 +136,8 @@ struct Surround {
 #[derive(Clone, Debug, Default)]
 pub struct Traffic {
     vehicles: Vec<TrafficVehicle>,
-    successors: Vec<Vec<RoadId>>,
+    /// Lanes continuing each lane (dense lane index).
+    lane_next: Vec<Vec<LaneId>>,
     lane_base: Vec<usize>,
     /// Longitudinal positions of static objects on each lane (dense lane index).
     lane_objects: Vec<Vec<f64>>,
@@ -163,19 +164,24 @@ impl Traffic {
     pub(crate) fn reset(
         &mut self,
         map: &Map,
-        successors: Vec<Vec<RoadId>>,
         density: f64,
         first_block_traffic: bool,
         ego_spawn: Vec2,
         rng: &mut ChaCha8Rng,
     ) {
         self.vehicles.clear();
-        self.successors = successors;
         self.lane_base.clear();
+        self.lane_next.clear();
         let mut n = 0;
-        for r in &map.network.roads {
+        for (ri, r) in map.network.roads.iter().enumerate() {
             self.lane_base.push(n);
             n += r.lanes.len();
+            for li in 0..r.lanes.len() {
+                self.lane_next.push(map.lane_successors(LaneId {
+                    road: RoadId(u32::try_from(ri).unwrap_or(u32::MAX)),
+                    index: u16::try_from(li).unwrap_or(u16::MAX),
+                }));
+            }
         }
         self.lane_objects = vec![Vec::new(); n];
         self.by_lane.resize_with(n, Vec::new);
@@ -248,7 +254,7 @@ impl Traffic {
                     overtake_timer: rng.random_range(0..LANE_CHANGE_FREQ),
                     leaving: false,
                 };
-                v.next_lane = self.pick_next(map, lane, rng);
+                v.next_lane = self.pick_next(lane, rng);
                 update_pose(map, &mut v, 0.0);
                 self.vehicles.push(v);
             }
@@ -273,20 +279,14 @@ impl Traffic {
         }
     }
 
-    fn pick_next(&self, map: &Map, lane: LaneId, rng: &mut ChaCha8Rng) -> Option<LaneId> {
-        let next = self.successors.get(lane.road.0 as usize)?;
-        if next.is_empty() {
-            return None;
+    /// A random lane continuing `lane` (a turn choice at junctions).
+    fn pick_next(&self, lane: LaneId, rng: &mut ChaCha8Rng) -> Option<LaneId> {
+        let next = self.dense(lane).and_then(|d| self.lane_next.get(d))?;
+        match next.len() {
+            0 => None,
+            1 => Some(next[0]),
+            n => Some(next[rng.random_range(0..n)]),
         }
-        let road = next[rng.random_range(0..next.len())];
-        let n = map.network.road(road)?.lanes.len();
-        if n == 0 {
-            return None;
-        }
-        Some(LaneId {
-            road,
-            index: lane.index.min(u16::try_from(n - 1).unwrap_or(u16::MAX)),
-        })
     }
 
     /// Nearest obstacles ahead/behind at `s` on `lane` (continuing onto `next`), within 30 m.
@@ -411,7 +411,7 @@ impl Traffic {
                 };
                 let world = old_lane.position(v.longitudinal, v.lateral);
                 let (_, lat) = new_lane.local_coordinates(world);
-                let next = self.pick_next(map, lane, rng);
+                let next = self.pick_next(lane, rng);
                 let sur2 = self.surround(map, (i, v.position), lane, s, next, ego);
                 acc = idm(v.speed, sur2.front);
                 let vm = &mut self.vehicles[i];
@@ -448,7 +448,7 @@ impl Traffic {
                     Some(n) => {
                         v.longitudinal -= len;
                         v.lane = n;
-                        v.next_lane = self.pick_next(map, n, rng);
+                        v.next_lane = self.pick_next(n, rng);
                     }
                     None => {
                         v.leaving = true;
@@ -567,14 +567,7 @@ mod tests {
     fn setup(map: &Map, density: f64, seed: u64) -> Traffic {
         let mut t = Traffic::default();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        t.reset(
-            map,
-            crate::navigation::successor_table(map),
-            density,
-            true,
-            Vec2::new(-500.0, 0.0),
-            &mut rng,
-        );
+        t.reset(map, density, true, Vec2::new(-500.0, 0.0), &mut rng);
         t
     }
 
@@ -613,14 +606,7 @@ mod tests {
         });
         let mut t = Traffic::default();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        t.reset(
-            &map,
-            crate::navigation::successor_table(&map),
-            0.0,
-            true,
-            Vec2::ZERO,
-            &mut rng,
-        );
+        t.reset(&map, 0.0, true, Vec2::ZERO, &mut rng);
         let mut v = TrafficVehicle {
             size: VehicleSize::M,
             lane,

@@ -403,3 +403,45 @@ fn predict_ego_foresees_a_cone_without_touching_state() {
         env.step([0.0, 0.5]).unwrap()
     );
 }
+
+#[test]
+fn generated_maps_run_clean_under_random_and_lane_following_drivers() {
+    let config = EnvConfig {
+        traffic_density: 0.1,
+        ..EnvConfig::default()
+    };
+    let mut env = Env::generated(config).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut best_completion: f64 = 0.0;
+    for seed in 100..110 {
+        for random in [true, false] {
+            let (obs, info) = env.reset(seed).unwrap();
+            assert!(obs.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+            assert!(info.route_completion.abs() < 0.2, "{info:?}");
+            for _ in 0..400 {
+                let a = if random {
+                    [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)]
+                } else {
+                    lane_follow(&env, 30.0)
+                };
+                let s = env.step(a).unwrap();
+                assert!(
+                    s.obs
+                        .iter()
+                        .all(|v| v.is_finite() && (0.0..=1.0).contains(v))
+                );
+                assert!((0.0..=1.0 + 1e-9).contains(&s.info.route_completion));
+                if s.terminated || s.truncated {
+                    break;
+                }
+            }
+            if !random {
+                best_completion = best_completion.max(env.info().route_completion);
+            }
+        }
+    }
+    assert!(
+        best_completion > 0.3,
+        "lane following makes progress: {best_completion}"
+    );
+}
