@@ -36,15 +36,22 @@ fn main() -> Result<(), SimError> {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(200_000);
+    let density = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.1);
+    // `straight` as third argument: one 2 km road with traffic on it, else MetaDrive maps.
+    let straight = std::env::args().nth(3).is_some_and(|s| s == "straight");
     let config = EnvConfig {
-        traffic_density: std::env::args()
-            .nth(2)
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(0.1),
-        first_block_traffic: true,
+        traffic_density: density,
+        first_block_traffic: straight,
         ..EnvConfig::default()
     };
-    let mut env = Env::straight(config, 2000.0)?;
+    let mut env = if straight {
+        Env::straight(config, 2000.0)?
+    } else {
+        Env::generated(config)?
+    };
     env.reset(100)?;
     let (mut episodes, mut seen, mut cost, mut arrived) = (1_u64, 0_u64, 0.0, 0_u64);
     let mut traffic = 0_usize;
