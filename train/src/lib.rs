@@ -1,3 +1,14 @@
 //! H-DSAC and its baselines, networks, optimisers and checkpoints.
 //!
-//! This crate is filled in by its own issue; it holds only its documentation until then.
+//! Dense layers are a fused MLP with its own forward/backward on faer matmuls (see [`nn`] for
+//! why not candle); checkpoints are safetensors, the format candle loads.
+
+pub mod algo;
+pub mod checkpoint;
+pub mod dist;
+pub mod hdsac;
+pub mod nn;
+
+pub use algo::{AlgoState, Algorithm, UpdateMetrics};
+pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
+pub use hdsac::{Hdsac, HdsacConfig};

@@ -1,0 +1,216 @@
+//! The interface every learning algorithm implements, its metrics and its saved state.
+
+use hdsac_dataset::{Batch, Dims};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::checkpoint::CheckpointError;
+use crate::nn::{Adam, Mlp};
+
+/// What one gradient step measured. `None` where the algorithm has no such quantity or did
+/// not compute it this step (e.g. the policy loss on a critic-only step).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct UpdateMetrics {
+    /// Total critic loss (both critics, all terms).
+    pub critic_loss: Option<f32>,
+    /// Proxy-value part of the critic loss (human + novice terms, both critics).
+    pub pv_loss: Option<f32>,
+    /// TD part of the critic loss (both critics).
+    pub td_loss: Option<f32>,
+    pub policy_loss: Option<f32>,
+    pub alpha: Option<f32>,
+    /// -mean(log pi) of the fresh policy samples.
+    pub entropy: Option<f32>,
+    /// Mean Q (critic 1) at the behaviour (human) action over intervention rows.
+    pub q_human: Option<f32>,
+    /// Mean Q (critic 1) at the novice action over the same rows.
+    pub q_novice: Option<f32>,
+    /// Mean critic std (critic 1) on the batch.
+    pub mean_std: Option<f32>,
+    /// Behaviour-cloning loss.
+    pub bc_loss: Option<f32>,
+    /// Conservative penalty (CQL).
+    pub cql_penalty: Option<f32>,
+}
+
+/// A learning algorithm on the shared buffers and networks.
+pub trait Algorithm {
+    /// Stable name, written into checkpoints ("hdsac", "dsac", "sac", "pvp", "bc", ...).
+    fn name(&self) -> &'static str;
+    fn dims(&self) -> Dims;
+    /// Minibatch rows this algorithm expects (the sampler's split total).
+    fn batch_split(&self) -> hdsac_dataset::BatchSplit;
+    /// One gradient step on `batch` (whose dims must equal [`Algorithm::dims`]).
+    fn update(&mut self, batch: &Batch) -> UpdateMetrics;
+    /// The policy's action for one observation, written into `action`.
+    fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]);
+    /// Convenience form of [`Algorithm::act_into`].
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Vec<f32> {
+        let mut a = vec![0.0; self.dims().action];
+        self.act_into(obs, deterministic, &mut a);
+        a
+    }
+    /// Gradient steps taken.
+    fn steps(&self) -> u64;
+    /// Everything needed to continue training exactly.
+    fn state(&self) -> AlgoState;
+    /// Restores [`Algorithm::state`].
+    ///
+    /// # Errors
+    /// A [`CheckpointError`] on missing tensors or mismatched shapes/config.
+    fn load_state(&mut self, state: &AlgoState) -> Result<(), CheckpointError>;
+}
+
+/// An algorithm's state: named f32 tensors plus JSON scalars (config, counters, rng).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AlgoState {
+    pub algorithm: String,
+    pub dims: Option<Dims>,
+    pub tensors: Vec<NamedTensor>,
+    pub config: serde_json::Value,
+    pub scalars: serde_json::Value,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedTensor {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+impl AlgoState {
+    /// Adds a network as candle-style `{prefix}.{layer}.weight [out, in]` / `.bias [out]`.
+    pub fn push_mlp(&mut self, prefix: &str, net: &Mlp) {
+        for (l, s) in net.layers().iter().enumerate() {
+            self.tensors.push(NamedTensor {
+                name: format!("{prefix}.{l}.weight"),
+                shape: vec![s.outputs, s.inputs],
+                data: net.params[s.weight..s.bias].to_vec(),
+            });
+            self.tensors.push(NamedTensor {
+                name: format!("{prefix}.{l}.bias"),
+                shape: vec![s.outputs],
+                data: net.params[s.bias..s.bias + s.outputs].to_vec(),
+            });
+        }
+    }
+
+    /// Adds Adam moments as flat `{prefix}.adam_m` / `.adam_v`; the step count goes into the
+    /// scalars by the caller.
+    pub fn push_adam(&mut self, prefix: &str, opt: &Adam) {
+        for (suffix, v) in [("adam_m", &opt.m), ("adam_v", &opt.v)] {
+            self.tensors.push(NamedTensor {
+                name: format!("{prefix}.{suffix}"),
+                shape: vec![v.len()],
+                data: v.clone(),
+            });
+        }
+    }
+
+    fn tensor(&self, name: &str, shape: &[usize]) -> Result<&[f32], CheckpointError> {
+        let t = self
+            .tensors
+            .iter()
+            .find(|t| t.name == name)
+            .ok_or_else(|| CheckpointError::MissingTensor(name.to_owned()))?;
+        if t.shape != shape {
+            return Err(CheckpointError::Shape {
+                name: name.to_owned(),
+                expected: shape.to_vec(),
+                found: t.shape.clone(),
+            });
+        }
+        Ok(&t.data)
+    }
+
+    /// Reads a network written by [`AlgoState::push_mlp`] into `net` (same sizes).
+    ///
+    /// # Errors
+    /// Missing tensor or other shape.
+    pub fn read_mlp(&self, prefix: &str, net: &mut Mlp) -> Result<(), CheckpointError> {
+        for (l, s) in net.layers().to_vec().iter().enumerate() {
+            let w = self.tensor(&format!("{prefix}.{l}.weight"), &[s.outputs, s.inputs])?;
+            net.params[s.weight..s.bias].copy_from_slice(w);
+            let b = self.tensor(&format!("{prefix}.{l}.bias"), &[s.outputs])?;
+            net.params[s.bias..s.bias + s.outputs].copy_from_slice(b);
+        }
+        Ok(())
+    }
+
+    /// Reads Adam moments written by [`AlgoState::push_adam`].
+    ///
+    /// # Errors
+    /// Missing tensor or other shape.
+    pub fn read_adam(&self, prefix: &str, opt: &mut Adam) -> Result<(), CheckpointError> {
+        let n = opt.m.len();
+        opt.m
+            .copy_from_slice(self.tensor(&format!("{prefix}.adam_m"), &[n])?);
+        opt.v
+            .copy_from_slice(self.tensor(&format!("{prefix}.adam_v"), &[n])?);
+        Ok(())
+    }
+
+    /// Checks that this state was written by `algorithm` with `dims`.
+    ///
+    /// # Errors
+    /// [`CheckpointError::Algorithm`] / [`CheckpointError::Dims`].
+    pub fn check(&self, algorithm: &str, dims: Dims) -> Result<(), CheckpointError> {
+        if self.algorithm != algorithm {
+            return Err(CheckpointError::Algorithm {
+                expected: algorithm.to_owned(),
+                found: self.algorithm.clone(),
+            });
+        }
+        if self.dims != Some(dims) {
+            return Err(CheckpointError::Dims {
+                expected: dims,
+                found: self.dims,
+            });
+        }
+        Ok(())
+    }
+
+    /// Deserialises the scalars.
+    ///
+    /// # Errors
+    /// [`CheckpointError::Json`] when they do not fit `T`.
+    pub fn scalars_as<T: serde::de::DeserializeOwned>(&self) -> Result<T, CheckpointError> {
+        serde_json::from_value(self.scalars.clone()).map_err(CheckpointError::Json)
+    }
+}
+
+/// The full state of a ChaCha random stream, for exact resumption.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    pub word_pos: u128,
+}
+
+impl RngState {
+    #[must_use]
+    pub fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+        }
+    }
+
+    #[must_use]
+    pub fn restore(&self) -> ChaCha8Rng {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos);
+        rng
+    }
+}
+
+/// Writes `[obs_row, act_row]` rows into a critic's input buffer.
+pub(crate) fn fill_obs_act(dst: &mut [f32], obs: &[f32], act: &[f32], od: usize, ad: usize) {
+    let w = od + ad;
+    for (r, row) in dst.chunks_exact_mut(w).enumerate() {
+        row[..od].copy_from_slice(&obs[r * od..(r + 1) * od]);
+        row[od..].copy_from_slice(&act[r * ad..(r + 1) * ad]);
+    }
+}

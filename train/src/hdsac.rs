@@ -1,0 +1,623 @@
+//! H-DSAC (and DSAC, the same learner with the environment reward and no proxy values).
+
+use hdsac_dataset::{Batch, BatchSplit, Dims};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::algo::{AlgoState, Algorithm, RngState, UpdateMetrics, fill_obs_act};
+use crate::checkpoint::CheckpointError;
+use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
+use crate::nn::{Activation, Adam, Mlp, polyak};
+
+/// Every constant of H-DSAC, with the paper's simulation defaults (`algorithms.md`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct HdsacConfig {
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    pub gamma: f32,
+    /// Polyak rate of the targets, also the EMA rate of sigma_bar.
+    pub tau: f32,
+    pub lr_critic: f32,
+    pub lr_policy: f32,
+    pub lr_alpha: f32,
+    /// Policy, temperature and target updates every `policy_delay` critic steps.
+    pub policy_delay: u64,
+    pub initial_log_alpha: f32,
+    /// `None`: -act_dim.
+    pub target_entropy: Option<f32>,
+    /// Proxy value bound B (sim 5, real vehicle 1).
+    pub proxy_bound: f32,
+    /// DSAC-T's `b` in `(sigma^2 + b)`.
+    pub variance_b: f32,
+    /// `y_hat - mu` clipped to `+- target_clip_sigmas * sigma_bar`.
+    pub target_clip_sigmas: f32,
+    /// The standard-normal sample of the target distribution is clipped to `+- eps_clip`.
+    pub eps_clip: f32,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+    pub batch: BatchSplit,
+    /// The proxy-value terms (false: DSAC).
+    pub proxy_values: bool,
+    /// Add the environment reward to the TD target (true: DSAC).
+    pub use_reward: bool,
+    /// Mask the TD term with `1 - takeover_start` (H-DSAC) or not (DSAC).
+    pub mask_takeover_start: bool,
+    pub seed: u64,
+}
+
+impl Default for HdsacConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256, 256],
+            activation: Activation::Gelu,
+            gamma: 0.99,
+            tau: 0.005,
+            lr_critic: 5e-4,
+            lr_policy: 5e-4,
+            lr_alpha: 3e-4,
+            policy_delay: 2,
+            initial_log_alpha: 1.0,
+            target_entropy: None,
+            proxy_bound: 5.0,
+            variance_b: 0.1,
+            target_clip_sigmas: 3.0,
+            eps_clip: 3.0,
+            log_std_min: -20.0,
+            log_std_max: 0.5,
+            batch: BatchSplit::default(),
+            proxy_values: true,
+            use_reward: false,
+            mask_takeover_start: true,
+            seed: 0,
+        }
+    }
+}
+
+impl HdsacConfig {
+    /// DSAC-T with the environment reward: the same critic loss without the PV terms, on the
+    /// DSAC-T paper's learning rates.
+    #[must_use]
+    pub fn dsac() -> Self {
+        Self {
+            lr_critic: 1e-4,
+            lr_policy: 1e-4,
+            proxy_values: false,
+            use_reward: true,
+            mask_takeover_start: false,
+            ..Self::default()
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Scalars {
+    steps: u64,
+    log_alpha: f32,
+    sigma_bar: [f32; 2],
+    sigma_bar_init: bool,
+    critic_opt_t: [u64; 2],
+    policy_opt_t: u64,
+    alpha_opt_t: u64,
+    alpha_opt_m: f32,
+    alpha_opt_v: f32,
+    rng: RngState,
+}
+
+/// Reusable per-step buffers (no allocation after the first step).
+#[derive(Clone, Debug, Default)]
+struct Work {
+    eps: Vec<f32>,
+    eps_z: Vec<f32>,
+    next_act: Vec<f32>,
+    next_logp: Vec<f32>,
+    next_mu: [Vec<f32>; 2],
+    next_sigma: [Vec<f32>; 2],
+    y: Vec<f32>,
+    y_hat: Vec<f32>,
+    td_mask: Vec<f32>,
+    d_out: Vec<f32>,
+    pi_out: Vec<f32>,
+    act: Vec<f32>,
+    logp: Vec<f32>,
+    q_pi: [Vec<f32>; 2],
+    dx: [Vec<f32>; 2],
+    d_act: Vec<f32>,
+    d_logp: Vec<f32>,
+    d_pi: Vec<f32>,
+}
+
+/// H-DSAC: twin Gaussian critics with targets, a tanh-Gaussian policy with a target copy,
+/// adaptive temperature, DSAC-T critic loss with proxy-value terms.
+#[derive(Clone, Debug)]
+pub struct Hdsac {
+    cfg: HdsacConfig,
+    dims: Dims,
+    head: TanhGaussian,
+    q: [Mlp; 2],
+    q_target: [Mlp; 2],
+    pi: Mlp,
+    pi_target: Mlp,
+    q_opt: [Adam; 2],
+    pi_opt: Adam,
+    alpha_opt: Adam,
+    log_alpha: f32,
+    sigma_bar: [f32; 2],
+    sigma_bar_init: bool,
+    steps: u64,
+    rng: ChaCha8Rng,
+    w: Work,
+}
+
+impl Hdsac {
+    #[must_use]
+    pub fn new(dims: Dims, cfg: HdsacConfig) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut sizes = vec![dims.obs + dims.action];
+        sizes.extend(&cfg.hidden);
+        sizes.push(2);
+        let q1 = Mlp::new(&sizes, cfg.activation, &mut rng);
+        let q2 = Mlp::new(&sizes, cfg.activation, &mut rng);
+        let mut psizes = vec![dims.obs];
+        psizes.extend(&cfg.hidden);
+        psizes.push(2 * dims.action);
+        let pi = Mlp::new(&psizes, cfg.activation, &mut rng);
+        let q_opt = [
+            Adam::new(q1.num_params(), cfg.lr_critic),
+            Adam::new(q2.num_params(), cfg.lr_critic),
+        ];
+        Self {
+            head: TanhGaussian {
+                act_dim: dims.action,
+                log_std_min: cfg.log_std_min,
+                log_std_max: cfg.log_std_max,
+            },
+            q_target: [q1.clone(), q2.clone()],
+            q: [q1, q2],
+            pi_target: pi.clone(),
+            pi_opt: Adam::new(pi.num_params(), cfg.lr_policy),
+            pi,
+            q_opt,
+            alpha_opt: Adam::new(1, cfg.lr_alpha),
+            log_alpha: cfg.initial_log_alpha,
+            sigma_bar: [0.0; 2],
+            sigma_bar_init: false,
+            steps: 0,
+            rng,
+            dims,
+            cfg,
+            w: Work::default(),
+        }
+    }
+
+    #[must_use]
+    pub fn config(&self) -> &HdsacConfig {
+        &self.cfg
+    }
+
+    #[must_use]
+    pub fn alpha(&self) -> f32 {
+        self.log_alpha.exp()
+    }
+
+    #[must_use]
+    pub fn sigma_bar(&self) -> [f32; 2] {
+        self.sigma_bar
+    }
+
+    /// The online critics (read-only, for inspection and tests).
+    #[must_use]
+    pub fn critics(&self) -> &[Mlp; 2] {
+        &self.q
+    }
+
+    /// Mean of critic `k` at `(obs, act)` rows.
+    pub fn q_mean(&mut self, k: usize, obs: &[f32], act: &[f32], rows: usize) -> Vec<f32> {
+        let (od, ad) = (self.dims.obs, self.dims.action);
+        fill_obs_act(self.q[k].input_mut(rows), obs, act, od, ad);
+        self.q[k]
+            .forward_filled()
+            .chunks_exact(2)
+            .map(|c| c[0])
+            .collect()
+    }
+
+    /// FLOPs of one gradient step with a policy update (`policy_step`) or without.
+    #[must_use]
+    pub fn step_flops(&self, rows: usize, policy_step: bool) -> u64 {
+        let crit_rows = if self.cfg.proxy_values {
+            2 * rows
+        } else {
+            rows
+        };
+        let q = &self.q[0];
+        let mut f = self.pi.forward_flops(rows) + 2 * q.forward_flops(rows);
+        f += 2 * (q.forward_flops(crit_rows) + q.backward_flops(crit_rows, true, false));
+        if policy_step {
+            f += self.pi.forward_flops(rows) + self.pi.backward_flops(rows, true, false);
+            f += 2 * (q.forward_flops(rows) + q.backward_flops(rows, false, true));
+        }
+        f
+    }
+
+    fn resize_work(&mut self, n: usize) {
+        let ad = self.dims.action;
+        let w = &mut self.w;
+        for v in [&mut w.eps, &mut w.next_act, &mut w.act, &mut w.d_act] {
+            v.resize(n * ad, 0.0);
+        }
+        for v in [
+            &mut w.eps_z,
+            &mut w.next_logp,
+            &mut w.y,
+            &mut w.y_hat,
+            &mut w.td_mask,
+            &mut w.logp,
+            &mut w.d_logp,
+        ] {
+            v.resize(n, 0.0);
+        }
+        for k in 0..2 {
+            w.next_mu[k].resize(n, 0.0);
+            w.next_sigma[k].resize(n, 0.0);
+            w.q_pi[k].resize(n, 0.0);
+            w.dx[k].resize(n * (self.dims.obs + ad), 0.0);
+        }
+        w.d_out.resize(2 * n * 2, 0.0);
+        w.pi_out.resize(n * 2 * ad, 0.0);
+        w.d_pi.resize(n * 2 * ad, 0.0);
+    }
+
+    fn fill_normal(rng: &mut ChaCha8Rng, v: &mut [f32]) {
+        for x in v {
+            *x = rng.sample(StandardNormal);
+        }
+    }
+
+    /// Targets y (mean) and y_hat (sampled) from the target policy and the target critic with
+    /// the lower mean.
+    fn compute_targets(&mut self, b: &Batch) {
+        let n = b.len;
+        let (od, ad) = (self.dims.obs, self.dims.action);
+        let alpha = self.alpha();
+        let out = self.pi_target.forward(&b.next_obs, n);
+        Self::fill_normal(&mut self.rng, &mut self.w.eps);
+        self.head.sample(
+            out,
+            &self.w.eps,
+            &mut self.w.next_act,
+            &mut self.w.next_logp,
+        );
+        for k in 0..2 {
+            fill_obs_act(
+                self.q_target[k].input_mut(n),
+                &b.next_obs,
+                &self.w.next_act,
+                od,
+                ad,
+            );
+            let o = self.q_target[k].forward_filled();
+            for r in 0..n {
+                self.w.next_mu[k][r] = o[2 * r];
+                self.w.next_sigma[k][r] = softplus(o[2 * r + 1]);
+            }
+        }
+        Self::fill_normal(&mut self.rng, &mut self.w.eps_z);
+        let c = self.cfg.eps_clip;
+        for r in 0..n {
+            let k = usize::from(self.w.next_mu[1][r] < self.w.next_mu[0][r]);
+            let mu = self.w.next_mu[k][r];
+            let z = mu + self.w.eps_z[r].clamp(-c, c) * self.w.next_sigma[k][r];
+            let disc = self.cfg.gamma * (1.0 - b.done[r]);
+            let rew = if self.cfg.use_reward {
+                b.reward[r]
+            } else {
+                0.0
+            };
+            let ent = alpha * self.w.next_logp[r];
+            self.w.y[r] = rew + disc * (mu - ent);
+            self.w.y_hat[r] = rew + disc * (z - ent);
+            self.w.td_mask[r] = if self.cfg.mask_takeover_start {
+                1.0 - b.takeover_start[r]
+            } else {
+                1.0
+            };
+        }
+    }
+
+    /// Critic `k`'s loss on the batch; leaves its gradient in `q[k].grads`.
+    /// Rows `0..n` hold `(s, a_b)` (TD and PV human), rows `n..2n` `(s, a_n)` (PV novice).
+    fn critic_step(&mut self, k: usize, b: &Batch, m: &mut UpdateMetrics) {
+        let n = b.len;
+        let (od, ad) = (self.dims.obs, self.dims.action);
+        let pv = self.cfg.proxy_values;
+        let rows = if pv { 2 * n } else { n };
+        {
+            let inp = self.q[k].input_mut(rows);
+            let w = od + ad;
+            fill_obs_act(&mut inp[..n * w], &b.obs, &b.action_behavior, od, ad);
+            if pv {
+                fill_obs_act(&mut inp[n * w..], &b.obs, &b.action_novice, od, ad);
+            }
+        }
+        let out = self.q[k].forward_filled();
+        let mean_std = (0..n)
+            .map(|r| f64::from(softplus(out[2 * r + 1])))
+            .sum::<f64>() as f32
+            / n as f32;
+        // sigma_bar: EMA of the batch-mean std (detached), initialised by the first batch.
+        self.sigma_bar[k] = if self.sigma_bar_init {
+            (1.0 - self.cfg.tau) * self.sigma_bar[k] + self.cfg.tau * mean_std
+        } else {
+            mean_std
+        };
+        let p = CriticLossParams {
+            sigma_bar: self.sigma_bar[k],
+            b: self.cfg.variance_b,
+            clip: self.cfg.target_clip_sigmas,
+        };
+        let d_out = &mut self.w.d_out[..rows * 2];
+        d_out.iter_mut().for_each(|g| *g = 0.0);
+        // The one critic loss, applied per (action rows, target, mask).
+        let td = dsac_critic_term(
+            &out[..2 * n],
+            Target::Samples {
+                mean: &self.w.y,
+                sample: &self.w.y_hat,
+            },
+            &self.w.td_mask,
+            p,
+            n,
+            &mut d_out[..2 * n],
+        );
+        let mut pv_loss = 0.0;
+        if pv {
+            let bound = self.cfg.proxy_bound;
+            let (d_h, d_n) = d_out.split_at_mut(2 * n);
+            pv_loss += dsac_critic_term(
+                &out[..2 * n],
+                Target::Constant(bound),
+                &b.intervention,
+                p,
+                n,
+                d_h,
+            );
+            pv_loss += dsac_critic_term(
+                &out[2 * n..],
+                Target::Constant(-bound),
+                &b.intervention,
+                p,
+                n,
+                d_n,
+            );
+        }
+        if k == 0 {
+            m.mean_std = Some(mean_std);
+            let n_int: f32 = b.intervention.iter().sum();
+            if pv && n_int > 0.0 {
+                let qh: f32 = (0..n).map(|r| b.intervention[r] * out[2 * r]).sum();
+                let qn: f32 = (0..n).map(|r| b.intervention[r] * out[2 * (n + r)]).sum();
+                m.q_human = Some(qh / n_int);
+                m.q_novice = Some(qn / n_int);
+            }
+        }
+        *m.td_loss.get_or_insert(0.0) += td;
+        if pv {
+            *m.pv_loss.get_or_insert(0.0) += pv_loss;
+        }
+        *m.critic_loss.get_or_insert(0.0) += td + pv_loss;
+        self.q[k].zero_grad();
+        self.q[k].backward(&self.w.d_out[..rows * 2], true, None);
+    }
+
+    /// Policy loss `mean(alpha log pi - min(mu1, mu2))` with critics frozen; leaves the
+    /// policy gradient in `pi.grads` and returns mean log pi.
+    fn policy_step(&mut self, b: &Batch, m: &mut UpdateMetrics) -> f32 {
+        let n = b.len;
+        let (od, ad) = (self.dims.obs, self.dims.action);
+        let alpha = self.alpha();
+        let out = self.pi.forward(&b.obs, n);
+        self.w.pi_out.copy_from_slice(out);
+        Self::fill_normal(&mut self.rng, &mut self.w.eps);
+        self.head.sample(
+            &self.w.pi_out,
+            &self.w.eps,
+            &mut self.w.act,
+            &mut self.w.logp,
+        );
+        for k in 0..2 {
+            fill_obs_act(self.q[k].input_mut(n), &b.obs, &self.w.act, od, ad);
+            let o = self.q[k].forward_filled();
+            for r in 0..n {
+                self.w.q_pi[k][r] = o[2 * r];
+            }
+        }
+        let inv = 1.0 / n as f32;
+        let mut loss = 0.0f64;
+        for k in 0..2 {
+            let d = &mut self.w.d_out[..2 * n];
+            for r in 0..n {
+                let lower = usize::from(self.w.q_pi[1][r] < self.w.q_pi[0][r]);
+                d[2 * r] = if lower == k { -inv } else { 0.0 };
+                d[2 * r + 1] = 0.0;
+            }
+            self.q[k].backward(&self.w.d_out[..2 * n], false, Some(&mut self.w.dx[k]));
+        }
+        for r in 0..n {
+            let q = self.w.q_pi[0][r].min(self.w.q_pi[1][r]);
+            loss += f64::from(alpha * self.w.logp[r] - q);
+            for j in 0..ad {
+                let c = r * (od + ad) + od + j;
+                self.w.d_act[r * ad + j] = self.w.dx[0][c] + self.w.dx[1][c];
+            }
+            self.w.d_logp[r] = alpha * inv;
+        }
+        self.head.sample_backward(
+            &self.w.pi_out,
+            &self.w.eps,
+            &self.w.act,
+            &self.w.d_act,
+            &self.w.d_logp,
+            &mut self.w.d_pi,
+        );
+        self.pi.zero_grad();
+        self.pi.backward(&self.w.d_pi, true, None);
+        let mean_logp = self.w.logp.iter().sum::<f32>() * inv;
+        m.policy_loss = Some((loss / n as f64) as f32);
+        m.entropy = Some(-mean_logp);
+        mean_logp
+    }
+}
+
+impl Algorithm for Hdsac {
+    fn name(&self) -> &'static str {
+        if self.cfg.proxy_values {
+            "hdsac"
+        } else {
+            "dsac"
+        }
+    }
+
+    fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    fn batch_split(&self) -> BatchSplit {
+        self.cfg.batch
+    }
+
+    fn update(&mut self, b: &Batch) -> UpdateMetrics {
+        let mut m = UpdateMetrics::default();
+        self.resize_work(b.len);
+        self.compute_targets(b);
+        self.critic_step(0, b, &mut m);
+        self.critic_step(1, b, &mut m);
+        self.sigma_bar_init = true;
+        let policy = self.steps.is_multiple_of(self.cfg.policy_delay.max(1));
+        if policy {
+            let mean_logp = self.policy_step(b, &mut m);
+            let target_entropy = self
+                .cfg
+                .target_entropy
+                .unwrap_or(-(self.dims.action as f32));
+            // d/dlog_alpha of -log_alpha * mean(log pi + target_entropy).
+            let g = [-(mean_logp + target_entropy)];
+            let mut la = [self.log_alpha];
+            self.alpha_opt.step(&mut la, &g);
+            self.log_alpha = la[0];
+        }
+        for k in 0..2 {
+            self.q_opt[k].step(&mut self.q[k].params, &self.q[k].grads);
+        }
+        if policy {
+            self.pi_opt.step(&mut self.pi.params, &self.pi.grads);
+            for k in 0..2 {
+                polyak(&mut self.q_target[k], &self.q[k], self.cfg.tau);
+            }
+            polyak(&mut self.pi_target, &self.pi, self.cfg.tau);
+        }
+        m.alpha = Some(self.alpha());
+        self.steps += 1;
+        m
+    }
+
+    fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
+        let ad = self.dims.action;
+        let out = self.pi.forward(obs, 1);
+        if deterministic {
+            self.head.mean_action(out, 1, action);
+        } else {
+            // Small action spaces (the usual case) avoid a heap allocation.
+            let mut buf = [0.0f32; 16];
+            let mut heap = Vec::new();
+            let eps: &mut [f32] = if ad <= buf.len() {
+                &mut buf[..ad]
+            } else {
+                heap.resize(ad, 0.0);
+                &mut heap
+            };
+            Self::fill_normal(&mut self.rng, eps);
+            let mut lp = [0.0];
+            self.head.sample(out, eps, action, &mut lp);
+        }
+    }
+
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn state(&self) -> AlgoState {
+        let mut s = AlgoState {
+            algorithm: self.name().to_owned(),
+            dims: Some(self.dims),
+            config: serde_json::to_value(&self.cfg).unwrap_or_default(),
+            ..AlgoState::default()
+        };
+        s.push_mlp("q1", &self.q[0]);
+        s.push_mlp("q2", &self.q[1]);
+        s.push_mlp("q1_target", &self.q_target[0]);
+        s.push_mlp("q2_target", &self.q_target[1]);
+        s.push_mlp("policy", &self.pi);
+        s.push_mlp("policy_target", &self.pi_target);
+        s.push_adam("q1", &self.q_opt[0]);
+        s.push_adam("q2", &self.q_opt[1]);
+        s.push_adam("policy", &self.pi_opt);
+        s.scalars = serde_json::to_value(Scalars {
+            steps: self.steps,
+            log_alpha: self.log_alpha,
+            sigma_bar: self.sigma_bar,
+            sigma_bar_init: self.sigma_bar_init,
+            critic_opt_t: [self.q_opt[0].t, self.q_opt[1].t],
+            policy_opt_t: self.pi_opt.t,
+            alpha_opt_t: self.alpha_opt.t,
+            alpha_opt_m: self.alpha_opt.m[0],
+            alpha_opt_v: self.alpha_opt.v[0],
+            rng: RngState::of(&self.rng),
+        })
+        .unwrap_or_default();
+        s
+    }
+
+    fn load_state(&mut self, s: &AlgoState) -> Result<(), CheckpointError> {
+        s.check(self.name(), self.dims)?;
+        let cfg: HdsacConfig =
+            serde_json::from_value(s.config.clone()).map_err(CheckpointError::Json)?;
+        if cfg.hidden != self.cfg.hidden || cfg.activation != self.cfg.activation {
+            return Err(CheckpointError::Architecture {
+                expected: format!("{:?} {:?}", self.cfg.hidden, self.cfg.activation),
+                found: format!("{:?} {:?}", cfg.hidden, cfg.activation),
+            });
+        }
+        let sc: Scalars = s.scalars_as()?;
+        s.read_mlp("q1", &mut self.q[0])?;
+        s.read_mlp("q2", &mut self.q[1])?;
+        s.read_mlp("q1_target", &mut self.q_target[0])?;
+        s.read_mlp("q2_target", &mut self.q_target[1])?;
+        s.read_mlp("policy", &mut self.pi)?;
+        s.read_mlp("policy_target", &mut self.pi_target)?;
+        s.read_adam("q1", &mut self.q_opt[0])?;
+        s.read_adam("q2", &mut self.q_opt[1])?;
+        s.read_adam("policy", &mut self.pi_opt)?;
+        // The checkpoint's constants win, so that resumed training continues exactly.
+        self.q_opt[0].lr = cfg.lr_critic;
+        self.q_opt[1].lr = cfg.lr_critic;
+        self.pi_opt.lr = cfg.lr_policy;
+        self.alpha_opt.lr = cfg.lr_alpha;
+        self.head.log_std_min = cfg.log_std_min;
+        self.head.log_std_max = cfg.log_std_max;
+        self.cfg = cfg;
+        self.q_opt[0].t = sc.critic_opt_t[0];
+        self.q_opt[1].t = sc.critic_opt_t[1];
+        self.pi_opt.t = sc.policy_opt_t;
+        self.alpha_opt.t = sc.alpha_opt_t;
+        self.alpha_opt.m[0] = sc.alpha_opt_m;
+        self.alpha_opt.v[0] = sc.alpha_opt_v;
+        self.steps = sc.steps;
+        self.log_alpha = sc.log_alpha;
+        self.sigma_bar = sc.sigma_bar;
+        self.sigma_bar_init = sc.sigma_bar_init;
+        self.rng = sc.rng.restore();
+        Ok(())
+    }
+}
