@@ -430,6 +430,14 @@ impl Sampler {
         }
     }
 
+    /// Re-seeds the stream as a pure function of `(seed, step)`: an offline run that does this
+    /// before every step draws the same batches whether or not it was interrupted and resumed.
+    pub fn reseed_for_step(&mut self, seed: u64, step: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(step);
+        self.rng = rng;
+    }
+
     /// Restores a state taken with [`Sampler::state`].
     pub fn set_state(&mut self, s: &SamplerState) {
         let mut rng = ChaCha8Rng::from_seed(s.seed);

@@ -223,6 +223,11 @@ impl Hdsac {
             .collect()
     }
 
+    #[must_use]
+    pub fn policy_macs_per_row(&self) -> usize {
+        self.pi.macs_per_row()
+    }
+
     /// FLOPs of one gradient step with a policy update (`policy_step`) or without.
     #[must_use]
     pub fn step_flops(&self, rows: usize, policy_step: bool) -> u64 {

@@ -4,11 +4,14 @@
 //! why not candle); checkpoints are safetensors, the format candle loads.
 
 pub mod algo;
+pub mod bench;
 pub mod checkpoint;
 pub mod dist;
+pub mod driver;
 pub mod hdsac;
 pub mod nn;
 
 pub use algo::{AlgoState, Algorithm, UpdateMetrics};
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
+pub use driver::{TrainError, train_offline};
 pub use hdsac::{Hdsac, HdsacConfig};

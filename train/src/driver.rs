@@ -1,0 +1,58 @@
+//! Offline training: gradient steps on minibatches from loaded replay buffers.
+
+use hdsac_dataset::{Batch, BufferError, ReplayBuffers, Sampler};
+
+use crate::algo::{Algorithm, UpdateMetrics};
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum TrainError {
+    #[error(transparent)]
+    Buffer(#[from] BufferError),
+    #[error(
+        "buffers hold obs {buffer_obs} / action {buffer_action}, the model obs {model_obs} / action {model_action}"
+    )]
+    Dims {
+        buffer_obs: usize,
+        buffer_action: usize,
+        model_obs: usize,
+        model_action: usize,
+    },
+}
+
+/// Runs `steps` gradient steps of `algo` on batches from `buffers`, calling
+/// `on_metrics(step, metrics)` after each (`step` counts the algorithm's steps, so it continues
+/// across resumes).
+///
+/// The batch of algorithm step `t` is drawn from a stream that is a function of `(seed, t)`
+/// only, so N steps, checkpoint, load, M steps equals N + M steps straight.
+///
+/// # Errors
+/// [`TrainError::Dims`] when the buffers and the model disagree, [`TrainError::Buffer`] when
+/// both buffers are empty.
+pub fn train_offline(
+    algo: &mut dyn Algorithm,
+    buffers: &ReplayBuffers,
+    steps: u64,
+    seed: u64,
+    mut on_metrics: impl FnMut(u64, &UpdateMetrics),
+) -> Result<(), TrainError> {
+    let (bd, md) = (buffers.dims(), algo.dims());
+    if bd != md {
+        return Err(TrainError::Dims {
+            buffer_obs: bd.obs,
+            buffer_action: bd.action,
+            model_obs: md.obs,
+            model_action: md.action,
+        });
+    }
+    let mut sampler = Sampler::new(algo.batch_split(), seed);
+    let mut batch: Batch = sampler.new_batch(bd);
+    for _ in 0..steps {
+        let t = algo.steps();
+        sampler.reseed_for_step(seed, t);
+        sampler.sample_into(buffers, &mut batch)?;
+        let m = algo.update(&batch);
+        on_metrics(t, &m);
+    }
+    Ok(())
+}
