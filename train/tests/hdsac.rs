@@ -1,0 +1,241 @@
+//! H-DSAC behaviour: masking, checkpoints and exact resume, learning on a toy problem.
+
+// Helpers outside #[test] fns are test code too.
+#![allow(clippy::unwrap_used)]
+
+use hdsac_dataset::{Batch, BatchSplit, Dims, ReplayBuffers, Sampler, TransitionRef};
+use hdsac_train::algo::Algorithm;
+use hdsac_train::checkpoint::{CheckpointError, load_checkpoint, save_checkpoint};
+use hdsac_train::dist::{CriticLossParams, Target, dsac_critic_term};
+use hdsac_train::{Hdsac, HdsacConfig, train_offline};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const D: Dims = Dims { obs: 4, action: 2 };
+
+fn small_cfg() -> HdsacConfig {
+    HdsacConfig {
+        hidden: vec![32, 32],
+        batch: BatchSplit {
+            human: 16,
+            novice: 16,
+        },
+        ..HdsacConfig::default()
+    }
+}
+
+/// The human action is a known function of the observation; the novice acts at random.
+fn expert(obs: &[f32]) -> [f32; 2] {
+    [
+        (obs[0] - obs[1]).tanh() * 0.8,
+        (obs[2] + 0.5 * obs[3]).tanh() * 0.8,
+    ]
+}
+
+fn toy_buffers(rows: usize, seed: u64, interventions: bool) -> ReplayBuffers {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut b = ReplayBuffers::new(D, rows, rows);
+    for i in 0..rows {
+        let obs: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let next: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let an = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+        let ah = expert(&obs);
+        let human = interventions && i % 2 == 0;
+        b.push(&TransitionRef {
+            obs: &obs,
+            next_obs: &next,
+            action_novice: &an,
+            action_human: &ah,
+            has_human: human,
+            action_behavior: if human { &ah } else { &an },
+            takeover: human,
+            takeover_start: false,
+            reward: rng.random_range(-1.0..1.0),
+            cost: 0.0,
+            terminated: i % 50 == 49,
+            truncated: false,
+        })
+        .unwrap();
+    }
+    b
+}
+
+fn batch_of(b: &ReplayBuffers, split: BatchSplit, seed: u64) -> Batch {
+    let mut s = Sampler::new(split, seed);
+    let mut batch = s.new_batch(D);
+    s.sample_into(b, &mut batch).unwrap();
+    batch
+}
+
+fn params(a: &Hdsac) -> Vec<f32> {
+    a.state().tensors.into_iter().flat_map(|t| t.data).collect()
+}
+
+#[test]
+fn no_interventions_means_no_pv_loss_and_no_pv_gradient() {
+    let bufs = toy_buffers(200, 1, false);
+    let cfg = small_cfg();
+    let batch = batch_of(&bufs, cfg.batch, 3);
+    assert!(batch.intervention.iter().all(|&x| x == 0.0));
+    let mut with_pv = Hdsac::new(D, cfg.clone());
+    let mut without = Hdsac::new(
+        D,
+        HdsacConfig {
+            proxy_values: false,
+            ..cfg
+        },
+    );
+    let m = with_pv.update(&batch);
+    without.update(&batch);
+    assert_eq!(m.pv_loss, Some(0.0));
+    assert_eq!(m.q_human, None);
+    // The PV rows contribute nothing: the step equals the PV-free one up to matmul blocking.
+    let (p, q) = (params(&with_pv), params(&without));
+    let worst = p
+        .iter()
+        .zip(&q)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(worst < 1e-6, "{worst}");
+}
+
+#[test]
+fn one_intervened_sample_moves_only_its_own_target() {
+    let out: Vec<f32> = (0..8).flat_map(|r| [0.1 * r as f32, 0.2]).collect();
+    let mut mask = [0.0; 8];
+    mask[5] = 1.0;
+    let p = CriticLossParams {
+        sigma_bar: 1.0,
+        b: 0.1,
+        clip: 3.0,
+    };
+    let mut d = [0.0; 16];
+    let v = dsac_critic_term(&out, Target::Constant(5.0), &mask, p, 8, &mut d);
+    assert!(v != 0.0);
+    for (k, g) in d.iter().enumerate() {
+        assert_eq!(*g != 0.0, k / 2 == 5, "gradient entry {k} = {g}");
+    }
+    // The human target pushes the mean up (negative gradient on mu).
+    assert!(d[10] < 0.0);
+}
+
+#[test]
+fn resume_is_bit_exact() {
+    let bufs = toy_buffers(300, 2, true);
+    let cfg = small_cfg();
+    let mut straight = Hdsac::new(D, cfg.clone());
+    let mut straight_metrics = Vec::new();
+    train_offline(&mut straight, &bufs, 25, 9, |t, m| {
+        straight_metrics.push((t, m.clone()))
+    })
+    .unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = Hdsac::new(D, cfg.clone());
+    // 11 steps: odd, so the resumed run starts on a critic-only step (delay 2).
+    train_offline(&mut first, &bufs, 11, 9, |_, _| {}).unwrap();
+    save_checkpoint(dir.path(), &first, None, &["toy".into()]).unwrap();
+    let mut resumed = Hdsac::new(D, HdsacConfig { seed: 12345, ..cfg });
+    let manifest = load_checkpoint(dir.path(), &mut resumed, None).unwrap();
+    assert_eq!(manifest.provenance, vec!["toy".to_owned()]);
+    assert_eq!(resumed.steps(), 11);
+    let mut resumed_metrics = Vec::new();
+    train_offline(&mut resumed, &bufs, 14, 9, |t, m| {
+        resumed_metrics.push((t, m.clone()))
+    })
+    .unwrap();
+    assert_eq!(params(&resumed), params(&straight));
+    assert_eq!(resumed_metrics, straight_metrics[11..].to_vec());
+    assert_eq!(resumed.sigma_bar(), straight.sigma_bar());
+    assert_eq!(resumed.alpha(), straight.alpha());
+}
+
+#[test]
+fn load_refuses_other_dims_algorithm_and_architecture() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = Hdsac::new(D, small_cfg());
+    save_checkpoint(dir.path(), &a, None, &[]).unwrap();
+    let mut other_dims = Hdsac::new(Dims { obs: 5, action: 2 }, small_cfg());
+    let e = load_checkpoint(dir.path(), &mut other_dims, None).unwrap_err();
+    assert!(matches!(e, CheckpointError::Dims { .. }), "{e}");
+    assert!(e.to_string().contains("obs: 4"), "{e}");
+    let mut dsac = Hdsac::new(D, HdsacConfig::dsac());
+    assert!(matches!(
+        load_checkpoint(dir.path(), &mut dsac, None),
+        Err(CheckpointError::Algorithm { .. })
+    ));
+    let mut wide = Hdsac::new(
+        D,
+        HdsacConfig {
+            hidden: vec![64, 32],
+            ..small_cfg()
+        },
+    );
+    assert!(matches!(
+        load_checkpoint(dir.path(), &mut wide, None),
+        Err(CheckpointError::Architecture { .. })
+    ));
+    // No temp files are left behind.
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+}
+
+#[test]
+fn checkpoint_weights_are_plain_safetensors_with_candle_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = Hdsac::new(D, small_cfg());
+    save_checkpoint(dir.path(), &a, None, &[]).unwrap();
+    let bytes = std::fs::read(dir.path().join("weights.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let w = st.tensor("policy.0.weight").unwrap();
+    assert_eq!(w.shape(), &[32, 4]);
+    assert_eq!(st.tensor("q1.2.weight").unwrap().shape(), &[2, 32]);
+    assert_eq!(st.tensor("policy.2.bias").unwrap().shape(), &[4]);
+}
+
+/// H-DSAC on data where the human action is a known function of the observation: after a
+/// few hundred steps the critic prefers human actions to novice ones on fresh states, and the
+/// deterministic policy is closer to the human than a random policy. Measured (800 steps):
+/// Q(human) 3.685, Q(novice) 0.415, policy mse 0.030 vs random 0.987.
+#[test]
+fn learns_to_prefer_human_actions() {
+    let bufs = toy_buffers(2000, 4, true);
+    let cfg = HdsacConfig {
+        hidden: vec![64, 64],
+        batch: BatchSplit {
+            human: 64,
+            novice: 64,
+        },
+        ..HdsacConfig::default()
+    };
+    let mut a = Hdsac::new(D, cfg);
+    let mut last = None;
+    train_offline(&mut a, &bufs, 800, 5, |_, m| last = Some(m.clone())).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let n = 256;
+    let obs: Vec<f32> = (0..n * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let ah: Vec<f32> = obs.chunks(4).flat_map(expert).collect();
+    let an: Vec<f32> = (0..n * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let qh: f32 = a.q_mean(0, &obs, &ah, n).iter().sum::<f32>() / n as f32;
+    let qn: f32 = a.q_mean(0, &obs, &an, n).iter().sum::<f32>() / n as f32;
+    let mut mse_pi = 0.0;
+    let mut mse_rand = 0.0;
+    for r in 0..n {
+        let act = a.act(&obs[r * 4..(r + 1) * 4], true);
+        for j in 0..2 {
+            mse_pi += (act[j] - ah[r * 2 + j]).powi(2);
+            mse_rand += (an[r * 2 + j] - ah[r * 2 + j]).powi(2);
+        }
+    }
+    let last = last.unwrap();
+    eprintln!(
+        "toy: Q(human) {qh:.3}, Q(novice) {qn:.3}, policy mse {:.4}, random mse {:.4}, last {last:?}",
+        mse_pi / n as f32,
+        mse_rand / n as f32
+    );
+    assert!(qh > qn + 1.0, "Q(human) {qh} vs Q(novice) {qn}");
+    assert!(mse_pi < 0.25 * mse_rand, "{mse_pi} vs {mse_rand}");
+}
