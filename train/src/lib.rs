@@ -4,6 +4,7 @@
 //! why not candle); checkpoints are safetensors, the format candle loads.
 
 pub mod algo;
+pub mod baselines;
 pub mod bench;
 pub mod checkpoint;
 pub mod dist;
@@ -12,6 +13,7 @@ pub mod hdsac;
 pub mod nn;
 
 pub use algo::{AlgoState, Algorithm, UpdateMetrics};
+pub use baselines::{Bc, BcConfig, BcLoss, BcTarget, Pvp, PvpConfig, Sac, SacConfig};
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
 pub use driver::{TrainError, train_offline};
 pub use hdsac::{Hdsac, HdsacConfig};
