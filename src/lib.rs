@@ -1,4 +1,5 @@
 //! The `hdsac` application: command implementations behind the `hdsac` binary, kept in a
 //! library so end-to-end tests can drive them without a subprocess where that is simpler.
 
+pub mod plot;
 pub mod report;
