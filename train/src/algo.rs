@@ -50,6 +50,11 @@ pub trait Algorithm {
         self.act_into(obs, deterministic, &mut a);
         a
     }
+    /// Mean action value of critic 1 at `rows` (obs, action) pairs (row-major), for algorithms
+    /// with a critic; `None` for pure imitation learners.
+    fn q_values(&mut self, _obs: &[f32], _act: &[f32], _rows: usize) -> Option<Vec<f32>> {
+        None
+    }
     /// Gradient steps taken.
     fn steps(&self) -> u64;
     /// Everything needed to continue training exactly.

@@ -548,6 +548,9 @@ impl Algorithm for Hdsac {
         }
     }
 
+    fn q_values(&mut self, obs: &[f32], act: &[f32], rows: usize) -> Option<Vec<f32>> {
+        Some(self.q_mean(0, obs, act, rows))
+    }
     fn steps(&self) -> u64 {
         self.steps
     }

@@ -11,9 +11,11 @@ pub mod dist;
 pub mod driver;
 pub mod hdsac;
 pub mod nn;
+pub mod registry;
 
 pub use algo::{AlgoState, Algorithm, UpdateMetrics};
 pub use baselines::{Bc, BcConfig, BcLoss, BcTarget, Pvp, PvpConfig, Sac, SacConfig};
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
 pub use driver::{TrainError, train_offline};
 pub use hdsac::{Hdsac, HdsacConfig};
+pub use registry::{AlgoKind, RegistryError, build, from_checkpoint, resolve_config};
