@@ -1,5 +1,10 @@
 //! Replay tables on disk (Parquet) and in-memory human/novice replay buffers.
 
+pub mod table;
 pub mod transitions;
 
-pub use transitions::{ColumnsError, Dims, TransitionColumns};
+pub use table::{
+    AppendOutcome, NewRecording, RecordingProvenance, TableError, TableInfo, append_table,
+    read_info, read_table, write_table,
+};
+pub use transitions::{ColumnsError, Dims, TransitionColumns, TransitionRow};

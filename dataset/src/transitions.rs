@@ -78,6 +78,77 @@ impl TransitionColumns {
             || self.takeover_start.get(i).copied().unwrap_or(false)
     }
 
+    /// Appends one row. Vector lengths are the caller's to check (the assembler validates
+    /// them); [`Self::validate`] finds any mismatch afterwards.
+    pub fn push(&mut self, row: &TransitionRow<'_>) {
+        self.episode_id.push(row.episode_id);
+        self.step.push(row.step);
+        self.stamp_ns.push(row.stamp_ns);
+        self.vehicle_id.push(row.vehicle_id.to_owned());
+        self.source.push(row.source.to_owned());
+        self.obs.extend_from_slice(row.obs);
+        self.next_obs.extend_from_slice(row.next_obs);
+        self.action_novice.extend_from_slice(row.action_novice);
+        match row.action_human {
+            Some(a) => {
+                self.action_human.extend_from_slice(a);
+                self.has_human.push(true);
+            }
+            None => {
+                self.action_human
+                    .extend(std::iter::repeat_n(0.0, self.action_dim));
+                self.has_human.push(false);
+            }
+        }
+        self.action_behavior.extend_from_slice(row.action_behavior);
+        self.takeover.push(row.takeover);
+        self.takeover_start.push(row.takeover_start);
+        self.reward.push(row.reward);
+        self.cost.push(row.cost);
+        self.terminated.push(row.terminated);
+        self.truncated.push(row.truncated);
+        self.policy_version.push(row.policy_version);
+    }
+
+    /// Appends all rows of `other`.
+    ///
+    /// # Errors
+    /// [`ColumnsError::DimsMismatch`] when the vector sizes differ.
+    pub fn extend_from(&mut self, other: &TransitionColumns) -> Result<(), ColumnsError> {
+        if other.dims() != self.dims() {
+            return Err(ColumnsError::DimsMismatch {
+                expected: self.dims(),
+                found: other.dims(),
+            });
+        }
+        self.episode_id.extend_from_slice(&other.episode_id);
+        self.step.extend_from_slice(&other.step);
+        self.stamp_ns.extend_from_slice(&other.stamp_ns);
+        self.vehicle_id.extend_from_slice(&other.vehicle_id);
+        self.source.extend_from_slice(&other.source);
+        self.obs.extend_from_slice(&other.obs);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.action_novice.extend_from_slice(&other.action_novice);
+        self.action_human.extend_from_slice(&other.action_human);
+        self.has_human.extend_from_slice(&other.has_human);
+        self.action_behavior
+            .extend_from_slice(&other.action_behavior);
+        self.takeover.extend_from_slice(&other.takeover);
+        self.takeover_start.extend_from_slice(&other.takeover_start);
+        self.reward.extend_from_slice(&other.reward);
+        self.cost.extend_from_slice(&other.cost);
+        self.terminated.extend_from_slice(&other.terminated);
+        self.truncated.extend_from_slice(&other.truncated);
+        self.policy_version.extend_from_slice(&other.policy_version);
+        Ok(())
+    }
+
+    /// Number of rows that belong in the human buffer.
+    #[must_use]
+    pub fn human_rows(&self) -> usize {
+        (0..self.len()).filter(|&i| self.is_human_row(i)).count()
+    }
+
     /// Checks that every column has `len()` rows of the right width.
     ///
     /// # Errors
@@ -124,6 +195,29 @@ impl TransitionColumns {
     }
 }
 
+/// One transition, borrowed, for [`TransitionColumns::push`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TransitionRow<'a> {
+    pub episode_id: u64,
+    pub step: u32,
+    pub stamp_ns: i64,
+    pub vehicle_id: &'a str,
+    pub source: &'a str,
+    pub obs: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub action_novice: &'a [f32],
+    /// `None` where no human action was given.
+    pub action_human: Option<&'a [f32]>,
+    pub action_behavior: &'a [f32],
+    pub takeover: bool,
+    pub takeover_start: bool,
+    pub reward: f32,
+    pub cost: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub policy_version: u64,
+}
+
 /// Errors about the shape of a [`TransitionColumns`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ColumnsError {
@@ -133,4 +227,6 @@ pub enum ColumnsError {
         found: usize,
         expected: usize,
     },
+    #[error("dimensions {found:?} differ from {expected:?}")]
+    DimsMismatch { expected: Dims, found: Dims },
 }
