@@ -1,6 +1,7 @@
 //! The `hdsac` command: simulator, recording, replay tables, training and live sessions.
 
 use clap::{Parser, Subcommand};
+use hdsac::cmd;
 
 /// Human-in-the-loop distributional RL (H-DSAC) for driving.
 #[derive(Debug, Parser)]
@@ -12,20 +13,16 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Print the crate versions and build profile (a placeholder until the simulator lands).
-    Version,
+    /// Train an algorithm offline from a replay table.
+    Train(cmd::train::TrainArgs),
 }
-
-// Not yet called by a command: the lead wires `render` into the CLI.
-#[allow(dead_code)]
-mod render;
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Version => {
-            println!("hdsac {}", env!("CARGO_PKG_VERSION"));
-            Ok(())
+        Command::Train(args) => {
+            let summary = cmd::train::run(&args)?;
+            cmd::train::print(&summary, args.json)
         }
     }
 }

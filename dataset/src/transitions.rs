@@ -78,6 +78,119 @@ impl TransitionColumns {
             || self.takeover_start.get(i).copied().unwrap_or(false)
     }
 
+    /// Appends one row. Vector lengths are the caller's to check (the assembler validates
+    /// them); [`Self::validate`] finds any mismatch afterwards.
+    pub fn push(&mut self, row: &TransitionRow<'_>) {
+        self.episode_id.push(row.episode_id);
+        self.step.push(row.step);
+        self.stamp_ns.push(row.stamp_ns);
+        self.vehicle_id.push(row.vehicle_id.to_owned());
+        self.source.push(row.source.to_owned());
+        self.obs.extend_from_slice(row.obs);
+        self.next_obs.extend_from_slice(row.next_obs);
+        self.action_novice.extend_from_slice(row.action_novice);
+        match row.action_human {
+            Some(a) => {
+                self.action_human.extend_from_slice(a);
+                self.has_human.push(true);
+            }
+            None => {
+                self.action_human
+                    .extend(std::iter::repeat_n(0.0, self.action_dim));
+                self.has_human.push(false);
+            }
+        }
+        self.action_behavior.extend_from_slice(row.action_behavior);
+        self.takeover.push(row.takeover);
+        self.takeover_start.push(row.takeover_start);
+        self.reward.push(row.reward);
+        self.cost.push(row.cost);
+        self.terminated.push(row.terminated);
+        self.truncated.push(row.truncated);
+        self.policy_version.push(row.policy_version);
+    }
+
+    /// Appends all rows of `other`.
+    ///
+    /// # Errors
+    /// [`ColumnsError::DimsMismatch`] when the vector sizes differ.
+    pub fn extend_from(&mut self, other: &TransitionColumns) -> Result<(), ColumnsError> {
+        if other.dims() != self.dims() {
+            return Err(ColumnsError::DimsMismatch {
+                expected: self.dims(),
+                found: other.dims(),
+            });
+        }
+        self.episode_id.extend_from_slice(&other.episode_id);
+        self.step.extend_from_slice(&other.step);
+        self.stamp_ns.extend_from_slice(&other.stamp_ns);
+        self.vehicle_id.extend_from_slice(&other.vehicle_id);
+        self.source.extend_from_slice(&other.source);
+        self.obs.extend_from_slice(&other.obs);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.action_novice.extend_from_slice(&other.action_novice);
+        self.action_human.extend_from_slice(&other.action_human);
+        self.has_human.extend_from_slice(&other.has_human);
+        self.action_behavior
+            .extend_from_slice(&other.action_behavior);
+        self.takeover.extend_from_slice(&other.takeover);
+        self.takeover_start.extend_from_slice(&other.takeover_start);
+        self.reward.extend_from_slice(&other.reward);
+        self.cost.extend_from_slice(&other.cost);
+        self.terminated.extend_from_slice(&other.terminated);
+        self.truncated.extend_from_slice(&other.truncated);
+        self.policy_version.extend_from_slice(&other.policy_version);
+        Ok(())
+    }
+
+    /// Row `i` as borrowed slices (`None` when out of range).
+    #[must_use]
+    pub fn row(&self, i: usize) -> Option<TransitionRow<'_>> {
+        if i >= self.len() {
+            return None;
+        }
+        let (o, a) = (self.obs_dim, self.action_dim);
+        Some(TransitionRow {
+            episode_id: self.episode_id[i],
+            step: self.step[i],
+            stamp_ns: self.stamp_ns[i],
+            vehicle_id: &self.vehicle_id[i],
+            source: &self.source[i],
+            obs: &self.obs[i * o..(i + 1) * o],
+            next_obs: &self.next_obs[i * o..(i + 1) * o],
+            action_novice: &self.action_novice[i * a..(i + 1) * a],
+            action_human: self.has_human[i].then(|| &self.action_human[i * a..(i + 1) * a]),
+            action_behavior: &self.action_behavior[i * a..(i + 1) * a],
+            takeover: self.takeover[i],
+            takeover_start: self.takeover_start[i],
+            reward: self.reward[i],
+            cost: self.cost[i],
+            terminated: self.terminated[i],
+            truncated: self.truncated[i],
+            policy_version: self.policy_version[i],
+        })
+    }
+
+    /// The rows for which `keep(i)` holds, in order.
+    #[must_use]
+    pub fn select(&self, mut keep: impl FnMut(usize) -> bool) -> Self {
+        let mut out = Self::new(self.dims());
+        for i in 0..self.len() {
+            if keep(i)
+                && let Some(row) = self.row(i)
+            {
+                out.push(&row);
+            }
+        }
+        out
+    }
+
+    /// Number of rows that belong in the human buffer.
+    #[must_use]
+    pub fn human_rows(&self) -> usize {
+        (0..self.len()).filter(|&i| self.is_human_row(i)).count()
+    }
+
     /// Checks that every column has `len()` rows of the right width.
     ///
     /// # Errors
@@ -124,6 +237,29 @@ impl TransitionColumns {
     }
 }
 
+/// One transition, borrowed, for [`TransitionColumns::push`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TransitionRow<'a> {
+    pub episode_id: u64,
+    pub step: u32,
+    pub stamp_ns: i64,
+    pub vehicle_id: &'a str,
+    pub source: &'a str,
+    pub obs: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub action_novice: &'a [f32],
+    /// `None` where no human action was given.
+    pub action_human: Option<&'a [f32]>,
+    pub action_behavior: &'a [f32],
+    pub takeover: bool,
+    pub takeover_start: bool,
+    pub reward: f32,
+    pub cost: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub policy_version: u64,
+}
+
 /// Errors about the shape of a [`TransitionColumns`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ColumnsError {
@@ -133,4 +269,47 @@ pub enum ColumnsError {
         found: usize,
         expected: usize,
     },
+    #[error("dimensions {found:?} differ from {expected:?}")]
+    DimsMismatch { expected: Dims, found: Dims },
+}
+
+#[cfg(test)]
+mod select_tests {
+    use super::*;
+
+    #[test]
+    fn select_keeps_rows_whole_and_in_order() {
+        let mut cols = TransitionColumns::new(Dims { obs: 2, action: 1 });
+        for i in 0..5u8 {
+            let v = f32::from(i);
+            let human = [v * 10.0];
+            cols.push(&TransitionRow {
+                episode_id: u64::from(i),
+                step: u32::from(i),
+                stamp_ns: 0,
+                vehicle_id: "v",
+                source: "s",
+                obs: &[v, v],
+                next_obs: &[v + 1.0, v + 1.0],
+                action_novice: &[-v],
+                action_human: (i % 2 == 0).then_some(&human[..]),
+                action_behavior: &[v],
+                takeover: i % 2 == 0,
+                takeover_start: false,
+                reward: v,
+                cost: 0.0,
+                terminated: false,
+                truncated: false,
+                policy_version: 0,
+            });
+        }
+        let odd = cols.select(|i| i % 2 == 1);
+        odd.validate().unwrap();
+        assert_eq!(odd.episode_id, vec![1, 3]);
+        assert_eq!(odd.obs, vec![1.0, 1.0, 3.0, 3.0]);
+        assert_eq!(odd.has_human, vec![false, false]);
+        let even = cols.select(|i| i % 2 == 0);
+        assert_eq!(even.action_human, vec![0.0, 20.0, 40.0]);
+        assert!(cols.row(5).is_none());
+    }
 }

@@ -33,6 +33,41 @@ pub struct UpdateMetrics {
     pub cql_penalty: Option<f32>,
 }
 
+impl UpdateMetrics {
+    /// Names of [`UpdateMetrics::values`], in order (column names of metric logs).
+    pub const NAMES: [&'static str; 11] = [
+        "critic_loss",
+        "pv_loss",
+        "td_loss",
+        "policy_loss",
+        "alpha",
+        "entropy",
+        "q_human",
+        "q_novice",
+        "mean_std",
+        "bc_loss",
+        "cql_penalty",
+    ];
+
+    /// Every metric in the order of [`UpdateMetrics::NAMES`].
+    #[must_use]
+    pub fn values(&self) -> [Option<f32>; 11] {
+        [
+            self.critic_loss,
+            self.pv_loss,
+            self.td_loss,
+            self.policy_loss,
+            self.alpha,
+            self.entropy,
+            self.q_human,
+            self.q_novice,
+            self.mean_std,
+            self.bc_loss,
+            self.cql_penalty,
+        ]
+    }
+}
+
 /// A learning algorithm on the shared buffers and networks.
 pub trait Algorithm {
     /// Stable name, written into checkpoints ("hdsac", "dsac", "sac", "pvp", "bc", ...).
@@ -217,5 +252,38 @@ pub(crate) fn fill_obs_act(dst: &mut [f32], obs: &[f32], act: &[f32], od: usize,
     for (r, row) in dst.chunks_exact_mut(w).enumerate() {
         row[..od].copy_from_slice(&obs[r * od..(r + 1) * od]);
         row[od..].copy_from_slice(&act[r * ad..(r + 1) * ad]);
+    }
+}
+
+#[cfg(test)]
+mod metric_names_tests {
+    use super::UpdateMetrics;
+
+    #[test]
+    fn names_follow_the_struct_fields() {
+        // Serialising gives the real field names in declaration order; a field added to the
+        // struct but not to NAMES/values fails here.
+        let json = serde_json::to_value(UpdateMetrics::default()).unwrap();
+        let keys: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        let mut names = UpdateMetrics::NAMES.to_vec();
+        let mut sorted_keys = keys.clone();
+        names.sort_unstable();
+        sorted_keys.sort_unstable();
+        assert_eq!(names, sorted_keys);
+        let m = UpdateMetrics {
+            alpha: Some(2.0),
+            q_novice: Some(-1.0),
+            ..Default::default()
+        };
+        let v = m.values();
+        let at = |n: &str| UpdateMetrics::NAMES.iter().position(|x| *x == n).unwrap();
+        assert_eq!(v[at("alpha")], Some(2.0));
+        assert_eq!(v[at("q_novice")], Some(-1.0));
+        assert_eq!(v.iter().flatten().count(), 2);
     }
 }

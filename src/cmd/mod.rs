@@ -1,0 +1,3 @@
+//! One module per `hdsac` subcommand: clap arguments, `run`, and how results are printed.
+
+pub mod train;
