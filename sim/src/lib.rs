@@ -12,6 +12,7 @@ pub mod map;
 mod navigation;
 pub mod observation;
 pub mod scenario;
+pub mod takeover;
 pub mod traffic;
 pub mod vehicle;
 
