@@ -116,6 +116,13 @@ impl TrafficVehicle {
     pub fn velocity(&self) -> Vec2 {
         Vec2::from_angle(self.heading) * self.speed
     }
+
+    /// The lane it will continue on past the end of its current lane (its turn choice at a
+    /// junction), if any: privileged drivers predict crossing traffic with it.
+    #[must_use]
+    pub fn next_lane(&self) -> Option<LaneId> {
+        self.next_lane
+    }
 }
 
 /// The ego as traffic sees it.
