@@ -1,6 +1,7 @@
 //! The `hdsac` command: simulator, recording, replay tables, training and live sessions.
 
 use clap::{Parser, Subcommand};
+use hdsac::cmd;
 
 /// Human-in-the-loop distributional RL (H-DSAC) for driving.
 #[derive(Debug, Parser)]
@@ -12,17 +13,20 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Print the crate versions and build profile (a placeholder until the simulator lands).
+    /// Run episodes of the native simulator (expert, random or zero driver, optionally with a
+    /// simulated human taking over) and print their figures; `sim render` draws a scenario.
+    Sim(cmd::sim::SimCommand),
+    /// Benchmarks that print tables (`bench sim`: env steps/s and expert decision times).
+    Bench(cmd::bench::BenchCommand),
+    /// Print the crate version.
     Version,
 }
-
-// Not yet called by a command: the lead wires `render` into the CLI.
-#[allow(dead_code)]
-mod render;
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Sim(c) => cmd::sim::run(&c),
+        Command::Bench(c) => cmd::bench::run(&c),
         Command::Version => {
             println!("hdsac {}", env!("CARGO_PKG_VERSION"));
             Ok(())

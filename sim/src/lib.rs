@@ -6,11 +6,13 @@
 
 pub mod env;
 pub mod error;
+pub mod expert;
 pub mod geom;
 pub mod lidar;
 pub mod map;
 mod navigation;
 pub mod observation;
+pub mod rollout;
 pub mod scenario;
 pub mod takeover;
 pub mod traffic;
@@ -18,5 +20,6 @@ pub mod vehicle;
 
 pub use env::{EgoView, Env, EnvConfig, MapBuilder, Prediction, Scene, Step, StepInfo};
 pub use error::SimError;
+pub use expert::{Expert, ExpertAction, ExpertConfig};
 pub use observation::{OBS_DIM, Observation};
 pub use scenario::ScenarioSet;

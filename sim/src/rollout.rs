@@ -1,0 +1,397 @@
+//! Episodes: drivers, an optional simulated human who may take over, a per-step observer hook
+//! and the run statistics.
+//!
+//! Each step the driver proposes the agent action `a_n`. With a [`SimulatedHuman`], the human
+//! (the [`Expert`]'s Gaussian) judges `a_n` with a [`TakeoverModel`]: PVP's density rule and a
+//! safety rule that rolls `a_n` forward with [`Env::predict_ego`]. While the human is engaged
+//! the executed action `a_b` is the human's `a_h`, the expert's **mean** action (deterministic,
+//! so a run is reproducible and the human never adds its own noise to the vehicle); otherwise
+//! `a_b = a_n`. `a_h` is reported on every step a human watches, engaged or not.
+
+use crate::env::{Env, Step};
+use crate::error::SimError;
+use crate::expert::{Expert, ExpertAction, ExpertConfig};
+use crate::observation::Observation;
+use crate::scenario::ScenarioSet;
+use crate::takeover::{
+    TakeoverConfig, TakeoverDecision, TakeoverInput, TakeoverModel, gaussian_density,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+/// Steps after which an episode is cut when the env has no horizon (so a run always ends).
+pub const DEFAULT_STEP_CAP: u32 = 10_000;
+
+/// Something that drives the ego.
+pub trait Driver {
+    /// A short name for tables.
+    fn name(&self) -> &'static str;
+    /// Called before each episode with its scenario seed.
+    fn reset(&mut self, _seed: u64) {}
+    /// The action for the current state of `env`.
+    fn act(&mut self, env: &Env) -> [f32; 2];
+}
+
+/// The privileged expert, acting with its mean.
+#[derive(Clone, Debug, Default)]
+pub struct ExpertDriver {
+    pub expert: Expert,
+}
+
+impl ExpertDriver {
+    #[must_use]
+    pub fn new(config: ExpertConfig) -> Self {
+        Self {
+            expert: Expert::new(config),
+        }
+    }
+}
+
+impl Driver for ExpertDriver {
+    fn name(&self) -> &'static str {
+        "expert"
+    }
+    fn reset(&mut self, _seed: u64) {
+        self.expert.reset();
+    }
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        self.expert.act(env)
+    }
+}
+
+/// Uniform actions in [-1, 1]^2 from one seeded stream that runs on across episodes (so
+/// repeated scenario seeds still see different actions, and a run is reproducible).
+#[derive(Clone, Debug)]
+pub struct RandomDriver {
+    rng: ChaCha8Rng,
+}
+
+impl RandomDriver {
+    #[must_use]
+    pub fn new(seed: u64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+}
+
+impl Driver for RandomDriver {
+    fn name(&self) -> &'static str {
+        "random"
+    }
+    fn act(&mut self, _env: &Env) -> [f32; 2] {
+        [
+            self.rng.random_range(-1.0..=1.0),
+            self.rng.random_range(-1.0..=1.0),
+        ]
+    }
+}
+
+/// Always `[0, 0]`: no steering, no throttle (the car never moves off).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ZeroDriver;
+
+impl Driver for ZeroDriver {
+    fn name(&self) -> &'static str {
+        "zero"
+    }
+    fn act(&mut self, _env: &Env) -> [f32; 2] {
+        [0.0, 0.0]
+    }
+}
+
+/// What the human made of one agent action.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HumanVerdict {
+    /// The human's action (the expert's mean, clipped).
+    pub a_h: [f32; 2],
+    /// The expert's Gaussian the agent action was judged against.
+    pub gaussian: ExpertAction,
+    /// The safety rule's verdict on the agent action (`None`: not evaluated, because the rule
+    /// is off or the density rule already triggered).
+    pub agent_action_unsafe: Option<bool>,
+    pub decision: TakeoverDecision,
+}
+
+/// The expert as a simulated human supervising an agent.
+#[derive(Clone, Debug)]
+pub struct SimulatedHuman {
+    expert: Expert,
+    model: TakeoverModel,
+}
+
+impl Default for SimulatedHuman {
+    fn default() -> Self {
+        Self::new(ExpertConfig::default(), TakeoverConfig::default())
+    }
+}
+
+impl SimulatedHuman {
+    #[must_use]
+    pub fn new(expert: ExpertConfig, takeover: TakeoverConfig) -> Self {
+        Self {
+            expert: Expert::new(expert),
+            model: TakeoverModel::new(takeover),
+        }
+    }
+
+    #[must_use]
+    pub fn takeover_config(&self) -> &TakeoverConfig {
+        self.model.config()
+    }
+
+    pub fn reset(&mut self) {
+        self.expert.reset();
+        self.model.reset();
+    }
+
+    /// Judges the agent's action `a_n` in the current state and decides who drives this step.
+    pub fn judge(&mut self, env: &Env, a_n: [f32; 2]) -> HumanVerdict {
+        let gaussian = self.expert.policy(env);
+        let mut input = TakeoverInput {
+            agent_action: [f64::from(a_n[0]), f64::from(a_n[1])],
+            expert_mean: gaussian.mean,
+            expert_std: gaussian.std,
+            agent_action_unsafe: false,
+        };
+        let cfg = self.model.config();
+        // The prediction is the expensive part; the decision is an OR, so skip it when the
+        // density rule alone already triggers.
+        let density_triggers = cfg.density_rule
+            && gaussian_density(input.agent_action, gaussian.mean, gaussian.std)
+                < 1.0 - cfg.free_level;
+        let agent_action_unsafe = (cfg.safety_rule && !density_triggers).then(|| {
+            let unsafe_ = !env.predict_ego(a_n, cfg.safety_horizon_steps).is_safe();
+            input.agent_action_unsafe = unsafe_;
+            unsafe_
+        });
+        let decision = self.model.decide(&input);
+        HumanVerdict {
+            a_h: gaussian.clipped(),
+            gaussian,
+            agent_action_unsafe,
+            decision,
+        }
+    }
+}
+
+/// Everything about one executed step, for observers (the recorder plugs in here).
+#[derive(Clone, Copy, Debug)]
+pub struct StepRecord<'a> {
+    /// Episode index within the run (0-based) and its scenario seed.
+    pub episode: u64,
+    pub seed: u64,
+    /// The observation the actions were chosen from.
+    pub obs: &'a Observation,
+    /// What the env returned (next observation, reward, cost, flags, info).
+    pub result: &'a Step,
+    /// Agent (novice) action.
+    pub a_n: [f32; 2],
+    /// Human action, when a human watches.
+    pub a_h: Option<[f32; 2]>,
+    /// Executed (behaviour) action.
+    pub a_b: [f32; 2],
+    pub takeover: bool,
+    pub takeover_start: bool,
+}
+
+/// Hooks called by the runner.
+pub trait StepObserver {
+    /// After a reset, with the first observation.
+    fn on_reset(&mut self, _episode: u64, _seed: u64, _obs: &Observation) {}
+    /// After every step.
+    fn on_step(&mut self, _record: &StepRecord<'_>) {}
+    /// After every episode.
+    fn on_episode(&mut self, _stats: &EpisodeStats) {}
+}
+
+/// An observer that does nothing.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoObserver;
+
+impl StepObserver for NoObserver {}
+
+/// Statistics of one episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeStats {
+    pub seed: u64,
+    /// Arrived at the destination.
+    pub success: bool,
+    pub episodic_return: f64,
+    pub episodic_cost: f64,
+    /// Route completion at the last step.
+    pub route_completion: f64,
+    pub episode_length: u32,
+    /// Steps driven by the human, and how many takeovers started.
+    pub takeover_steps: u32,
+    pub takeovers: u32,
+    pub crash_vehicle_steps: u32,
+    pub crash_object_steps: u32,
+    pub out_of_road: bool,
+    /// Ended by the horizon (or the step cap).
+    pub truncated: bool,
+}
+
+/// The figures of a run (exactly these keys in `--json` output).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunSummary {
+    pub success_rate: f64,
+    pub episodic_return: f64,
+    pub episodic_cost: f64,
+    pub route_completion: f64,
+    pub episode_length: f64,
+    /// Env steps per wall-clock second, drivers and takeover checks included.
+    pub steps_per_second: f64,
+    /// Takeover steps / all steps (0 without a human).
+    pub takeover_rate: f64,
+}
+
+impl RunSummary {
+    /// Means over `episodes`; `seconds` is the wall time they took.
+    #[must_use]
+    pub fn from_episodes(episodes: &[EpisodeStats], seconds: f64) -> Self {
+        if episodes.is_empty() {
+            return Self::default();
+        }
+        let n = episodes.len() as f64;
+        let mean = |f: fn(&EpisodeStats) -> f64| episodes.iter().map(f).sum::<f64>() / n;
+        let steps: u64 = episodes.iter().map(|e| u64::from(e.episode_length)).sum();
+        let takeover: u64 = episodes.iter().map(|e| u64::from(e.takeover_steps)).sum();
+        Self {
+            success_rate: mean(|e| f64::from(u8::from(e.success))),
+            episodic_return: mean(|e| e.episodic_return),
+            episodic_cost: mean(|e| e.episodic_cost),
+            route_completion: mean(|e| e.route_completion),
+            episode_length: mean(|e| f64::from(e.episode_length)),
+            steps_per_second: if seconds > 0.0 {
+                steps as f64 / seconds
+            } else {
+                0.0
+            },
+            takeover_rate: if steps > 0 {
+                takeover as f64 / steps as f64
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+/// A finished run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunReport {
+    pub episodes: Vec<EpisodeStats>,
+    pub summary: RunSummary,
+    pub steps: u64,
+    pub seconds: f64,
+}
+
+/// Runs one episode of scenario `seed`.
+///
+/// # Errors
+/// When the env cannot reset to `seed` or a step fails.
+pub fn run_episode(
+    env: &mut Env,
+    driver: &mut dyn Driver,
+    mut human: Option<&mut SimulatedHuman>,
+    episode: u64,
+    seed: u64,
+    observer: &mut dyn StepObserver,
+) -> Result<EpisodeStats, SimError> {
+    env.reset(seed)?;
+    driver.reset(seed);
+    if let Some(h) = human.as_deref_mut() {
+        h.reset();
+    }
+    observer.on_reset(episode, seed, env.observation());
+    let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
+    let mut stats = EpisodeStats {
+        seed,
+        ..EpisodeStats::default()
+    };
+    loop {
+        let obs = *env.observation();
+        let a_n = driver.act(env);
+        let (a_h, decision) = match human.as_deref_mut() {
+            Some(h) => {
+                let v = h.judge(env, a_n);
+                (Some(v.a_h), v.decision)
+            }
+            None => (
+                None,
+                TakeoverDecision {
+                    takeover: false,
+                    takeover_start: false,
+                },
+            ),
+        };
+        let a_b = match a_h {
+            Some(a) if decision.takeover => a,
+            _ => a_n,
+        };
+        let result = env.step(a_b)?;
+        stats.episodic_return += result.reward;
+        stats.episodic_cost += result.cost;
+        stats.takeover_steps += u32::from(decision.takeover);
+        stats.takeovers += u32::from(decision.takeover_start);
+        stats.crash_vehicle_steps += u32::from(result.info.crash_vehicle);
+        stats.crash_object_steps += u32::from(result.info.crash_object);
+        stats.out_of_road |= result.info.out_of_road;
+        stats.episode_length = result.info.episode_length;
+        stats.route_completion = result.info.route_completion;
+        observer.on_step(&StepRecord {
+            episode,
+            seed,
+            obs: &obs,
+            result: &result,
+            a_n,
+            a_h,
+            a_b,
+            takeover: decision.takeover,
+            takeover_start: decision.takeover_start,
+        });
+        if result.terminated || result.truncated || stats.episode_length >= cap {
+            stats.success = result.info.arrive_dest;
+            stats.truncated = !result.terminated;
+            break;
+        }
+    }
+    observer.on_episode(&stats);
+    Ok(stats)
+}
+
+/// Runs `episodes` episodes cycling through `scenarios` in order.
+///
+/// # Errors
+/// As [`run_episode`].
+pub fn run(
+    env: &mut Env,
+    driver: &mut dyn Driver,
+    mut human: Option<&mut SimulatedHuman>,
+    scenarios: ScenarioSet,
+    episodes: u64,
+    observer: &mut dyn StepObserver,
+) -> Result<RunReport, SimError> {
+    let start = Instant::now();
+    let mut out = Vec::with_capacity(usize::try_from(episodes).unwrap_or(0));
+    for e in 0..episodes {
+        let seed = scenarios.seed_for_episode(e);
+        out.push(run_episode(
+            env,
+            driver,
+            human.as_deref_mut(),
+            e,
+            seed,
+            observer,
+        )?);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let summary = RunSummary::from_episodes(&out, seconds);
+    Ok(RunReport {
+        steps: out.iter().map(|e| u64::from(e.episode_length)).sum(),
+        episodes: out,
+        summary,
+        seconds,
+    })
+}

@@ -1,0 +1,31 @@
+//! Command implementations behind the `hdsac` binary (argument types and `run` functions), in
+//! the library so end-to-end tests can call them too.
+
+pub mod bench;
+pub mod sim;
+
+use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
+
+/// Who drives the ego.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum DriverChoice {
+    /// The privileged expert (reads the map and true object states), acting with its mean.
+    #[default]
+    Expert,
+    /// Uniform random actions in [-1, 1]^2 (seeded by --seed).
+    Random,
+    /// Always [0, 0]: the car stays where it spawned.
+    Zero,
+}
+
+impl DriverChoice {
+    /// A fresh driver; `seed` seeds the random driver's action stream.
+    #[must_use]
+    pub fn build(self, seed: u64) -> Box<dyn Driver> {
+        match self {
+            Self::Expert => Box::new(ExpertDriver::default()),
+            Self::Random => Box::new(RandomDriver::new(seed)),
+            Self::Zero => Box::new(ZeroDriver),
+        }
+    }
+}

@@ -1,0 +1,271 @@
+//! `hdsac sim`: run episodes of the native simulator and print their figures, or draw a
+//! scenario (`hdsac sim render`).
+
+use super::DriverChoice;
+use crate::render::{ActorRole, RenderActor, RenderScene, render_scene};
+use crate::report::{Grid, Summary, format_float, progress};
+use anyhow::Context;
+use hdsac_sim::rollout::{self, EpisodeStats, RunReport, SimulatedHuman, StepObserver};
+use hdsac_sim::{Env, EnvConfig, ScenarioSet};
+use std::path::PathBuf;
+
+/// `hdsac sim [OPTIONS]` runs episodes; `hdsac sim render ...` draws a scenario.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SimCommand {
+    #[command(subcommand)]
+    pub action: Option<SimAction>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum SimAction {
+    /// Draw a scenario's map (roads, lane lines, route, obstacles, traffic, ego) to a PNG or SVG,
+    /// optionally after driving some steps.
+    Render(RenderArgs),
+}
+
+fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
+    ScenarioSet::parse(s).map_err(|e| e.to_string())
+}
+
+/// Options of an episode run.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Scenario seeds: `train` (100..=119), `test` (1000..=1009) or an inclusive range `A..B`;
+    /// episodes cycle through them in order.
+    #[arg(long, default_value = "test", value_parser = parse_scenarios)]
+    pub scenarios: ScenarioSet,
+    /// Number of episodes to run.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: u64,
+    /// Who drives: the privileged expert, uniform random actions, or zero actions.
+    #[arg(long, value_enum, default_value_t = DriverChoice::Expert)]
+    pub driver: DriverChoice,
+    /// Let a simulated human (the expert) watch the driver and take over: PVP's density rule
+    /// (free level 0.95) plus a 1 s safety prediction of the driver's action; while engaged the
+    /// expert's mean action is executed.
+    #[arg(long)]
+    pub takeover: bool,
+    /// Print exactly one JSON object on stdout (success_rate, episodic_return, episodic_cost,
+    /// route_completion, episode_length, steps_per_second, takeover_rate) instead of tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Steps after which an episode is truncated (SafeMetaDriveEnv's default is 1000).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
+    pub horizon: u32,
+    /// Seed of the random driver's action stream (scenario seeds come from --scenarios).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also print one row per episode (seed, outcome, cost, length).
+    #[arg(long)]
+    pub per_episode: bool,
+}
+
+/// Options of `hdsac sim render`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RenderArgs {
+    /// Scenario seed whose map, objects and traffic are drawn.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Output file; the extension picks the format: `.png` or `.svg`.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Draw the ego's 240 lidar rays (to their hit points).
+    #[arg(long)]
+    pub lidar: bool,
+    /// Drive this many steps with --driver before drawing (0: the scene at reset).
+    #[arg(long, default_value_t = 0)]
+    pub steps: u32,
+    /// Who drives during --steps.
+    #[arg(long, value_enum, default_value_t = DriverChoice::Expert)]
+    pub driver: DriverChoice,
+    /// Picture size in pixels along its longer side.
+    #[arg(long, default_value_t = 1200, value_parser = clap::value_parser!(u32).range(64..=8192))]
+    pub size: u32,
+}
+
+/// Dispatches `hdsac sim`.
+///
+/// # Errors
+/// Env or output failures.
+pub fn run(cmd: &SimCommand) -> anyhow::Result<()> {
+    match &cmd.action {
+        Some(SimAction::Render(args)) => render(args),
+        None => run_episodes(&cmd.run),
+    }
+}
+
+/// The env of `hdsac sim`: SafeMetaDriveEnv defaults on generated maps.
+///
+/// # Errors
+/// When the first map cannot be built.
+pub fn make_env(horizon: u32) -> anyhow::Result<Env> {
+    let config = EnvConfig {
+        horizon: Some(horizon),
+        ..EnvConfig::default()
+    };
+    Env::generated(config).context("building the simulator")
+}
+
+struct Progress {
+    bar: indicatif::ProgressBar,
+    successes: u64,
+    cost: f64,
+}
+
+impl StepObserver for Progress {
+    fn on_episode(&mut self, stats: &EpisodeStats) {
+        self.successes += u64::from(stats.success);
+        self.cost += stats.episodic_cost;
+        self.bar.inc(1);
+        let done = self.bar.position().max(1);
+        self.bar.set_message(format!(
+            "success {:.2} cost {:.2}",
+            self.successes as f64 / done as f64,
+            self.cost / done as f64
+        ));
+    }
+}
+
+/// Runs the episodes of `args` and returns the report (no printing).
+///
+/// # Errors
+/// Env failures.
+pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport> {
+    let mut env = make_env(args.horizon)?;
+    let mut driver = args.driver.build(args.seed);
+    let mut human = args.takeover.then(SimulatedHuman::default);
+    let mut observer = Progress {
+        bar: progress(args.episodes, "episodes", !show_progress),
+        successes: 0,
+        cost: 0.0,
+    };
+    let report = rollout::run(
+        &mut env,
+        driver.as_mut(),
+        human.as_mut(),
+        args.scenarios,
+        args.episodes,
+        &mut observer,
+    )
+    .context("running episodes")?;
+    observer.bar.finish_and_clear();
+    Ok(report)
+}
+
+fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
+    let report = simulate(args, !args.json)?;
+    let s = &report.summary;
+    if args.json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    if args.per_episode {
+        let mut grid = Grid::new([
+            "episode", "seed", "outcome", "return", "cost", "route", "length", "takeover",
+        ]);
+        for (i, e) in report.episodes.iter().enumerate() {
+            grid.push([
+                i.to_string(),
+                e.seed.to_string(),
+                outcome(e).to_owned(),
+                format_float(e.episodic_return),
+                format_float(e.episodic_cost),
+                format_float(e.route_completion),
+                e.episode_length.to_string(),
+                e.takeover_steps.to_string(),
+            ]);
+        }
+        println!("{}", grid.render());
+    }
+    let mut t = Summary::new(format!(
+        "sim: {} x{} on {}..={}{}",
+        args.driver_name(),
+        args.episodes,
+        args.scenarios.first,
+        args.scenarios.last,
+        if args.takeover { " + takeover" } else { "" }
+    ));
+    t.float("success_rate", s.success_rate)
+        .float("episodic_return", s.episodic_return)
+        .float("episodic_cost", s.episodic_cost)
+        .float("route_completion", s.route_completion)
+        .float("episode_length", s.episode_length)
+        .float("steps_per_second", s.steps_per_second)
+        .float("takeover_rate", s.takeover_rate)
+        .row(
+            "episodes / steps",
+            format!("{} / {}", args.episodes, report.steps),
+        );
+    println!("{}", t.render());
+    Ok(())
+}
+
+impl RunArgs {
+    fn driver_name(&self) -> &'static str {
+        match self.driver {
+            DriverChoice::Expert => "expert",
+            DriverChoice::Random => "random",
+            DriverChoice::Zero => "zero",
+        }
+    }
+}
+
+fn outcome(e: &EpisodeStats) -> &'static str {
+    if e.success {
+        "success"
+    } else if e.out_of_road {
+        "out_of_road"
+    } else if e.truncated {
+        "horizon"
+    } else {
+        "ended"
+    }
+}
+
+fn render(args: &RenderArgs) -> anyhow::Result<()> {
+    // Fail early with a clear message when the file cannot be written.
+    std::fs::File::create(&args.output)
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    let mut env = make_env(1000)?;
+    env.reset(args.seed)
+        .with_context(|| format!("building scenario {}", args.seed))?;
+    let mut driver = args.driver.build(args.seed);
+    driver.reset(args.seed);
+    for _ in 0..args.steps {
+        let a = driver.act(&env);
+        let step = env.step(a)?;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    let scene = env.scene();
+    let actors = scene
+        .vehicles
+        .iter()
+        .map(|&(footprint, ego)| RenderActor {
+            footprint,
+            role: if ego {
+                ActorRole::Ego
+            } else {
+                ActorRole::Traffic
+            },
+        })
+        .collect();
+    let picture = RenderScene {
+        map: env.map(),
+        actors,
+        lidar_rays: if args.lidar { scene.rays } else { Vec::new() },
+    };
+    render_scene(&picture, &args.output, args.size)
+        .with_context(|| format!("rendering to {}", args.output.display()))?;
+    eprintln!(
+        "wrote {} (seed {}, after {} steps)",
+        args.output.display(),
+        args.seed,
+        env.info().episode_length
+    );
+    Ok(())
+}
