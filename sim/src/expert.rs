@@ -63,6 +63,8 @@ pub struct ExpertConfig {
     pub max_decel: f64,
     /// IDM standstill gap, bumper to bumper (m).
     pub min_gap: f64,
+    /// Standstill gap to something standing still (m): room to steer around it from a stop.
+    pub static_gap: f64,
     /// IDM time headway (s).
     pub time_headway: f64,
     /// Clearance kept on each side of the body (m).
@@ -90,6 +92,7 @@ impl Default for ExpertConfig {
             accel: 2.0,
             max_decel: 8.0,
             min_gap: 3.0,
+            static_gap: 7.0,
             time_headway: 1.0,
             lateral_margin: 0.35,
             prediction_horizon: 3.0,
@@ -122,6 +125,18 @@ impl ExpertAction {
     }
 }
 
+/// What the expert decided at its last call (for traces and tests).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ExpertDebug {
+    /// Lane it drives in or changes to.
+    pub target: Option<LaneId>,
+    /// Nearest blocker on the path: bumper gap (m) and speed along the path (m/s).
+    pub blocker: Option<(f64, f64)>,
+    /// Speed limit from cruise speed and curves (m/s) and the acceleration asked for.
+    pub speed_limit: f64,
+    pub accel: f64,
+}
+
 /// One lane of the path: `from..to` in lane coordinates, starting at path distance `offset`
 /// (path distance 0 is the ego's position).
 #[derive(Clone, Copy, Debug, Default)]
@@ -142,10 +157,11 @@ struct Path {
     end: f64,
     /// The path stops because its lane ends before the destination.
     dead_end: bool,
-    /// Ego lateral offset from the path (left positive) and the distance over which a lane
-    /// change brings it to zero: the corridor's centre line is `lat0 * (1 - s / blend)`.
+    /// Ego lateral offset from the path (left positive) and the rate (lateral metres per metre
+    /// travelled) at which a lane change brings it to zero: the corridor's centre line is
+    /// `sign(lat0) * max(0, |lat0| - rate * s)`.
     lat0: f64,
-    blend: f64,
+    rate: f64,
 }
 
 /// Where a point is relative to the path.
@@ -154,7 +170,6 @@ struct PathPoint {
     s: f64,
     lateral: f64,
     heading: f64,
-    curvature: f64,
 }
 
 impl Path {
@@ -164,10 +179,7 @@ impl Path {
 
     /// Corridor centre (lateral offset from the path) at path distance `s`.
     fn centre(&self, s: f64) -> f64 {
-        if self.blend <= 0.0 {
-            return 0.0;
-        }
-        self.lat0 * (1.0 - s.max(0.0) / self.blend).max(0.0)
+        (self.lat0.abs() - self.rate * s.max(0.0)).max(0.0) * self.lat0.signum()
     }
 
     fn project(&self, map: &Map, p: Vec2) -> Option<PathPoint> {
@@ -195,7 +207,6 @@ impl Path {
                     s: seg.offset + (s - seg.from),
                     lateral: l,
                     heading: lane.heading_at(s),
-                    curvature: seg.curvature,
                 });
             }
         }
@@ -254,6 +265,7 @@ pub struct Expert {
     /// `next_lane_on_route` per lane, for the map identified by `cache_key`.
     next_cache: HashMap<LaneId, Option<LaneId>>,
     cache_key: (usize, u64),
+    debug: ExpertDebug,
 }
 
 impl Default for Expert {
@@ -271,12 +283,19 @@ impl Expert {
             cooldown: 0,
             next_cache: HashMap::new(),
             cache_key: (0, 0),
+            debug: ExpertDebug::default(),
         }
     }
 
     #[must_use]
     pub fn config(&self) -> &ExpertConfig {
         &self.config
+    }
+
+    /// What the last [`Expert::policy`] call decided.
+    #[must_use]
+    pub fn debug(&self) -> ExpertDebug {
+        self.debug
     }
 
     /// Forgets the per-episode state.
@@ -314,7 +333,7 @@ impl Expert {
             index: target_index,
         };
         let half_width = p.width / 2.0 + self.config.lateral_margin;
-        let Some(mut path) = self.path(map, target, st.position, v) else {
+        let Some(mut path) = self.path(map, target, (st.position, st.heading), v) else {
             return self.gaussian(0.0, -1.0);
         };
         let mut blocker = self.blocker(env, &path, half_width);
@@ -328,7 +347,7 @@ impl Expert {
                 let Some(cand) = self.neighbour(map, target, side) else {
                     continue;
                 };
-                let Some(cpath) = self.path(map, cand, st.position, v) else {
+                let Some(cpath) = self.path(map, cand, (st.position, st.heading), v) else {
                     continue;
                 };
                 if cpath.dead_end && cpath.end < self.config.path_length * 0.9 && !path.dead_end {
@@ -353,7 +372,7 @@ impl Expert {
             // Something closed in on the lane being changed to: go back if still mostly in the
             // old lane.
             if road_lane.index != target.index
-                && let Some(back) = self.path(map, road_lane, st.position, v)
+                && let Some(back) = self.path(map, road_lane, (st.position, st.heading), v)
             {
                 target = road_lane;
                 path = back;
@@ -366,6 +385,12 @@ impl Expert {
         let v0 = self.speed_limit(&path);
         let a = self.idm(v, v0, blocker);
         let throttle = throttle_for(a, v, p);
+        self.debug = ExpertDebug {
+            target: Some(target),
+            blocker: blocker.map(|b| (b.gap, b.speed)),
+            speed_limit: v0,
+            accel: a,
+        };
         self.gaussian(steer, throttle)
     }
 
@@ -413,16 +438,21 @@ impl Expert {
     }
 
     /// The path from the ego's position along `lane` and its route continuation.
-    fn path(&mut self, map: &Map, lane: LaneId, ego: Vec2, v: f64) -> Option<Path> {
+    fn path(&mut self, map: &Map, lane: LaneId, ego: (Vec2, f64), v: f64) -> Option<Path> {
         let l = map.network.lane(lane)?;
-        let (s0, lat0) = l.local_coordinates(ego);
+        let (s0, lat0) = l.local_coordinates(ego.0);
+        // A lane change closes the offset over about `lane_change_time`, or faster when the ego
+        // already points at the lane (it swept there from a stop, say).
+        let blend = (v * self.config.lane_change_time).max(8.0);
+        let toward = -lat0.signum() * wrap_angle(ego.1 - l.heading_at(s0));
+        let rate = (lat0.abs() / blend).max(toward.clamp(0.0, 0.8).tan());
         let mut path = Path {
             segs: [Seg::default(); MAX_SEGS],
             n: 1,
             end: l.length() - s0,
             dead_end: false,
             lat0,
-            blend: (v * self.config.lane_change_time).max(6.0),
+            rate,
         };
         path.segs[0] = Seg {
             lane: Some(lane),
@@ -507,7 +537,7 @@ impl Expert {
                 continue;
             }
             let closing = (t.speed - v).max(0.0);
-            let rear = hl + 6.0 + 2.5 * closing + t.footprint().half_length;
+            let rear = hl + 6.0 + 4.0 * closing + t.footprint().half_length;
             let front = hl + 2.0 + t.footprint().half_length;
             if q.s > -rear && q.s < front {
                 return false;
@@ -617,13 +647,14 @@ impl Expert {
         None
     }
 
-    /// Stanley on the front axle with curvature feed-forward; returns the steering action.
+    /// Stanley on the front axle; returns the steering action. No curvature feed-forward: with
+    /// the front axle on an arc, the heading error to the arc's tangent there already equals the
+    /// steady-state steering angle, and adding `atan(L * curvature)` would double it.
     fn steering(&self, env: &Env, path: &Path) -> f64 {
         let map = env.map();
         let ego = env.ego();
         let st = ego.state;
         let p = &ego.params;
-        let wheelbase = p.front_wheelbase + p.rear_wheelbase;
         let front = st.position + Vec2::from_angle(st.heading) * p.front_wheelbase;
         let Some(q) = path.project(map, front) else {
             return 0.0;
@@ -635,9 +666,7 @@ impl Expert {
         let corr = (self.config.stanley_gain * -q.lateral / (v + 2.0))
             .atan()
             .clamp(-max_corr, max_corr);
-        let feed = (wheelbase * q.curvature).atan();
-        let delta = feed + heading_error + corr;
-        delta / p.max_steering_rad
+        (heading_error + corr) / p.max_steering_rad
     }
 
     /// Highest speed that respects the cruise speed and every curve ahead (braking in time).
@@ -662,7 +691,12 @@ impl Expert {
         let mut a = cfg.accel * (1.0 - (v / v0).powi(4));
         if let Some(b) = blocker {
             let dv = v - b.speed;
-            let s_star = cfg.min_gap
+            let s0 = if b.speed < 1.0 {
+                cfg.static_gap
+            } else {
+                cfg.min_gap
+            };
+            let s_star = s0
                 + (v * cfg.time_headway + v * dv / (2.0 * (cfg.accel * cfg.comfort_decel).sqrt()))
                     .max(0.0);
             let gap = b.gap.max(0.1);

@@ -20,6 +20,6 @@ pub mod vehicle;
 
 pub use env::{EgoView, Env, EnvConfig, MapBuilder, Prediction, Scene, Step, StepInfo};
 pub use error::SimError;
-pub use expert::{Expert, ExpertAction, ExpertConfig};
+pub use expert::{Expert, ExpertAction, ExpertConfig, ExpertDebug};
 pub use observation::{OBS_DIM, Observation};
 pub use scenario::ScenarioSet;
