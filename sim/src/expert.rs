@@ -748,3 +748,177 @@ fn throttle_for(a: f64, v: f64, p: &VehicleParams) -> f64 {
         (force / (BRAKE_FORCE_SCALE * p.brake_force)).clamp(-1.0, 0.0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EnvConfig;
+    use crate::map::{MapConfig, ObjectKind, StaticObject};
+
+    fn quiet() -> EnvConfig {
+        EnvConfig {
+            traffic_density: 0.0,
+            ..EnvConfig::default()
+        }
+    }
+
+    /// Drives until the episode ends; returns (arrived, total cost, steps).
+    fn drive(env: &mut Env, expert: &mut Expert) -> (bool, f64, u32) {
+        loop {
+            let a = expert.act(env);
+            let s = env.step(a).unwrap();
+            if s.terminated || s.truncated {
+                return (s.info.arrive_dest, s.info.total_cost, s.info.episode_length);
+            }
+        }
+    }
+
+    fn add(map: &mut Map, kind: ObjectKind, lane: u16, s: f64, size: (f64, f64)) {
+        let id = LaneId {
+            road: map.spawn_lane.road,
+            index: lane,
+        };
+        let l = map.network.lane(id).unwrap();
+        map.objects.push(StaticObject {
+            kind,
+            footprint: OrientedBox::new(l.position(s, 0.0), l.heading_at(s), size.0, size.1),
+        });
+    }
+
+    #[test]
+    fn completes_a_straight_road_without_cost() {
+        let mut env = Env::straight(quiet(), 300.0).unwrap();
+        let mut expert = Expert::default();
+        let (arrived, cost, steps) = drive(&mut env, &mut expert);
+        assert!(arrived, "did not arrive in {steps} steps");
+        assert_eq!(cost, 0.0);
+        // It actually cruises: 300 m at well above walking pace.
+        assert!(steps < 400, "{steps} steps");
+    }
+
+    #[test]
+    fn changes_lane_around_a_broken_down_vehicle() {
+        let mut map = Map::straight(300.0, MapConfig::default());
+        add(
+            &mut map,
+            ObjectKind::BrokenDownVehicle,
+            0,
+            120.0,
+            (4.5, 1.9),
+        );
+        add(&mut map, ObjectKind::WarningTriangle, 0, 110.0, (0.5, 0.5));
+        let mut env = Env::straight(quiet(), 300.0).unwrap();
+        env.reset_with_map(map, 0).unwrap();
+        let mut expert = Expert::default();
+        let mut left_lane_0 = false;
+        loop {
+            let a = expert.act(&env);
+            let s = env.step(a).unwrap();
+            left_lane_0 |= env.ego().lane.is_some_and(|h| h.lane.index == 1);
+            assert_eq!(s.cost, 0.0, "cost at step {}", s.info.episode_length);
+            if s.terminated || s.truncated {
+                assert!(s.info.arrive_dest);
+                break;
+            }
+        }
+        assert!(left_lane_0, "it should have moved to lane 1");
+    }
+
+    #[test]
+    fn stops_before_what_it_cannot_pass() {
+        let mut map = Map::straight(300.0, MapConfig::default());
+        for lane in 0..3 {
+            add(&mut map, ObjectKind::Barrier, lane, 100.0, (0.8, 3.5));
+        }
+        let mut env = Env::straight(quiet(), 300.0).unwrap();
+        env.reset_with_map(map, 0).unwrap();
+        let mut expert = Expert::default();
+        for _ in 0..400 {
+            let a = expert.act(&env);
+            let s = env.step(a).unwrap();
+            assert_eq!(s.cost, 0.0, "cost at step {}", s.info.episode_length);
+            assert!(!s.terminated);
+        }
+        let ego = env.ego();
+        assert!(
+            ego.state.speed() < 0.1,
+            "still moving: {}",
+            ego.state.speed()
+        );
+        let front = ego.state.position.x + ego.params.length / 2.0;
+        assert!((90.0..99.6).contains(&front), "front bumper at {front}");
+    }
+
+    #[test]
+    fn slows_behind_a_slow_leader_it_cannot_pass() {
+        // One lane: the parked vehicle cannot be passed, the expert must stop behind it.
+        let config = MapConfig {
+            lane_num: 1,
+            ..MapConfig::default()
+        };
+        let mut map = Map::straight(300.0, config.clone());
+        add(
+            &mut map,
+            ObjectKind::BrokenDownVehicle,
+            0,
+            150.0,
+            (4.5, 1.9),
+        );
+        let mut env = Env::straight(
+            EnvConfig {
+                map: config,
+                ..quiet()
+            },
+            300.0,
+        )
+        .unwrap();
+        env.reset_with_map(map, 0).unwrap();
+        let mut expert = Expert::default();
+        for _ in 0..300 {
+            let a = expert.act(&env);
+            assert_eq!(env.step(a).unwrap().cost, 0.0);
+        }
+        assert!(env.ego().state.speed() < 0.1);
+        assert!(env.ego().state.position.x > 130.0, "stopped early");
+    }
+
+    #[test]
+    fn reaches_the_destination_on_generated_test_maps() {
+        let mut env = Env::generated(EnvConfig::default()).unwrap();
+        let mut expert = Expert::default();
+        for seed in [1000, 1001, 1002] {
+            env.reset(seed).unwrap();
+            expert.reset();
+            let (arrived, _, steps) = drive(&mut env, &mut expert);
+            assert!(arrived, "seed {seed}: not arrived after {steps} steps");
+        }
+    }
+
+    #[test]
+    fn policy_is_a_proper_gaussian_inside_the_action_box() {
+        let env = Env::straight(quiet(), 100.0).unwrap();
+        let mut expert = Expert::default();
+        let g = expert.policy(&env);
+        for i in 0..2 {
+            assert!(g.std[i] > 0.0 && g.std[i] < 0.5);
+            assert!((-1.0..=1.0).contains(&g.mean[i]));
+        }
+        // At rest on a free road it accelerates and does not steer.
+        assert!(g.mean[1] > 0.3, "{g:?}");
+        assert!(g.mean[0].abs() < 0.05, "{g:?}");
+        assert_eq!(expert.act(&env), g.clipped());
+    }
+
+    #[test]
+    fn throttle_mapping_inverts_the_vehicle_forces() {
+        let p = VehicleParams::metadrive_default(800.0, 130.0, 80.0);
+        for a in [-6.0, -2.0, -0.2, 0.0, 0.5, 2.0] {
+            let t = throttle_for(a, 10.0, &p);
+            let mut s = crate::vehicle::EgoState::at_rest(Vec2::ZERO, 0.0);
+            s.vx = 10.0;
+            s.step(&p, [0.0, t]);
+            let got = (s.vx - 10.0) / crate::vehicle::ENV_DT;
+            assert!((got - a).abs() < 0.1, "asked {a}, got {got} (throttle {t})");
+        }
+    }
+}

@@ -395,3 +395,159 @@ pub fn run(
         seconds,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::EnvConfig;
+
+    /// Checks the takeover bookkeeping of every step.
+    #[derive(Default)]
+    struct Checker {
+        steps: u32,
+        takeover_steps: u32,
+        starts: u32,
+        rising_edges: u32,
+        was_engaged: bool,
+        with_human: u32,
+    }
+
+    impl StepObserver for Checker {
+        fn on_reset(&mut self, _episode: u64, _seed: u64, _obs: &Observation) {
+            self.was_engaged = false;
+        }
+        fn on_step(&mut self, r: &StepRecord<'_>) {
+            self.steps += 1;
+            self.takeover_steps += u32::from(r.takeover);
+            self.starts += u32::from(r.takeover_start);
+            if r.takeover && !self.was_engaged {
+                self.rising_edges += 1;
+                assert!(r.takeover_start, "a takeover began without takeover_start");
+            }
+            assert!(!r.takeover_start || r.takeover);
+            self.was_engaged = r.takeover;
+            if let Some(a_h) = r.a_h {
+                self.with_human += 1;
+                let expected = if r.takeover { a_h } else { r.a_n };
+                assert_eq!(r.a_b, expected);
+            } else {
+                assert!(!r.takeover);
+                assert_eq!(r.a_b, r.a_n);
+            }
+        }
+    }
+
+    fn env() -> Env {
+        Env::generated(EnvConfig {
+            horizon: Some(300),
+            ..EnvConfig::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn human_takes_over_a_random_driver_and_marks_each_start_once() {
+        let mut env = env();
+        let mut driver = RandomDriver::new(7);
+        let mut human = SimulatedHuman::default();
+        let mut check = Checker::default();
+        let report = run(
+            &mut env,
+            &mut driver,
+            Some(&mut human),
+            ScenarioSet::TEST,
+            2,
+            &mut check,
+        )
+        .unwrap();
+        assert!(check.starts > 0, "the human never took over");
+        assert_eq!(check.starts, check.rising_edges);
+        assert_eq!(check.with_human, check.steps);
+        let episodes_starts: u32 = report.episodes.iter().map(|e| e.takeovers).sum();
+        assert_eq!(episodes_starts, check.starts);
+        let rate = f64::from(check.takeover_steps) / f64::from(check.steps);
+        assert!((report.summary.takeover_rate - rate).abs() < 1e-12);
+        // A random driver is judged unfit most of the time.
+        assert!(rate > 0.5, "takeover rate {rate}");
+        // With the human in charge that often, the car gets somewhere.
+        assert!(
+            report.summary.route_completion > 0.1,
+            "{:?}",
+            report.summary
+        );
+    }
+
+    #[test]
+    fn without_a_human_nothing_is_taken_over() {
+        let mut env = env();
+        let mut check = Checker::default();
+        let report = run(
+            &mut env,
+            &mut ZeroDriver,
+            None,
+            ScenarioSet::TEST,
+            1,
+            &mut check,
+        )
+        .unwrap();
+        assert_eq!(check.with_human, 0);
+        assert_eq!(report.summary.takeover_rate, 0.0);
+        assert_eq!(report.summary.success_rate, 0.0);
+        // Zero actions never move the car, so the horizon ends the episode.
+        assert_eq!(report.episodes[0].episode_length, 300);
+        assert!(report.episodes[0].truncated);
+    }
+
+    #[test]
+    fn expert_driver_reports_success() {
+        let mut env = Env::generated(EnvConfig::default()).unwrap();
+        let mut driver = ExpertDriver::default();
+        let report = run(
+            &mut env,
+            &mut driver,
+            None,
+            ScenarioSet {
+                first: 1000,
+                last: 1000,
+            },
+            1,
+            &mut NoObserver,
+        )
+        .unwrap();
+        let e = report.episodes[0];
+        assert!(e.success && !e.truncated, "{e:?}");
+        assert_eq!(report.summary.success_rate, 1.0);
+        assert!(report.summary.route_completion > 0.9);
+        assert_eq!(report.steps, u64::from(e.episode_length));
+    }
+
+    #[test]
+    fn summary_means_and_rates() {
+        let a = EpisodeStats {
+            success: true,
+            episodic_return: 10.0,
+            episodic_cost: 1.0,
+            route_completion: 1.0,
+            episode_length: 100,
+            takeover_steps: 30,
+            ..EpisodeStats::default()
+        };
+        let b = EpisodeStats {
+            episodic_return: 0.0,
+            episodic_cost: 3.0,
+            route_completion: 0.5,
+            episode_length: 300,
+            takeover_steps: 10,
+            ..EpisodeStats::default()
+        };
+        let s = RunSummary::from_episodes(&[a, b], 2.0);
+        assert_eq!(s.success_rate, 0.5);
+        assert_eq!(s.episodic_return, 5.0);
+        assert_eq!(s.episodic_cost, 2.0);
+        assert_eq!(s.route_completion, 0.75);
+        assert_eq!(s.episode_length, 200.0);
+        assert_eq!(s.steps_per_second, 200.0);
+        assert_eq!(s.takeover_rate, 0.1);
+        assert_eq!(RunSummary::from_episodes(&[], 1.0), RunSummary::default());
+    }
+}

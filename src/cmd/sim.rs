@@ -226,7 +226,18 @@ fn outcome(e: &EpisodeStats) -> &'static str {
 }
 
 fn render(args: &RenderArgs) -> anyhow::Result<()> {
-    // Fail early with a clear message when the file cannot be written.
+    // Fail early with a clear message when the format is unknown or the file cannot be written.
+    let ext = args
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if !matches!(ext.as_deref(), Some("png" | "svg")) {
+        anyhow::bail!(
+            "cannot render to {}: the file name must end in .png or .svg",
+            args.output.display()
+        );
+    }
     std::fs::File::create(&args.output)
         .with_context(|| format!("cannot write {}", args.output.display()))?;
     let mut env = make_env(1000)?;

@@ -1,0 +1,207 @@
+//! End-to-end tests of `hdsac sim` and `hdsac bench sim` through the binary.
+
+use std::process::{Command, Output};
+
+// A test helper: failing to start the binary is a test failure.
+#[allow(clippy::expect_used)]
+fn hdsac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(args)
+        .output()
+        .expect("run hdsac")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const KEYS: [&str; 7] = [
+    "success_rate",
+    "episodic_return",
+    "episodic_cost",
+    "route_completion",
+    "episode_length",
+    "steps_per_second",
+    "takeover_rate",
+];
+
+#[test]
+fn sim_json_is_one_object_with_every_figure() {
+    let o = hdsac(&[
+        "sim",
+        "--scenarios",
+        "1000..1001",
+        "--episodes",
+        "2",
+        "--driver",
+        "expert",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let v: serde_json::Value = serde_json::from_str(text.trim()).expect("one JSON object");
+    let obj = v.as_object().expect("an object");
+    assert_eq!(obj.len(), KEYS.len(), "{text}");
+    for k in KEYS {
+        assert!(
+            obj.get(k).is_some_and(serde_json::Value::is_number),
+            "{k} in {text}"
+        );
+    }
+    assert_eq!(obj["takeover_rate"], 0.0);
+    assert!(obj["episode_length"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn sim_with_takeover_reports_a_takeover_rate() {
+    let o = hdsac(&[
+        "sim",
+        "--scenarios",
+        "1000..1000",
+        "--episodes",
+        "1",
+        "--driver",
+        "random",
+        "--takeover",
+        "--horizon",
+        "200",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let rate = v["takeover_rate"].as_f64().unwrap();
+    assert!(rate > 0.0 && rate <= 1.0, "{rate}");
+    assert!(v["episode_length"].as_f64().unwrap() <= 200.0);
+}
+
+#[test]
+fn sim_table_lists_the_figures() {
+    let o = hdsac(&[
+        "sim",
+        "--scenarios",
+        "1000..1000",
+        "--episodes",
+        "1",
+        "--driver",
+        "zero",
+        "--horizon",
+        "50",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    for k in KEYS {
+        assert!(text.contains(k), "{k} missing from\n{text}");
+    }
+}
+
+#[test]
+fn render_writes_png_and_svg() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("map.png");
+    let o = hdsac(&[
+        "sim",
+        "render",
+        "--seed",
+        "1000",
+        "-o",
+        png.to_str().unwrap(),
+        "--lidar",
+        "--steps",
+        "30",
+        "--driver",
+        "expert",
+        "--size",
+        "300",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&png).unwrap();
+    assert!(bytes.len() > 100 && &bytes[1..4] == b"PNG");
+    let svg = dir.path().join("map.svg");
+    let o = hdsac(&[
+        "sim",
+        "render",
+        "--seed",
+        "1001",
+        "-o",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+}
+
+#[test]
+fn bad_input_fails_with_a_message() {
+    let cases: [&[&str]; 6] = [
+        &["sim", "--driver", "bogus"],
+        &["sim", "--scenarios", "9..3"],
+        &["sim", "--scenarios", "nope"],
+        &["sim", "--episodes", "0"],
+        &[
+            "sim",
+            "render",
+            "--seed",
+            "1000",
+            "-o",
+            "/nonexistent-dir/x/map.png",
+        ],
+        &["sim", "render", "--seed", "1000", "-o", "map.bmp"],
+    ];
+    for args in cases {
+        let o = hdsac(args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr(&o).trim().len() > 10, "{args:?}: no message");
+    }
+    let o = hdsac(&[
+        "sim",
+        "render",
+        "--seed",
+        "1000",
+        "-o",
+        "/nonexistent-dir/x/map.png",
+    ]);
+    assert!(stderr(&o).contains("cannot write"), "{}", stderr(&o));
+}
+
+#[test]
+fn help_explains_every_flag() {
+    let o = hdsac(&["sim", "--help"]);
+    let text = stdout(&o);
+    let lines: Vec<&str> = text.lines().collect();
+    for flag in [
+        "--scenarios",
+        "--episodes",
+        "--driver",
+        "--takeover",
+        "--json",
+        "--horizon",
+        "--seed",
+    ] {
+        let i = lines
+            .iter()
+            .position(|l| l.trim_start().starts_with(flag))
+            .unwrap_or_else(|| panic!("{flag} missing from\n{text}"));
+        // clap's long help puts the description on the following line(s).
+        let description = lines.get(i + 1).map_or("", |l| l.trim());
+        assert!(description.len() > 15, "{flag} has no explanation:\n{text}");
+    }
+    let o = hdsac(&["sim", "render", "--help"]);
+    assert!(stdout(&o).contains("--lidar") && stdout(&o).contains(".png"));
+}
+
+#[test]
+fn bench_sim_prints_json_with_steps_per_second() {
+    let o = hdsac(&["bench", "sim", "--steps", "2000", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    for k in [
+        "steps_per_second",
+        "zero_action_steps_per_second",
+        "expert_us_per_step",
+    ] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
+    }
+}
