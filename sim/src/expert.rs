@@ -22,7 +22,7 @@
 
 use crate::env::Env;
 use crate::geom::{OrientedBox, Vec2, wrap_angle};
-use crate::map::{LaneId, LineType, Map};
+use crate::map::{Lane, LaneId, LineType, Map};
 use crate::traffic::TrafficVehicle;
 use crate::vehicle::VehicleParams;
 use std::collections::HashMap;
@@ -33,6 +33,9 @@ const MAX_SEGS: usize = 10;
 const PATH_BACK: f64 = 20.0;
 /// Slack at lane joints when projecting onto the path.
 const JOINT_SLACK: f64 = 1.0;
+/// Points farther than this from every path piece do not project (no query needs more: the
+/// widest is a lane change's corridor plus a vehicle's size).
+const PROJECT_BAND: f64 = 10.0;
 /// Prediction step for traffic (s). With vehicle lengths >= 4.3 m and a corridor of ~2.6 m,
 /// a crossing vehicle at 30 km/h cannot step over the corridor between samples.
 const PREDICTION_DT: f64 = 0.5;
@@ -67,8 +70,11 @@ pub struct ExpertConfig {
     pub static_gap: f64,
     /// IDM time headway (s).
     pub time_headway: f64,
-    /// Clearance kept on each side of the body (m).
+    /// Clearance kept on each side of the body from traffic (m).
     pub lateral_margin: f64,
+    /// Clearance kept from static objects (m): they do not move, so less is needed, and
+    /// squeezing past one from a standstill must stay possible.
+    pub static_margin: f64,
     /// How far ahead traffic is predicted (s).
     pub prediction_horizon: f64,
     /// Length of the planned path ahead (m).
@@ -95,6 +101,7 @@ impl Default for ExpertConfig {
             static_gap: 7.0,
             time_headway: 1.0,
             lateral_margin: 0.35,
+            static_margin: 0.15,
             prediction_horizon: 3.0,
             path_length: 90.0,
             stanley_gain: 1.5,
@@ -146,6 +153,24 @@ struct Seg {
     to: f64,
     offset: f64,
     curvature: f64,
+    /// A circle around the piece (centre at its middle, radius half its length): a cheap test
+    /// that skips pieces far from a point.
+    centre: Vec2,
+    radius: f64,
+}
+
+impl Seg {
+    fn new(id: LaneId, lane: &Lane, from: f64, to: f64, offset: f64) -> Self {
+        Self {
+            lane: Some(id),
+            from,
+            to,
+            offset,
+            curvature: lane.curvature(),
+            centre: lane.position((from + to) / 2.0, 0.0),
+            radius: (to - from).abs() / 2.0 + JOINT_SLACK,
+        }
+    }
 }
 
 /// The planned path along one lane of the current road and its route continuation.
@@ -185,6 +210,10 @@ impl Path {
     fn project(&self, map: &Map, p: Vec2) -> Option<PathPoint> {
         let mut best: Option<PathPoint> = None;
         for (k, seg) in self.segs().iter().enumerate() {
+            let reach = seg.radius + PROJECT_BAND;
+            if (p - seg.centre).norm_squared() > reach * reach {
+                continue;
+            }
             let Some(lane) = seg.lane.and_then(|id| map.network.lane(id)) else {
                 continue;
             };
@@ -217,7 +246,8 @@ impl Path {
     /// the corridor centre), if it reaches into it.
     fn intrusion(&self, map: &Map, b: &OrientedBox, half_width: f64) -> Option<(f64, f64)> {
         let c = self.project(map, b.center)?;
-        if (c.lateral - self.centre(c.s)).abs() > half_width + b.bounding_radius() {
+        // Upper bound of the bounding radius without hypot (half length + half width).
+        if (c.lateral - self.centre(c.s)).abs() > half_width + b.half_length + b.half_width {
             return None;
         }
         let (mut s_lo, mut s_hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -454,13 +484,7 @@ impl Expert {
             lat0,
             rate,
         };
-        path.segs[0] = Seg {
-            lane: Some(lane),
-            from: s0 - PATH_BACK,
-            to: l.length(),
-            offset: -PATH_BACK,
-            curvature: l.curvature(),
-        };
+        path.segs[0] = Seg::new(lane, l, s0 - PATH_BACK, l.length(), -PATH_BACK);
         let mut cur = lane;
         while path.end < self.config.path_length && path.n < MAX_SEGS {
             match self.next_on_route(map, cur) {
@@ -468,13 +492,7 @@ impl Expert {
                     let Some(nl) = map.network.lane(next) else {
                         break;
                     };
-                    path.segs[path.n] = Seg {
-                        lane: Some(next),
-                        from: 0.0,
-                        to: nl.length(),
-                        offset: path.end,
-                        curvature: nl.curvature(),
-                    };
+                    path.segs[path.n] = Seg::new(next, nl, 0.0, nl.length(), path.end);
                     path.n += 1;
                     path.end += nl.length();
                     cur = next;
@@ -553,6 +571,7 @@ impl Expert {
         let pos = ego.state.position;
         let hl = ego.params.length / 2.0;
         let v = ego.state.vx.max(0.0);
+        let static_half_width = half_width - self.config.lateral_margin + self.config.static_margin;
         let reach = path.end.max(0.0) + 10.0;
         let reach2 = reach * reach;
         let mut best: Option<Blocker> = None;
@@ -566,7 +585,7 @@ impl Expert {
             if (o.footprint.center - pos).norm_squared() > reach2 {
                 continue;
             }
-            if let Some((s_lo, s_hi)) = path.intrusion(map, &o.footprint, half_width)
+            if let Some((s_lo, s_hi)) = path.intrusion(map, &o.footprint, static_half_width)
                 && s_hi > -hl
             {
                 best = Blocker::nearer(
