@@ -598,11 +598,20 @@ impl Expert {
             }
         }
         let horizon_reach = reach + TRAFFIC_SPEED * self.config.prediction_horizon;
+        // The ego's body where it stands, with a margin: a vehicle predicted to run into it
+        // there cannot be avoided by braking.
+        let fp = ego.footprint;
+        let ego_box = OrientedBox::new(
+            fp.center,
+            fp.heading,
+            2.0 * fp.half_length + 0.6,
+            2.0 * fp.half_width + 0.6,
+        );
         for t in env.traffic() {
             if (t.position - pos).norm_squared() > horizon_reach * horizon_reach {
                 continue;
             }
-            if let Some(b) = self.traffic_blocker(map, path, t, half_width, hl, v) {
+            if let Some(b) = self.traffic_blocker(map, path, t, half_width, &ego_box, v) {
                 best = Blocker::nearer(best, b);
             }
         }
@@ -615,9 +624,10 @@ impl Expert {
         path: &Path,
         t: &TrafficVehicle,
         half_width: f64,
-        hl: f64,
+        ego_box: &OrientedBox,
         v: f64,
     ) -> Option<Blocker> {
+        let hl = ego_box.half_length - 0.3;
         // Its motion relative to the path where it is now.
         let now = path.project(map, t.position);
         let aligned = now.is_some_and(|q| wrap_angle(t.heading - q.heading).abs() < 0.6);
@@ -647,7 +657,7 @@ impl Expert {
                     speed: along,
                 });
             }
-            if k > 0 && s_hi <= hl + 1.0 {
+            if k > 0 && (s_hi <= hl + 1.0 || b.intersects(ego_box)) {
                 // It would hit the ego where the ego is now: braking cannot help, moving on can.
                 return None;
             }
@@ -655,6 +665,12 @@ impl Expert {
                 // The ego clears the conflict well before it arrives: go first.
                 let clear = (s_hi + hl + 2.0) / v;
                 if clear + 1.0 < time {
+                    return None;
+                }
+                // Too late to stop short of it: stopping inside its way is the worst choice,
+                // so carry on.
+                let stop = v * v / (2.0 * 0.8 * self.config.max_decel);
+                if s_lo - hl < stop + 0.5 {
                     return None;
                 }
             }
