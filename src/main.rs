@@ -13,13 +13,26 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run episodes of the native simulator (expert, random or zero driver, optionally with a
+    /// simulated human taking over) and print their figures; `sim render` draws a scenario.
+    Sim(cmd::sim::SimCommand),
+    /// Benchmarks that print tables (`bench sim`: env steps/s and expert decision times).
+    Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
+    /// Print the crate version.
+    Version,
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Sim(c) => cmd::sim::run(&c),
+        Command::Bench(c) => cmd::bench::run(&c),
+        Command::Version => {
+            println!("hdsac {}", env!("CARGO_PKG_VERSION"));
+            Ok(())
+        }
         Command::Train(args) => {
             let summary = cmd::train::run(&args)?;
             cmd::train::print(&summary, args.json)
