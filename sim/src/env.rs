@@ -599,28 +599,54 @@ impl Env {
             steps: 0,
             final_state: s,
         };
+        // Broad phase once per call: only boxes the ego can reach within the horizon are tested
+        // at every predicted step. The ego cannot go much faster than its top speed (no drive
+        // force above it), so its travel is bounded by that plus a margin.
+        let horizon_s = steps as f64 * ENV_DT;
+        let ego_radius = s.footprint(&self.params).bounding_radius();
+        let ego_reach =
+            (s.speed().max(self.params.max_speed_kmh / 3.6) + 5.0) * horizon_s + ego_radius + 1.0;
+        let start = s.position;
+        let mut statics: Vec<(OrientedBox, f64, bool)> = Vec::new();
+        for o in &self.map.objects {
+            let r = o.footprint.bounding_radius();
+            let reach = ego_reach + r;
+            if (o.footprint.center - start).norm_squared() <= reach * reach {
+                statics.push((o.footprint, r, o.kind == ObjectKind::BrokenDownVehicle));
+            }
+        }
+        let mut movers: Vec<(OrientedBox, f64, Vec2)> = Vec::new();
+        for v in self.traffic.vehicles() {
+            let b = v.footprint();
+            let r = b.bounding_radius();
+            let vel = v.velocity();
+            let reach = ego_reach + r + vel.norm() * horizon_s;
+            if (b.center - start).norm_squared() <= reach * reach {
+                movers.push((b, r, vel));
+            }
+        }
         for k in 1..=steps {
             s.step(&self.params, a);
             out.steps = k;
             let fp = s.footprint(&self.params);
             let t = k as f64 * ENV_DT;
-            let r = fp.bounding_radius();
             let mut hit_vehicle = false;
             let mut hit_object = false;
-            for o in &self.map.objects {
-                if o.footprint.intersects(&fp) {
-                    if o.kind == ObjectKind::BrokenDownVehicle {
+            for (b, r, is_vehicle) in &statics {
+                let reach = ego_radius + r;
+                if (b.center - fp.center).norm_squared() <= reach * reach && b.overlaps_exact(&fp) {
+                    if *is_vehicle {
                         hit_vehicle = true;
                     } else {
                         hit_object = true;
                     }
                 }
             }
-            for v in self.traffic.vehicles() {
-                let mut b = v.footprint();
-                b.center += v.velocity() * t;
-                let reach = r + b.bounding_radius();
-                if (b.center - fp.center).norm_squared() <= reach * reach && b.intersects(&fp) {
+            for (b, r, vel) in &movers {
+                let mut b = *b;
+                b.center += *vel * t;
+                let reach = ego_radius + r;
+                if (b.center - fp.center).norm_squared() <= reach * reach && b.overlaps_exact(&fp) {
                     hit_vehicle = true;
                 }
             }

@@ -203,24 +203,31 @@ impl OrientedBox {
         d.x.abs() <= self.half_length && d.y.abs() <= self.half_width
     }
 
-    /// Separating-axis overlap test.
+    /// Separating-axis overlap test (touching boxes overlap).
     #[must_use]
     pub fn intersects(&self, other: &Self) -> bool {
         let r = self.bounding_radius() + other.bounding_radius();
         if (self.center - other.center).norm_squared() > r * r {
             return false;
         }
-        let (ca, cb) = (self.corners(), other.corners());
-        let axes = [
+        self.overlaps_exact(other)
+    }
+
+    /// The separating-axis test without the bounding-circle broad phase, for callers that have
+    /// already filtered by distance. Projects the half extents instead of the corners, so it
+    /// needs one sine/cosine pair per box.
+    #[must_use]
+    pub fn overlaps_exact(&self, other: &Self) -> bool {
+        let (fa, fb) = (
             Vec2::from_angle(self.heading),
-            Vec2::from_angle(self.heading).perp(),
             Vec2::from_angle(other.heading),
-            Vec2::from_angle(other.heading).perp(),
-        ];
-        axes.iter().all(|&ax| {
-            let (a_lo, a_hi) = project(&ca, ax);
-            let (b_lo, b_hi) = project(&cb, ax);
-            a_hi >= b_lo && b_hi >= a_lo
+        );
+        let (la, lb) = (fa.perp(), fb.perp());
+        let d = other.center - self.center;
+        [fa, la, fb, lb].iter().all(|&ax| {
+            let ra = self.half_length * fa.dot(ax).abs() + self.half_width * la.dot(ax).abs();
+            let rb = other.half_length * fb.dot(ax).abs() + other.half_width * lb.dot(ax).abs();
+            d.dot(ax).abs() <= ra + rb
         })
     }
 
@@ -250,15 +257,6 @@ impl OrientedBox {
         }
         Some(t_lo)
     }
-}
-
-fn project(corners: &[Vec2; 4], axis: Vec2) -> (f64, f64) {
-    corners
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| {
-            let v = c.dot(axis);
-            (lo.min(v), hi.max(v))
-        })
 }
 
 #[cfg(test)]
