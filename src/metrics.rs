@@ -46,22 +46,31 @@ impl MetricLog {
             }
         }
         if (step + 1).is_multiple_of(every.max(1)) {
-            let mut values = [None; N];
-            for ((v, sum), count) in values.iter_mut().zip(self.sums).zip(self.counts) {
-                if count > 0 {
-                    // Means of f32 metrics fit f32.
-                    #[allow(clippy::cast_possible_truncation)]
-                    let mean = (sum / f64::from(count)) as f32;
-                    *v = Some(mean);
-                }
-            }
-            self.rows.push(MetricRow {
-                step: step + 1,
-                values,
-            });
-            self.sums = [0.0; N];
-            self.counts = [0; N];
+            self.close_window(step + 1);
         }
+    }
+
+    /// Closes the open window as a row at `steps` (a run ending between two log points still
+    /// logs its last steps); nothing when the window is empty.
+    pub fn close_window(&mut self, steps: u64) {
+        if self.counts.iter().all(|&c| c == 0) {
+            return;
+        }
+        let mut values = [None; N];
+        for ((v, sum), count) in values.iter_mut().zip(self.sums).zip(self.counts) {
+            if count > 0 {
+                // Means of f32 metrics fit f32.
+                #[allow(clippy::cast_possible_truncation)]
+                let mean = (sum / f64::from(count)) as f32;
+                *v = Some(mean);
+            }
+        }
+        self.rows.push(MetricRow {
+            step: steps,
+            values,
+        });
+        self.sums = [0.0; N];
+        self.counts = [0; N];
     }
 
     /// Drops rows past `steps` (a run killed after its last checkpoint logged steps that the
