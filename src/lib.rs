@@ -4,5 +4,6 @@
 pub mod cmd;
 pub mod metrics;
 pub mod plot;
+pub mod policy_driver;
 pub mod render;
 pub mod report;

@@ -20,6 +20,8 @@ enum Command {
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
+    /// Evaluate a trained checkpoint's policy on the native simulator (the keys of `sim --json`).
+    Eval(cmd::eval::EvalArgs),
     /// Print the crate version.
     Version,
 }
@@ -33,6 +35,7 @@ fn main() -> anyhow::Result<()> {
             println!("hdsac {}", env!("CARGO_PKG_VERSION"));
             Ok(())
         }
+        Command::Eval(args) => cmd::eval::run(&args),
         Command::Train(args) => {
             let summary = cmd::train::run(&args)?;
             cmd::train::print(&summary, args.json)

@@ -26,6 +26,23 @@ pub struct BenchCommand {
 pub enum BenchTarget {
     /// Env steps/s (zero actions, expert-driven, replayed) and expert decision times.
     Sim(BenchSimArgs),
+    /// H-DSAC gradient steps/s at the paper's configuration next to a plain f32 matmul's FLOP
+    /// rate measured in the same run, and one-observation policy inference time.
+    Train(BenchTrainArgs),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchTrainArgs {
+    /// Timed gradient steps (after a short warm-up).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub steps: u64,
+    /// Side of the square reference matmul (n x n x n, single thread).
+    #[arg(long, default_value_t = 1024)]
+    pub matmul_n: usize,
+    /// Print one JSON object (grad_steps_per_second, step_gflops, matmul_gflops, inference_us,
+    /// ...) instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -68,7 +85,49 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        BenchTarget::Train(args) => bench_train(args),
     }
+}
+
+fn bench_train(args: &BenchTrainArgs) -> anyhow::Result<()> {
+    let options = hdsac_train::bench::BenchOptions {
+        steps: args.steps,
+        matmul_n: args.matmul_n,
+        ..hdsac_train::bench::BenchOptions::default()
+    };
+    let r = hdsac_train::bench::bench_train(&options)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    let mut g = Grid::new([
+        "measurement (H-DSAC, batch 256, 3 x 256 GELU, twin critics)",
+        "value",
+    ]);
+    g.push([
+        "plain f32 matmul, 1 thread (GFLOP/s, baseline)".to_owned(),
+        format_float(r.matmul_gflops),
+    ]);
+    g.push([
+        "H-DSAC gradient steps/s".to_owned(),
+        format_float(r.grad_steps_per_second),
+    ]);
+    g.push([
+        "H-DSAC step (GFLOP/s)".to_owned(),
+        format_float(r.step_gflops),
+    ]);
+    g.push([
+        "step rate / matmul rate".to_owned(),
+        format!("{:.2}", r.fraction_of_matmul),
+    ]);
+    g.push(["FLOPs per step".to_owned(), format_float(r.flops_per_step)]);
+    g.push([
+        "policy inference, 1 observation (us)".to_owned(),
+        format_float(r.inference_us),
+    ]);
+    println!("{}", g.render());
+    println!("{}", r.formula);
+    Ok(())
 }
 
 fn print_table(b: &SimBench) {

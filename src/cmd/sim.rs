@@ -109,10 +109,24 @@ pub fn make_env(horizon: u32) -> anyhow::Result<Env> {
     Env::generated(config).context("building the simulator")
 }
 
-struct Progress {
-    bar: indicatif::ProgressBar,
+/// A progress bar over episodes that shows the running success rate and cost.
+#[derive(Debug)]
+pub struct Progress {
+    pub bar: indicatif::ProgressBar,
     successes: u64,
     cost: f64,
+}
+
+impl Progress {
+    /// A bar over `episodes` episodes; hidden when `quiet`.
+    #[must_use]
+    pub fn new(episodes: u64, quiet: bool) -> Self {
+        Self {
+            bar: progress(episodes, "episodes", quiet),
+            successes: 0,
+            cost: 0.0,
+        }
+    }
 }
 
 impl StepObserver for Progress {
@@ -137,11 +151,7 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
     let mut env = make_env(args.horizon)?;
     let mut driver = args.driver.build(args.seed);
     let mut human = args.takeover.then(SimulatedHuman::default);
-    let mut observer = Progress {
-        bar: progress(args.episodes, "episodes", !show_progress),
-        successes: 0,
-        cost: 0.0,
-    };
+    let mut observer = Progress::new(args.episodes, !show_progress);
     let report = rollout::run(
         &mut env,
         driver.as_mut(),
@@ -157,12 +167,34 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
 
 fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
     let report = simulate(args, !args.json)?;
+    let title = format!(
+        "sim: {} x{} on {}..={}{}",
+        args.driver_name(),
+        args.episodes,
+        args.scenarios.first,
+        args.scenarios.last,
+        if args.takeover { " + takeover" } else { "" }
+    );
+    print_report(&title, &report, args.json, args.per_episode)
+}
+
+/// Prints a run as `hdsac sim` does: one JSON object with `json`, else an optional per-episode
+/// grid and the summary table. Shared by `hdsac eval` so both speak the same keys.
+///
+/// # Errors
+/// When the summary cannot be serialised.
+pub fn print_report(
+    title: &str,
+    report: &RunReport,
+    json: bool,
+    per_episode: bool,
+) -> anyhow::Result<()> {
     let s = &report.summary;
-    if args.json {
+    if json {
         println!("{}", serde_json::to_string(s)?);
         return Ok(());
     }
-    if args.per_episode {
+    if per_episode {
         let mut grid = Grid::new([
             "episode", "seed", "outcome", "return", "cost", "route", "length", "takeover",
         ]);
@@ -180,14 +212,7 @@ fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
         }
         println!("{}", grid.render());
     }
-    let mut t = Summary::new(format!(
-        "sim: {} x{} on {}..={}{}",
-        args.driver_name(),
-        args.episodes,
-        args.scenarios.first,
-        args.scenarios.last,
-        if args.takeover { " + takeover" } else { "" }
-    ));
+    let mut t = Summary::new(title);
     t.float("success_rate", s.success_rate)
         .float("episodic_return", s.episodic_return)
         .float("episodic_cost", s.episodic_cost)
@@ -197,7 +222,7 @@ fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
         .float("takeover_rate", s.takeover_rate)
         .row(
             "episodes / steps",
-            format!("{} / {}", args.episodes, report.steps),
+            format!("{} / {}", report.episodes.len(), report.steps),
         );
     println!("{}", t.render());
     Ok(())

@@ -234,9 +234,14 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     }
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
+    log.close_window(algo.steps());
     log.write_csv(&metrics_csv)?;
     log.write_parquet(&args.out.join("metrics.parquet"))?;
-    plot_run(&log, kind, &args.out)?;
+    if log.rows().is_empty() {
+        eprintln!("no metrics were logged (no steps taken): curves not drawn");
+    } else {
+        plot_run(&log, kind, &args.out)?;
+    }
 
     let held = heldout_q(algo.as_mut(), &heldout);
     let summary = TrainSummary {

@@ -1,0 +1,96 @@
+//! `hdsac eval`: drive the native simulator with a trained checkpoint's policy and print the
+//! same figures as `hdsac sim`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use hdsac_sim::ScenarioSet;
+use hdsac_sim::rollout::{self, RunReport};
+use hdsac_train::registry;
+
+use super::sim::{Progress, make_env, print_report};
+use crate::policy_driver::PolicyDriver;
+
+fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
+    ScenarioSet::parse(s).map_err(|e| e.to_string())
+}
+
+/// Evaluation of a checkpoint on the native simulator.
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// A run directory of `hdsac train` (its `checkpoint/` is used) or a checkpoint directory
+    /// (the one holding `manifest.json`).
+    #[arg(long)]
+    pub ckpt: PathBuf,
+    /// Scenario seeds: `train` (100..=119), `test` (1000..=1009) or an inclusive range `A..B`.
+    #[arg(long, default_value = "test", value_parser = parse_scenarios)]
+    pub scenarios: ScenarioSet,
+    /// Number of episodes (cycling through the scenarios in order).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: u64,
+    /// Steps after which an episode is truncated (SafeMetaDriveEnv's default is 1000).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
+    pub horizon: u32,
+    /// Sample actions from the policy instead of acting with its mean (tanh of the mean).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Print exactly one JSON object (the keys of `hdsac sim --json`) instead of tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Also print one row per episode.
+    #[arg(long)]
+    pub per_episode: bool,
+}
+
+/// The checkpoint directory behind `path`: itself when it holds a manifest, else `path/checkpoint`.
+fn checkpoint_dir(path: &Path) -> PathBuf {
+    if path.join("manifest.json").is_file() {
+        path.to_path_buf()
+    } else {
+        path.join("checkpoint")
+    }
+}
+
+/// Runs the evaluation and returns the report (no printing).
+///
+/// # Errors
+/// Unreadable checkpoints, a policy that does not fit the simulator, env failures.
+pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, String)> {
+    let dir = checkpoint_dir(&args.ckpt);
+    let (algo, manifest) = registry::from_checkpoint(&dir)
+        .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
+    let steps = algo.steps();
+    let mut driver = PolicyDriver::new(algo, !args.stochastic)?;
+    let mut env = make_env(args.horizon)?;
+    let mut progress = Progress::new(args.episodes, !show_progress);
+    let report = rollout::run(
+        &mut env,
+        &mut driver,
+        None,
+        args.scenarios,
+        args.episodes,
+        &mut progress,
+    )
+    .context("running evaluation episodes")?;
+    progress.bar.finish_and_clear();
+    let title = format!(
+        "eval: {} after {} steps, x{} on {}..={}{}",
+        manifest.algorithm,
+        steps,
+        args.episodes,
+        args.scenarios.first,
+        args.scenarios.last,
+        if args.stochastic { " (stochastic)" } else { "" }
+    );
+    Ok((report, title))
+}
+
+/// `hdsac eval`.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let (report, title) = evaluate(args, !args.json)?;
+    print_report(&title, &report, args.json, args.per_episode)
+}

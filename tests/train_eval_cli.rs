@@ -1,0 +1,230 @@
+//! End-to-end tests of `hdsac train` and `hdsac eval` through the binary, on a small synthetic
+//! replay table written with the dataset crate (the table format is tested there; here the
+//! commands are).
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use hdsac_dataset::table::{NewRecording, RecordingProvenance, write_table};
+use hdsac_dataset::{Dims, TransitionColumns, TransitionRow};
+
+// A test helper: failing to start the binary is a test failure.
+#[allow(clippy::expect_used)]
+fn hdsac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(args)
+        .output()
+        .expect("run hdsac")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "hdsac failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A table of `episodes` x 40 transitions with `obs_dim` observations; in every other step a
+/// human intervened with the action (0.5, 0.5) where the novice did (-0.5, -0.5).
+// A test fixture: failing to write it is a test failure.
+#[allow(clippy::unwrap_used)]
+fn synthetic_table(dir: &Path, obs_dim: usize, episodes: u64) {
+    let dims = Dims {
+        obs: obs_dim,
+        action: 2,
+    };
+    let mut cols = TransitionColumns::new(dims);
+    for episode in 0..episodes {
+        for step in 0..40_u32 {
+            let obs: Vec<f32> = (0..obs_dim)
+                .map(|i| {
+                    ((i as f32 * 0.37 + step as f32 * 0.11 + episode as f32).sin() + 1.0) / 2.0
+                })
+                .collect();
+            let next: Vec<f32> = obs.iter().map(|v| v * 0.99).collect();
+            let human = step % 2 == 0;
+            let (a_n, a_h) = ([-0.5_f32, -0.5], [0.5_f32, 0.5]);
+            cols.push(&TransitionRow {
+                episode_id: episode,
+                step,
+                stamp_ns: i64::from(step) * 100_000_000,
+                vehicle_id: "sim-0",
+                source: "synthetic",
+                obs: &obs,
+                next_obs: &next,
+                action_novice: &a_n,
+                action_human: human.then_some(&a_h[..]),
+                action_behavior: if human { &a_h } else { &a_n },
+                takeover: human,
+                takeover_start: human,
+                reward: 0.1,
+                cost: 0.0,
+                terminated: step == 39,
+                truncated: false,
+                policy_version: 0,
+            });
+        }
+    }
+    let provenance = RecordingProvenance {
+        file_name: "synthetic".into(),
+        size_bytes: 0,
+        blake3: format!("synthetic-{obs_dim}"),
+        messages: 0,
+        transitions: cols.len() as u64,
+        episodes,
+        successes: 0,
+        issues: 0,
+    };
+    write_table(
+        dir,
+        dims,
+        &[NewRecording {
+            provenance: &provenance,
+            columns: &cols,
+        }],
+    )
+    .unwrap();
+}
+
+#[test]
+fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    let run = tmp.path().join("run");
+    synthetic_table(&table, 259, 6);
+    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
+
+    let first = ok(&hdsac(&[
+        "train",
+        "--algo",
+        "bc",
+        "--replay",
+        t,
+        "--steps",
+        "40",
+        "-o",
+        r,
+        "--log-every",
+        "10",
+        "--holdout-every",
+        "3",
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_str(first.trim()).unwrap();
+    assert_eq!(summary["steps"], 40);
+    for file in [
+        "checkpoint/manifest.json",
+        "checkpoint/weights.safetensors",
+        "metrics.csv",
+        "metrics.parquet",
+        "curves.png",
+        "curves.svg",
+        "config.toml",
+        "summary.json",
+    ] {
+        assert!(run.join(file).is_file(), "{file} missing");
+    }
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("algo = \"bc\""), "{config}");
+
+    let resumed = ok(&hdsac(&[
+        "train", "--algo", "bc", "--replay", t, "--steps", "60", "-o", r, "--resume", "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_str(resumed.trim()).unwrap();
+    assert_eq!(summary["steps"], 60);
+    assert_eq!(summary["steps_this_run"], 20);
+
+    let eval = ok(&hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--scenarios",
+        "1000..1000",
+        "--episodes",
+        "1",
+        "--horizon",
+        "30",
+        "--json",
+    ]));
+    let figures: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
+    for key in [
+        "success_rate",
+        "episodic_return",
+        "episodic_cost",
+        "route_completion",
+        "episode_length",
+        "steps_per_second",
+        "takeover_rate",
+    ] {
+        assert!(figures[key].is_number(), "{key} missing in {eval}");
+    }
+    assert!(figures["episode_length"].as_f64().unwrap() <= 30.0);
+}
+
+#[test]
+fn eval_refuses_a_policy_of_other_dimensions_and_a_missing_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    let run = tmp.path().join("run");
+    synthetic_table(&table, 7, 2);
+    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
+    ok(&hdsac(&[
+        "train", "--algo", "bc", "--replay", t, "--steps", "5", "-o", r, "--json",
+    ]));
+
+    let o = hdsac(&["eval", "--ckpt", r, "--episodes", "1"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("259") && err.contains('7'), "{err}");
+
+    let missing = tmp.path().join("nothing-here");
+    let o = hdsac(&[
+        "eval",
+        "--ckpt",
+        missing.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nothing-here"));
+}
+
+#[test]
+fn train_refuses_unknown_algorithms_and_config_typos() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    synthetic_table(&table, 7, 1);
+    let t = table.to_str().unwrap();
+    let out = tmp.path().join("run");
+    let o = hdsac(&[
+        "train",
+        "--algo",
+        "ppo",
+        "--replay",
+        t,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("ppo"));
+
+    let cfg = tmp.path().join("x.toml");
+    std::fs::write(&cfg, "[algo]\nproxy_bownd = 1.0\n").unwrap();
+    let o = hdsac(&[
+        "train",
+        "--algo",
+        "hdsac",
+        "--replay",
+        t,
+        "-o",
+        out.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "2",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("proxy_bownd"));
+}
