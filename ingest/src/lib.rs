@@ -1,3 +1,26 @@
 //! MCAP reading, decoder registry and the transition assembler that builds replay tables.
 //!
-//! This crate is filled in by its own issue; it holds only its documentation until then.
+//! - [`record`]: every message to MCAP, crash-safe chunks.
+//! - [`mcap_read`]: a record loop that survives truncation and corruption and reports it.
+//! - [`decode`]: decoders keyed by (schema encoding, schema name).
+//! - [`assemble`]: messages in, transitions out (shared with the live session).
+//! - [`pipeline`]: the three together over one recording.
+//! - [`ingest`], [`inspect`]: the library side of `hdsac ingest` / `hdsac inspect`.
+
+pub mod assemble;
+pub mod bench;
+pub mod decode;
+pub mod ingest;
+pub mod inspect;
+pub mod mcap_read;
+pub mod pipeline;
+pub mod record;
+pub mod synth;
+
+pub use assemble::{Assembler, AssemblerConfig, AssemblyReport};
+pub use decode::{Decoder, DecoderRegistry, StreamMessage};
+pub use ingest::{IngestError, IngestReport, ingest_files};
+pub use inspect::{Summary, inspect_path};
+pub use mcap_read::{ReadLimits, ScanReport, scan};
+pub use pipeline::{RecordingRead, read_recording};
+pub use record::{RecordError, Recorder, RecorderOptions};

@@ -1,0 +1,447 @@
+//! The transition assembler: a stream of hdsac messages in, transitions out.
+//!
+//! Shared by ingest (messages from MCAP) and the live session (messages from zenoh): push
+//! messages as they come, pop the transitions completed so far.
+//!
+//! Transition t of a (vehicle, episode) is built from StepReport t: `obs` is the previous
+//! report's next observation (or the episode's Observation message at that step), `next_obs`
+//! is this report's. Step reports of each vehicle are put back in `header.sequence` order
+//! within a bounded window; a missing sequence number ends the chain and is reported, never
+//! bridged with a guessed observation.
+
+use std::collections::{BTreeMap, HashMap};
+
+use hdsac_dataset::{Dims, TransitionColumns, TransitionRow};
+use hdsac_schemas::{VehicleId, v1};
+
+use crate::decode::StreamMessage;
+
+/// Assembler settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AssemblerConfig {
+    /// Expected vector sizes; `None` learns them from the first Heartbeat or StepReport.
+    pub dims: Option<Dims>,
+    /// Step reports held back per vehicle while waiting for a missing sequence number.
+    pub reorder_window: usize,
+}
+
+impl Default for AssemblerConfig {
+    fn default() -> Self {
+        Self {
+            dims: None,
+            reorder_window: 64,
+        }
+    }
+}
+
+/// A hole in a vehicle's step-report sequence.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Gap {
+    pub vehicle_id: String,
+    pub expected_sequence: u64,
+    pub resumed_sequence: u64,
+}
+
+/// Per-episode figures, for inspect and provenance.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct EpisodeStat {
+    pub vehicle_id: String,
+    pub episode_id: u64,
+    pub transitions: u64,
+    pub human_transitions: u64,
+    pub takeover_starts: u64,
+    pub total_reward: f64,
+    pub total_cost: f64,
+    /// Known once the episode ended (terminal report or end event).
+    pub success: Option<bool>,
+    pub crashed: Option<bool>,
+    pub out_of_road: Option<bool>,
+    pub first_stamp_ns: i64,
+    pub last_stamp_ns: i64,
+}
+
+/// At most this many gaps are listed; all are counted.
+pub const MAX_LISTED_GAPS: usize = 200;
+
+/// What the assembler did with what it was given.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct AssemblyReport {
+    pub transitions: u64,
+    pub observations: u64,
+    pub step_reports: u64,
+    /// Messages refused at the boundary, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    pub gap_count: u64,
+    pub gaps: Vec<Gap>,
+    /// Step reports older than the chain (after a gap was declared) or repeated.
+    pub late_or_duplicate: u64,
+    /// Step reports whose observation was never seen (episode start without Observation, or
+    /// the first report after a gap): used only for their next observation.
+    pub missing_obs: u64,
+    /// Episodes, keyed "vehicle/episode".
+    pub episodes: BTreeMap<String, EpisodeStat>,
+}
+
+impl AssemblyReport {
+    fn reject(&mut self, reason: &str) {
+        *self.rejected.entry(reason.to_owned()).or_insert(0) += 1;
+    }
+
+    /// Total of all rejected messages.
+    #[must_use]
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().sum()
+    }
+}
+
+struct Chain {
+    episode_id: u64,
+    /// Step at which `obs` was observed.
+    obs_step: u32,
+    obs: Vec<f32>,
+}
+
+#[derive(Default)]
+struct VehicleState {
+    next_sequence: Option<u64>,
+    pending: BTreeMap<u64, v1::StepReport>,
+    chain: Option<Chain>,
+    /// Observation messages the chain may still need, by (episode, step).
+    observations: BTreeMap<(u64, u32), Vec<f32>>,
+}
+
+/// Streaming transition assembler.
+pub struct Assembler {
+    config: AssemblerConfig,
+    dims: Option<Dims>,
+    source: String,
+    vehicles: HashMap<String, VehicleState>,
+    out: TransitionColumns,
+    report: AssemblyReport,
+}
+
+impl std::fmt::Debug for Assembler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Assembler")
+            .field("config", &self.config)
+            .field("dims", &self.dims)
+            .field("source", &self.source)
+            .field("vehicles", &self.vehicles.len())
+            .field("pending_rows", &self.out.len())
+            .finish_non_exhaustive()
+    }
+}
+
+fn finite(v: &[f32]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+fn dim(n: u32) -> usize {
+    usize::try_from(n).unwrap_or(usize::MAX)
+}
+
+impl Assembler {
+    /// `source` fills the rows' source column (recording name, or "live").
+    #[must_use]
+    pub fn new(config: AssemblerConfig, source: &str) -> Self {
+        Self {
+            config,
+            dims: config.dims,
+            source: source.to_owned(),
+            vehicles: HashMap::new(),
+            out: TransitionColumns::new(config.dims.unwrap_or(Dims { obs: 0, action: 0 })),
+            report: AssemblyReport::default(),
+        }
+    }
+
+    /// Sizes in use (configured or learned).
+    #[must_use]
+    pub fn dims(&self) -> Option<Dims> {
+        self.dims
+    }
+
+    #[must_use]
+    pub fn report(&self) -> &AssemblyReport {
+        &self.report
+    }
+
+    /// Takes the transitions completed so far.
+    pub fn pop(&mut self) -> TransitionColumns {
+        let empty = TransitionColumns::new(self.out.dims());
+        std::mem::replace(&mut self.out, empty)
+    }
+
+    /// Feeds one message.
+    pub fn push(&mut self, msg: StreamMessage) {
+        match msg {
+            StreamMessage::Observation(o) => self.observation(o),
+            StreamMessage::Step(r) => self.step_report(r),
+            StreamMessage::Episode(e) => self.episode_event(&e),
+            StreamMessage::Heartbeat(h) => {
+                if let (None, Some(d)) = (self.dims, h.descriptor) {
+                    if d.obs_dim > 0 {
+                        self.set_dims(Dims {
+                            obs: dim(d.obs_dim),
+                            action: dim(d.action_dim),
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// Releases everything held for reordering (end of stream), reporting the gaps.
+    pub fn finish(&mut self) {
+        let mut ids: Vec<String> = self.vehicles.keys().cloned().collect();
+        ids.sort();
+        for id in ids {
+            while self.release(&id, true) {}
+        }
+    }
+
+    fn set_dims(&mut self, dims: Dims) {
+        self.dims = Some(dims);
+        if self.out.is_empty() {
+            self.out = TransitionColumns::new(dims);
+        }
+    }
+
+    fn header_ok(&mut self, header: Option<&v1::Header>) -> bool {
+        match header {
+            None => {
+                self.report.reject("missing_header");
+                false
+            }
+            Some(h) if VehicleId::new(h.vehicle_id.as_str()).is_err() => {
+                self.report.reject("bad_vehicle_id");
+                false
+            }
+            Some(_) => true,
+        }
+    }
+
+    fn observation(&mut self, o: v1::Observation) {
+        if !self.header_ok(o.header.as_ref()) {
+            return;
+        }
+        let Some(h) = o.header else { return };
+        let obs_dim = match self.dims {
+            Some(d) => d.obs,
+            None => dim(o.dims),
+        };
+        if o.values.len() != dim(o.dims) || o.values.len() != obs_dim {
+            self.report.reject("obs_wrong_length");
+            return;
+        }
+        if !finite(&o.values) {
+            self.report.reject("obs_not_finite");
+            return;
+        }
+        self.report.observations += 1;
+        let window = self.config.reorder_window;
+        let state = self.vehicles.entry(h.vehicle_id).or_default();
+        // The chain already holds this observation (previous report's next_obs).
+        if let Some(c) = &state.chain {
+            if c.episode_id == h.episode_id && c.obs_step == h.step {
+                return;
+            }
+        }
+        state.observations.insert((h.episode_id, h.step), o.values);
+        // Bounded: a stream of observations with no reports must not grow without end.
+        while state.observations.len() > window.saturating_mul(4).max(8) {
+            state.observations.pop_first();
+        }
+    }
+
+    fn step_report(&mut self, r: v1::StepReport) {
+        if !self.header_ok(r.header.as_ref()) {
+            return;
+        }
+        if self.dims.is_none() && !r.next_obs.is_empty() && !r.a_n.is_empty() {
+            self.set_dims(Dims {
+                obs: r.next_obs.len(),
+                action: r.a_n.len(),
+            });
+        }
+        let Some(dims) = self.dims else {
+            self.report.reject("dims_unknown");
+            return;
+        };
+        let reason = if r.next_obs.len() != dims.obs {
+            Some("obs_wrong_length")
+        } else if r.a_n.len() != dims.action
+            || r.a_b.len() != dims.action
+            || (r.has_human && r.a_h.len() != dims.action)
+        {
+            Some("action_wrong_length")
+        } else if !finite(&r.next_obs) {
+            Some("obs_not_finite")
+        } else if !finite(&r.a_n)
+            || !finite(&r.a_b)
+            || (r.has_human && !finite(&r.a_h))
+            || !r.reward.is_finite()
+            || !r.cost.is_finite()
+        {
+            Some("step_not_finite")
+        } else {
+            None
+        };
+        if let Some(reason) = reason {
+            // A refused report is a lost one: its sequence number becomes a gap.
+            self.report.reject(reason);
+            return;
+        }
+        self.report.step_reports += 1;
+        let Some(h) = &r.header else { return };
+        let seq = h.sequence;
+        let id = h.vehicle_id.clone();
+        let state = self.vehicles.entry(id.clone()).or_default();
+        let next = *state.next_sequence.get_or_insert(seq);
+        if seq < next || state.pending.contains_key(&seq) {
+            self.report.late_or_duplicate += 1;
+            return;
+        }
+        state.pending.insert(seq, r);
+        while self.release(&id, false) {}
+    }
+
+    /// Processes the next report of `id` if it is due; with `force` (or a full window) jumps
+    /// over a missing sequence number. Returns whether it processed one.
+    fn release(&mut self, id: &str, force: bool) -> bool {
+        let window = self.config.reorder_window;
+        let Some(state) = self.vehicles.get_mut(id) else {
+            return false;
+        };
+        let Some(next) = state.next_sequence else {
+            return false;
+        };
+        let Some((&first, _)) = state.pending.first_key_value() else {
+            return false;
+        };
+        if first != next {
+            if !(force || state.pending.len() > window) {
+                return false;
+            }
+            state.chain = None;
+            self.report.gap_count += 1;
+            if self.report.gaps.len() < MAX_LISTED_GAPS {
+                self.report.gaps.push(Gap {
+                    vehicle_id: id.to_owned(),
+                    expected_sequence: next,
+                    resumed_sequence: first,
+                });
+            }
+        }
+        let Some(r) = state.pending.remove(&first) else {
+            return false;
+        };
+        state.next_sequence = Some(first.saturating_add(1));
+        self.process(id, r);
+        true
+    }
+
+    fn process(&mut self, id: &str, r: v1::StepReport) {
+        let Some(state) = self.vehicles.get_mut(id) else {
+            return;
+        };
+        let Some(h) = r.header else { return };
+        let (episode, step) = (h.episode_id, h.step);
+        let chain_obs = match state.chain.take() {
+            Some(c) if c.episode_id == episode && c.obs_step == step => Some(c.obs),
+            _ => None,
+        };
+        let obs = chain_obs.or_else(|| state.observations.remove(&(episode, step)));
+        let ends = r.terminated || r.truncated;
+        let key = format!("{id}/{episode}");
+        let stat = self
+            .report
+            .episodes
+            .entry(key)
+            .or_insert_with(|| EpisodeStat {
+                vehicle_id: id.to_owned(),
+                episode_id: episode,
+                first_stamp_ns: h.stamp_ns,
+                ..EpisodeStat::default()
+            });
+        stat.last_stamp_ns = h.stamp_ns;
+        if ends {
+            if let Some(o) = &r.outcome {
+                stat.success = Some(o.success);
+                stat.crashed = Some(o.crash_vehicle || o.crash_object);
+                stat.out_of_road = Some(o.out_of_road);
+            }
+        }
+        match &obs {
+            Some(obs) => {
+                stat.transitions += 1;
+                stat.total_reward += f64::from(r.reward);
+                stat.total_cost += f64::from(r.cost);
+                if r.takeover || r.takeover_start {
+                    stat.human_transitions += 1;
+                }
+                if r.takeover_start {
+                    stat.takeover_starts += 1;
+                }
+                self.out.push(&TransitionRow {
+                    episode_id: episode,
+                    step,
+                    stamp_ns: h.stamp_ns,
+                    vehicle_id: id,
+                    source: &self.source,
+                    obs,
+                    next_obs: &r.next_obs,
+                    action_novice: &r.a_n,
+                    action_human: r.has_human.then_some(r.a_h.as_slice()),
+                    action_behavior: &r.a_b,
+                    takeover: r.takeover,
+                    takeover_start: r.takeover_start,
+                    reward: r.reward,
+                    cost: r.cost,
+                    terminated: r.terminated,
+                    truncated: r.truncated,
+                    policy_version: r.policy_version,
+                });
+                self.report.transitions += 1;
+            }
+            None => self.report.missing_obs += 1,
+        }
+        if ends {
+            state.observations.retain(|&(e, _), _| e != episode);
+        } else {
+            let obs_step = step.saturating_add(1);
+            // Arrived early and now held by the chain itself.
+            state.observations.remove(&(episode, obs_step));
+            state.chain = Some(Chain {
+                episode_id: episode,
+                obs_step,
+                obs: r.next_obs,
+            });
+        }
+    }
+
+    fn episode_event(&mut self, e: &v1::EpisodeEvent) {
+        if !self.header_ok(e.header.as_ref()) {
+            return;
+        }
+        let Some(h) = &e.header else { return };
+        if e.kind == v1::episode_event::Kind::End as i32 {
+            let key = format!("{}/{}", h.vehicle_id, h.episode_id);
+            let stat = self
+                .report
+                .episodes
+                .entry(key)
+                .or_insert_with(|| EpisodeStat {
+                    vehicle_id: h.vehicle_id.clone(),
+                    episode_id: h.episode_id,
+                    first_stamp_ns: h.stamp_ns,
+                    last_stamp_ns: h.stamp_ns,
+                    ..EpisodeStat::default()
+                });
+            if let Some(o) = &e.outcome {
+                stat.success = Some(o.success);
+                stat.crashed = Some(o.crash_vehicle || o.crash_object);
+                stat.out_of_road = Some(o.out_of_road);
+            }
+        }
+    }
+}

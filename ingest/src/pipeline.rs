@@ -1,0 +1,118 @@
+//! Scan, decode and assemble one recording.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use hdsac_dataset::TransitionColumns;
+use hdsac_schemas::MESSAGE_ENCODING_PROTOBUF;
+
+use crate::assemble::{Assembler, AssemblerConfig, AssemblyReport};
+use crate::decode::{Decoder, DecoderRegistry, is_known_unused};
+use crate::mcap_read::{ReadLimits, ScanReport, scan};
+
+/// What decoding skipped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DecodeReport {
+    /// Messages handed to a decoder.
+    pub decoded: u64,
+    /// Messages on channels whose schema we record but do not learn from (actions, human
+    /// input, policy updates, scene).
+    pub ignored: u64,
+    /// Messages whose schema no decoder knows, by "encoding:name".
+    pub unknown_schema: BTreeMap<String, u64>,
+    /// Messages that failed to decode, by schema, with the first few file offsets.
+    pub malformed: BTreeMap<String, u64>,
+    pub malformed_offsets: Vec<u64>,
+}
+
+/// Everything read from one recording.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordingRead {
+    pub columns: TransitionColumns,
+    pub scan: ScanReport,
+    pub decode: DecodeReport,
+    pub assembly: AssemblyReport,
+    /// Log time span of the messages read (ns), if any.
+    pub log_time_span: Option<(u64, u64)>,
+}
+
+const MAX_LISTED_OFFSETS: usize = 100;
+
+/// Reads one recording held in memory. Never panics on bad input: damage shows up in the
+/// reports.
+#[must_use]
+pub fn read_recording(
+    bytes: &[u8],
+    source: &str,
+    registry: &DecoderRegistry,
+    config: AssemblerConfig,
+    limits: &ReadLimits,
+) -> RecordingRead {
+    let mut assembler = Assembler::new(config, source);
+    let mut decode = DecodeReport::default();
+    // Decoder per channel id, resolved on first sight: the hash lookup by strings happens
+    // once per channel, not once per message.
+    let mut routes: Vec<Option<Route>> = Vec::new();
+    let mut span: Option<(u64, u64)> = None;
+    let scan_report = scan(bytes, limits, |m| {
+        span = Some(match span {
+            None => (m.log_time, m.log_time),
+            Some((a, b)) => (a.min(m.log_time), b.max(m.log_time)),
+        });
+        let idx = usize::from(m.channel.id);
+        if routes.len() <= idx {
+            routes.resize(idx + 1, None);
+        }
+        let route = routes[idx].get_or_insert_with(|| Route::of(registry, m.channel));
+        match route {
+            Route::Decode(decoder) => match decoder.decode(m.data) {
+                Ok(msg) => {
+                    decode.decoded += 1;
+                    assembler.push(msg);
+                }
+                Err(_) => {
+                    let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+                    *decode.malformed.entry(schema.to_owned()).or_insert(0) += 1;
+                    if decode.malformed_offsets.len() < MAX_LISTED_OFFSETS {
+                        decode.malformed_offsets.push(m.offset);
+                    }
+                }
+            },
+            Route::Ignore => decode.ignored += 1,
+            Route::Unknown(key) => *decode.unknown_schema.entry(key.clone()).or_insert(0) += 1,
+        }
+    });
+    assembler.finish();
+    RecordingRead {
+        columns: assembler.pop(),
+        scan: scan_report,
+        decode,
+        assembly: assembler.report().clone(),
+        log_time_span: span,
+    }
+}
+
+#[derive(Clone, Debug)]
+enum Route {
+    Decode(Arc<dyn Decoder>),
+    Ignore,
+    Unknown(String),
+}
+
+impl Route {
+    fn of(registry: &DecoderRegistry, channel: &crate::mcap_read::ChannelInfo) -> Self {
+        let Some(schema) = &channel.schema else {
+            return Route::Unknown(format!("(no schema):{}", channel.topic));
+        };
+        if channel.message_encoding != MESSAGE_ENCODING_PROTOBUF
+            && schema.encoding == hdsac_schemas::SCHEMA_ENCODING_PROTOBUF
+        {
+            return Route::Unknown(format!("{}:{}", channel.message_encoding, schema.name));
+        }
+        match registry.get(&schema.encoding, &schema.name) {
+            Some(d) => Route::Decode(d),
+            None if is_known_unused(&schema.encoding, &schema.name) => Route::Ignore,
+            None => Route::Unknown(format!("{}:{}", schema.encoding, schema.name)),
+        }
+    }
+}
