@@ -178,13 +178,13 @@ impl Assembler {
             StreamMessage::Step(r) => self.step_report(r),
             StreamMessage::Episode(e) => self.episode_event(&e),
             StreamMessage::Heartbeat(h) => {
-                if let (None, Some(d)) = (self.dims, h.descriptor) {
-                    if d.obs_dim > 0 {
-                        self.set_dims(Dims {
-                            obs: dim(d.obs_dim),
-                            action: dim(d.action_dim),
-                        });
-                    }
+                if let (None, Some(d)) = (self.dims, h.descriptor)
+                    && d.obs_dim > 0
+                {
+                    self.set_dims(Dims {
+                        obs: dim(d.obs_dim),
+                        action: dim(d.action_dim),
+                    });
                 }
             }
         }
@@ -241,10 +241,11 @@ impl Assembler {
         let window = self.config.reorder_window;
         let state = self.vehicles.entry(h.vehicle_id).or_default();
         // The chain already holds this observation (previous report's next_obs).
-        if let Some(c) = &state.chain {
-            if c.episode_id == h.episode_id && c.obs_step == h.step {
-                return;
-            }
+        if let Some(c) = &state.chain
+            && c.episode_id == h.episode_id
+            && c.obs_step == h.step
+        {
+            return;
         }
         state.observations.insert((h.episode_id, h.step), o.values);
         // Bounded: a stream of observations with no reports must not grow without end.
@@ -296,8 +297,8 @@ impl Assembler {
         let seq = h.sequence;
         let id = h.vehicle_id.clone();
         let state = self.vehicles.entry(id.clone()).or_default();
-        let next = *state.next_sequence.get_or_insert(seq);
-        if seq < next || state.pending.contains_key(&seq) {
+        let late = state.next_sequence.is_some_and(|next| seq < next);
+        if late || state.pending.contains_key(&seq) {
             self.report.late_or_duplicate += 1;
             return;
         }
@@ -312,11 +313,20 @@ impl Assembler {
         let Some(state) = self.vehicles.get_mut(id) else {
             return false;
         };
-        let Some(next) = state.next_sequence else {
+        let Some((&first, head)) = state.pending.first_key_value() else {
             return false;
         };
-        let Some((&first, _)) = state.pending.first_key_value() else {
-            return false;
+        let next = match state.next_sequence {
+            Some(n) => n,
+            // The stream's first report: an episode start begins the chain at once; mid-episode
+            // joins wait for the window so that earlier reports arriving late still count.
+            None if force
+                || state.pending.len() > window
+                || head.header.as_ref().is_some_and(|h| h.step == 0) =>
+            {
+                first
+            }
+            None => return false,
         };
         if first != next {
             if !(force || state.pending.len() > window) {
@@ -364,12 +374,10 @@ impl Assembler {
                 ..EpisodeStat::default()
             });
         stat.last_stamp_ns = h.stamp_ns;
-        if ends {
-            if let Some(o) = &r.outcome {
-                stat.success = Some(o.success);
-                stat.crashed = Some(o.crash_vehicle || o.crash_object);
-                stat.out_of_road = Some(o.out_of_road);
-            }
+        if ends && let Some(o) = &r.outcome {
+            stat.success = Some(o.success);
+            stat.crashed = Some(o.crash_vehicle || o.crash_object);
+            stat.out_of_road = Some(o.out_of_road);
         }
         match &obs {
             Some(obs) => {
@@ -443,5 +451,217 @@ impl Assembler {
                 stat.out_of_road = Some(o.out_of_road);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DIMS: Dims = Dims { obs: 3, action: 2 };
+
+    fn header(v: &str, seq: u64, episode: u64, step: u32) -> Option<v1::Header> {
+        Some(v1::Header {
+            vehicle_id: v.into(),
+            sequence: seq,
+            stamp_ns: i64::from(step) * 100,
+            episode_id: episode,
+            step,
+        })
+    }
+
+    fn obs_value(step: u32) -> Vec<f32> {
+        vec![step as f32; 3]
+    }
+
+    fn observation(v: &str, seq: u64, episode: u64, step: u32) -> StreamMessage {
+        StreamMessage::Observation(v1::Observation {
+            header: header(v, seq, episode, step),
+            values: obs_value(step),
+            dims: 3,
+        })
+    }
+
+    /// Report of `step` (observation `step` -> `step + 1`).
+    fn report(v: &str, seq: u64, episode: u64, step: u32, last: bool) -> StreamMessage {
+        let human = step % 4 == 1;
+        StreamMessage::Step(v1::StepReport {
+            header: header(v, seq, episode, step),
+            next_obs: obs_value(step + 1),
+            a_n: vec![0.1, 0.2],
+            a_h: if human { vec![0.5, 0.5] } else { Vec::new() },
+            has_human: human,
+            a_b: vec![0.1, 0.2],
+            takeover: human,
+            takeover_start: human,
+            reward: 1.0,
+            cost: 0.5,
+            terminated: last,
+            ..Default::default()
+        })
+    }
+
+    /// One episode of `steps` as a vehicle publishes it (sequences per topic from `seq0`).
+    fn episode(v: &str, episode: u64, steps: u32, seq0: u64) -> Vec<StreamMessage> {
+        let mut out = vec![observation(v, seq0, episode, 0)];
+        for s in 0..steps {
+            out.push(report(v, seq0 + u64::from(s), episode, s, s + 1 == steps));
+        }
+        out
+    }
+
+    fn assembler() -> Assembler {
+        Assembler::new(
+            AssemblerConfig {
+                dims: Some(DIMS),
+                reorder_window: 8,
+            },
+            "test",
+        )
+    }
+
+    fn feed(a: &mut Assembler, msgs: Vec<StreamMessage>) -> TransitionColumns {
+        for m in msgs {
+            a.push(m);
+        }
+        a.finish();
+        a.pop()
+    }
+
+    #[test]
+    fn consecutive_reports_pair_into_transitions() {
+        let mut a = assembler();
+        let c = feed(&mut a, episode("car", 7, 5, 0));
+        assert_eq!(c.len(), 5);
+        for i in 0..5 {
+            let r = c.row(i).unwrap();
+            assert_eq!(r.step, i as u32);
+            assert_eq!(r.obs, obs_value(i as u32).as_slice());
+            assert_eq!(r.next_obs, obs_value(i as u32 + 1).as_slice());
+            assert_eq!(r.action_human.is_some(), i % 4 == 1);
+            assert_eq!(r.source, "test");
+        }
+        assert!(c.terminated[4] && !c.terminated[3]);
+        let st = &a.report().episodes["car/7"];
+        assert_eq!((st.transitions, st.human_transitions), (5, 1));
+        assert_eq!(a.report().gap_count, 0);
+    }
+
+    #[test]
+    fn interleaved_vehicles_and_episodes_are_kept_apart() {
+        let mut msgs = Vec::new();
+        let (a1, b1) = (episode("a", 1, 6, 0), episode("b", 1, 4, 0));
+        let (mut ia, mut ib) = (a1.into_iter(), b1.into_iter());
+        loop {
+            let (x, y) = (ia.next(), ib.next());
+            if x.is_none() && y.is_none() {
+                break;
+            }
+            msgs.extend(x);
+            msgs.extend(y);
+        }
+        msgs.extend(episode("a", 2, 3, 6));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        assert_eq!(c.len(), 13);
+        assert_eq!(a.report().episodes.len(), 3);
+        assert_eq!(a.report().episodes["a/2"].transitions, 3);
+        assert_eq!(a.report().missing_obs, 0);
+    }
+
+    #[test]
+    fn out_of_order_reports_are_put_back_in_sequence() {
+        let mut msgs = episode("car", 1, 12, 0);
+        // Swap reports pairwise (within the window).
+        for i in (1..msgs.len() - 1).step_by(2) {
+            msgs.swap(i, i + 1);
+        }
+        let mut a = assembler();
+        let shuffled = feed(&mut a, msgs);
+        let mut b = assembler();
+        let ordered = feed(&mut b, episode("car", 1, 12, 0));
+        assert_eq!(shuffled, ordered);
+        assert_eq!(a.report().gap_count, 0);
+    }
+
+    #[test]
+    fn a_gap_ends_the_chain_and_is_reported() {
+        let mut msgs = episode("car", 1, 10, 0);
+        // Lose the report of step 4 (sequence 4).
+        msgs.remove(5);
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        // Step 4 is lost and step 5 has no observation (it was step 4's next_obs): not bridged.
+        assert_eq!(c.len(), 8);
+        assert!(!c.step.contains(&4) && !c.step.contains(&5));
+        assert_eq!(a.report().gap_count, 1);
+        assert_eq!(
+            a.report().gaps[0],
+            Gap {
+                vehicle_id: "car".into(),
+                expected_sequence: 4,
+                resumed_sequence: 5
+            }
+        );
+        assert_eq!(a.report().missing_obs, 1);
+    }
+
+    #[test]
+    fn a_gap_is_declared_once_the_window_is_full_without_finish() {
+        let mut msgs = episode("car", 1, 30, 0);
+        msgs.remove(3);
+        let mut a = assembler();
+        for m in msgs {
+            a.push(m);
+        }
+        // Live use: no finish(), yet the chain resumed after the window overflowed.
+        assert_eq!(a.report().gap_count, 1);
+        assert!(a.pop().len() > 20);
+    }
+
+    #[test]
+    fn a_gap_is_bridged_by_an_observation_message_when_one_arrived() {
+        // The next observation is the vehicle's own Observation message: no guess needed.
+        let mut msgs = episode("car", 1, 6, 0);
+        msgs.remove(3); // report of step 2
+        msgs.insert(3, observation("car", 1, 1, 3));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        assert_eq!(c.len(), 5);
+        assert_eq!(a.report().gap_count, 1);
+    }
+
+    #[test]
+    fn bad_observations_are_rejected_with_a_reason() {
+        let mut a = assembler();
+        let mut msgs = episode("car", 1, 4, 0);
+        if let StreamMessage::Step(r) = &mut msgs[2] {
+            r.next_obs[1] = f32::NAN;
+        }
+        if let StreamMessage::Step(r) = &mut msgs[4] {
+            r.next_obs.push(0.0);
+        }
+        msgs.push(StreamMessage::Observation(v1::Observation {
+            header: header("car", 9, 2, 0),
+            values: vec![1.0; 5],
+            dims: 5,
+        }));
+        msgs.push(StreamMessage::Step(v1::StepReport::default()));
+        let c = feed(&mut a, msgs);
+        let rej = &a.report().rejected;
+        assert_eq!(rej.get("obs_not_finite"), Some(&1));
+        assert_eq!(rej.get("obs_wrong_length"), Some(&2));
+        assert_eq!(rej.get("missing_header"), Some(&1));
+        assert!(c.next_obs.iter().all(|x| x.is_finite()));
+        // Steps 0 and 2 survive; 1 and 3 are lost, and 2 has no observation.
+        assert_eq!(c.len(), 1);
+    }
+
+    #[test]
+    fn dims_are_learned_from_the_first_report() {
+        let mut a = Assembler::new(AssemblerConfig::default(), "x");
+        let c = feed(&mut a, episode("car", 1, 3, 0));
+        assert_eq!(a.dims(), Some(DIMS));
+        assert_eq!(c.len(), 3);
     }
 }

@@ -123,3 +123,45 @@ pub fn is_known_unused(encoding: &str, schema_name: &str) -> bool {
             names::ACTION_COMMAND | names::HUMAN_INPUT | names::POLICY_UPDATE | names::SCENE_UPDATE
         )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    #[derive(Debug)]
+    struct Fixed;
+    impl Decoder for Fixed {
+        fn decode(&self, _data: &[u8]) -> Result<StreamMessage, DecodeError> {
+            Ok(StreamMessage::Heartbeat(v1::Heartbeat::default()))
+        }
+    }
+
+    #[test]
+    fn lookup_is_by_encoding_and_name() {
+        let mut r = DecoderRegistry::hdsac();
+        assert!(r.get("protobuf", names::STEP_REPORT).is_some());
+        assert!(r.get("ros2msg", names::STEP_REPORT).is_none());
+        assert!(r.get("protobuf", "hdsac.v1.Nope").is_none());
+        r.register("cdr", "hdsac_msgs/msg/Step", Arc::new(Fixed));
+        let d = r.get("cdr", "hdsac_msgs/msg/Step").unwrap();
+        assert!(matches!(
+            d.decode(&[1, 2, 3]),
+            Ok(StreamMessage::Heartbeat(_))
+        ));
+    }
+
+    #[test]
+    fn protobuf_decoder_round_trips_and_refuses_garbage() {
+        let r = DecoderRegistry::hdsac();
+        let d = r.get("protobuf", names::STEP_REPORT).unwrap();
+        let msg = v1::StepReport {
+            reward: 1.5,
+            next_obs: vec![1.0, 2.0],
+            ..Default::default()
+        };
+        assert_eq!(d.decode(&msg.encode_to_vec()), Ok(StreamMessage::Step(msg)));
+        // Field 1 as a length-delimited value running past the end.
+        assert!(d.decode(&[0x0a, 0x7f, 1]).is_err());
+    }
+}

@@ -68,6 +68,8 @@ pub enum IngestError {
     },
     #[error("no input has any transition, so the table's dimensions are unknown")]
     NoDims,
+    #[error("{0} already holds a replay table; pass --append to add to it")]
+    TableExists(PathBuf),
     #[error(transparent)]
     Table(#[from] TableError),
 }
@@ -149,7 +151,8 @@ fn load(
 }
 
 /// Ingests `paths` into the table at `out_dir`: a new table, or with `append` added to the
-/// existing one (recordings already in it are skipped by hash).
+/// existing one (recordings already in it are skipped by hash). An existing table without
+/// `append` is an error.
 ///
 /// # Errors
 /// See [`IngestError`]. Damage inside a recording is not an error: it is in the report.
@@ -172,7 +175,12 @@ pub fn ingest_files_with(
     opts: &IngestOptions,
 ) -> Result<IngestReport, IngestError> {
     let started = Instant::now();
-    let existing = if append && out_dir.join(table::INFO_FILE).exists() {
+    let has_table = out_dir.join(table::INFO_FILE).exists();
+    // Replacing a table silently would lose what earlier recordings added.
+    if has_table && !append {
+        return Err(IngestError::TableExists(out_dir.to_owned()));
+    }
+    let existing = if has_table {
         Some(table::read_info(out_dir)?)
     } else {
         None
@@ -301,4 +309,120 @@ fn load_all(
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RecorderOptions;
+    use crate::inspect::inspect_path;
+    use crate::synth::{SynthConfig, expected_stats, record_to_vec};
+
+    fn cfg(seed: u64) -> SynthConfig {
+        SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 25,
+            obs_dim: 8,
+            seed,
+            ..SynthConfig::default()
+        }
+    }
+
+    fn write(dir: &Path, name: &str, seed: u64) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(
+            &p,
+            record_to_vec(cfg(seed), RecorderOptions::default()).unwrap(),
+        )
+        .unwrap();
+        p
+    }
+
+    #[test]
+    fn ingest_builds_then_appends_and_never_duplicates() {
+        let tmp = tempfile::tempdir().unwrap();
+        let a = write(tmp.path(), "a.mcap", 1);
+        let b = write(tmp.path(), "b.mcap", 2);
+        let out = tmp.path().join("replay");
+        let per_file = expected_stats(&cfg(1)).transitions;
+
+        let r = ingest_files(std::slice::from_ref(&a), &out, false).unwrap();
+        assert_eq!(r.transitions_added, per_file);
+        assert_eq!(r.table.counts.transitions, per_file);
+
+        // Without --append an existing table is left alone.
+        assert!(matches!(
+            ingest_files(std::slice::from_ref(&b), &out, false),
+            Err(IngestError::TableExists(_))
+        ));
+
+        let r = ingest_files(&[a.clone(), b.clone()], &out, true).unwrap();
+        assert_eq!(r.transitions_added, per_file);
+        assert!(r.files[0].skipped_duplicate && !r.files[1].skipped_duplicate);
+        assert_eq!(r.table.counts.transitions, 2 * per_file);
+
+        let r = ingest_files(&[a, b], &out, true).unwrap();
+        assert_eq!(r.transitions_added, 0);
+        assert_eq!(r.table.counts.recordings, 2);
+
+        let s = inspect_path(&out).unwrap();
+        assert_eq!(s.transitions, 2 * per_file);
+        assert_eq!(
+            s.human_transitions,
+            2 * expected_stats(&cfg(1)).human_transitions
+        );
+    }
+
+    #[test]
+    fn inspect_of_recording_and_table_agree() {
+        let tmp = tempfile::tempdir().unwrap();
+        let a = write(tmp.path(), "a.mcap", 3);
+        let out = tmp.path().join("replay");
+        ingest_files(std::slice::from_ref(&a), &out, false).unwrap();
+        let (rec, tab) = (inspect_path(&a).unwrap(), inspect_path(&out).unwrap());
+        let st = expected_stats(&cfg(3));
+        assert_eq!(rec.kind, "recording");
+        assert_eq!(tab.kind, "table");
+        for s in [&rec, &tab] {
+            assert_eq!(s.transitions, st.transitions);
+            assert_eq!(s.human_transitions, st.human_transitions);
+            assert_eq!(s.episodes, st.episodes);
+            assert_eq!(s.successes, st.successes);
+            assert_eq!(s.vehicles, vec!["veh-0".to_owned(), "veh-1".to_owned()]);
+        }
+        assert_eq!(rec.time_span_ns, tab.time_span_ns);
+        assert_eq!(rec.issues, Some(0));
+    }
+
+    #[test]
+    fn parallel_and_serial_ingest_give_the_same_table() {
+        let tmp = tempfile::tempdir().unwrap();
+        let files: Vec<PathBuf> = (0..4)
+            .map(|i| write(tmp.path(), &format!("{i}.mcap"), i))
+            .collect();
+        let one = IngestOptions {
+            threads: 1,
+            ..IngestOptions::default()
+        };
+        let many = IngestOptions {
+            threads: 4,
+            ..IngestOptions::default()
+        };
+        ingest_files_with(&files, &tmp.path().join("s"), false, &one).unwrap();
+        ingest_files_with(&files, &tmp.path().join("p"), false, &many).unwrap();
+        let (_, s) = table::read_table(&tmp.path().join("s")).unwrap();
+        let (_, p) = table::read_table(&tmp.path().join("p")).unwrap();
+        assert_eq!(s.len(), 4 * expected_stats(&cfg(0)).transitions as usize);
+        assert_eq!(s, p);
+    }
+
+    #[test]
+    fn unreadable_input_is_an_error_and_leaves_no_table() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("replay");
+        let err = ingest_files(&[tmp.path().join("missing.mcap")], &out, false);
+        assert!(matches!(err, Err(IngestError::Read { .. })));
+        assert!(!out.join(table::INFO_FILE).exists());
+    }
 }

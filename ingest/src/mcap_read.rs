@@ -120,6 +120,8 @@ pub enum ReadIssue {
     UnknownChannel { offset: u64, channel_id: u16 },
     #[error("skipped {skipped} unreadable bytes from {offset} to the next chunk")]
     Resynced { offset: u64, skipped: u64 },
+    #[error("summary at {offset}: CRC does not match the footer's; summary ignored")]
+    BadSummaryCrc { offset: u64 },
 }
 
 impl ReadIssue {
@@ -137,6 +139,7 @@ impl ReadIssue {
             ReadIssue::Malformed { .. } => "malformed",
             ReadIssue::UnknownChannel { .. } => "unknown_channel",
             ReadIssue::Resynced { .. } => "resynced",
+            ReadIssue::BadSummaryCrc { .. } => "bad_summary_crc",
         }
     }
 }
@@ -344,20 +347,14 @@ impl Scanner {
         let body = &bytes[body_start..end];
         match opcode {
             op::FOOTER => return Step::Stop,
-            op::SCHEMA => {
-                if self.schema(body).is_none() {
-                    self.malformed(offset, opcode, "schema fields");
-                }
+            op::SCHEMA if self.schema(body).is_none() => {
+                self.malformed(offset, opcode, "schema fields");
             }
-            op::CHANNEL => {
-                if self.channel(body).is_none() {
-                    self.malformed(offset, opcode, "channel fields");
-                }
+            op::CHANNEL if self.channel(body).is_none() => {
+                self.malformed(offset, opcode, "channel fields");
             }
-            op::MESSAGE => {
-                if self.message(body, offset, on_message) {
-                    self.report.messages += 1;
-                }
+            op::MESSAGE if self.message(body, offset, on_message) => {
+                self.report.messages += 1;
             }
             op::CHUNK => self.chunk(body, offset, end, on_message),
             op::DATA_END => {
@@ -646,20 +643,14 @@ impl Scanner {
                 break;
             };
             match opcode {
-                op::SCHEMA => {
-                    if self.schema(body).is_none() {
-                        self.malformed(offset, opcode, "schema fields");
-                    }
+                op::SCHEMA if self.schema(body).is_none() => {
+                    self.malformed(offset, opcode, "schema fields");
                 }
-                op::CHANNEL => {
-                    if self.channel(body).is_none() {
-                        self.malformed(offset, opcode, "channel fields");
-                    }
+                op::CHANNEL if self.channel(body).is_none() => {
+                    self.malformed(offset, opcode, "channel fields");
                 }
-                op::MESSAGE => {
-                    if self.message(body, offset, on_message) {
-                        delivered += 1;
-                    }
+                op::MESSAGE if self.message(body, offset, on_message) => {
+                    delivered += 1;
                 }
                 _ => {}
             }
@@ -683,10 +674,24 @@ impl Scanner {
         else {
             return;
         };
-        self.report.complete = true;
         if summary_start == 0 || summary_start >= footer {
+            self.report.complete = true;
             return;
         }
+        // A damaged summary channel would shadow the good one inside a verified chunk, so the
+        // summary is used only when its CRC (summary start .. footer's CRC field) holds.
+        let saved = bytes
+            .get(footer + RECORD_PREFIX + 16..footer + RECORD_PREFIX + 20)
+            .and_then(|b| b.try_into().ok())
+            .map_or(0, u32::from_le_bytes);
+        let covered = bytes.get(summary_start..footer + RECORD_PREFIX + 16);
+        if saved != 0 && covered.is_none_or(|c| crc32fast::hash(c) != saved) {
+            self.report.issue(ReadIssue::BadSummaryCrc {
+                offset: to_u64(summary_start),
+            });
+            return;
+        }
+        self.report.complete = true;
         let mut pos = summary_start;
         while pos + RECORD_PREFIX <= footer {
             let opcode = bytes[pos];
@@ -712,5 +717,165 @@ impl Scanner {
             }
             pos = start + len;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RecorderOptions;
+    use crate::synth::{SynthConfig, expected_stats, record_to_vec};
+
+    fn recording() -> (Vec<u8>, u64) {
+        let cfg = SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 40,
+            obs_dim: 16,
+            ..SynthConfig::default()
+        };
+        let opts = RecorderOptions {
+            chunk_messages: 40,
+            ..RecorderOptions::default()
+        };
+        (
+            record_to_vec(cfg, opts).unwrap(),
+            expected_stats(&cfg).messages,
+        )
+    }
+
+    fn count(bytes: &[u8]) -> (u64, ScanReport) {
+        let mut n = 0;
+        let r = scan(bytes, &ReadLimits::default(), |_| n += 1);
+        (n, r)
+    }
+
+    #[test]
+    fn clean_file_reads_every_message() {
+        let (bytes, expected) = recording();
+        let (n, r) = count(&bytes);
+        assert_eq!(n, expected);
+        assert_eq!(r.messages, expected);
+        assert!(r.complete);
+        assert!(r.issues.is_empty(), "{:?}", r.issues);
+        assert_eq!(r.chunks_skipped, 0);
+        assert!(r.chunks_read > 5);
+    }
+
+    #[test]
+    fn truncation_keeps_complete_chunks_and_reports_offset() {
+        let (bytes, _) = recording();
+        let (_, clean) = count(&bytes);
+        let third = clean.chunks[3];
+        // Cut in the middle of the fourth chunk.
+        let cut = usize::try_from((third.offset + third.end) / 2).unwrap();
+        let (n, r) = count(&bytes[..cut]);
+        let before: u64 = clean.chunks[..3].iter().map(|c| c.messages).sum();
+        assert_eq!(n, before);
+        assert!(!r.complete);
+        assert_eq!(r.count("truncated"), 1);
+        assert!(
+            matches!(r.issues.last(), Some(ReadIssue::Truncated { offset, .. }) if *offset == third.offset)
+        );
+    }
+
+    #[test]
+    fn bad_chunk_crc_skips_only_that_chunk() {
+        let (mut bytes, expected) = recording();
+        let (_, clean) = count(&bytes);
+        let victim = clean.chunks[2];
+        let crc_at = usize::try_from(victim.offset).unwrap() + RECORD_PREFIX + 24;
+        bytes[crc_at] ^= 0xff;
+        let (n, r) = count(&bytes);
+        assert_eq!(n, expected - victim.messages);
+        assert_eq!(r.count("bad_chunk_crc"), 1);
+        assert_eq!(r.chunks_skipped, 1);
+        assert!(
+            matches!(r.issues[0], ReadIssue::BadChunkCrc { offset, .. } if offset == victim.offset)
+        );
+    }
+
+    #[test]
+    fn flipped_byte_inside_compressed_data_is_caught() {
+        let (mut bytes, expected) = recording();
+        let (_, clean) = count(&bytes);
+        let victim = clean.chunks[1];
+        let mid = usize::try_from((victim.offset + victim.end) / 2).unwrap();
+        bytes[mid] ^= 0x10;
+        let (n, r) = count(&bytes);
+        assert_eq!(n, expected - victim.messages);
+        assert_eq!(r.chunks_skipped, 1);
+        assert!(
+            r.count("bad_chunk_crc") + r.count("decompress") + r.count("chunk_size_mismatch") == 1
+        );
+    }
+
+    #[test]
+    fn damaged_chunk_length_resyncs_at_the_next_chunk() {
+        let (mut bytes, expected) = recording();
+        let (_, clean) = count(&bytes);
+        let victim = clean.chunks[1];
+        let len_at = usize::try_from(victim.offset).unwrap() + 1 + 6;
+        bytes[len_at] = 0x7f;
+        let (n, r) = count(&bytes);
+        assert_eq!(n, expected - victim.messages);
+        assert_eq!(r.count("resynced"), 1);
+    }
+
+    #[test]
+    fn killed_writer_without_summary_is_read() {
+        let (bytes, _) = recording();
+        let (_, clean) = count(&bytes);
+        // What a SIGKILL after the fifth chunk leaves: no summary, no footer.
+        let end = usize::try_from(clean.chunks[4].end).unwrap();
+        let (n, r) = count(&bytes[..end]);
+        assert_eq!(n, clean.chunks[..5].iter().map(|c| c.messages).sum::<u64>());
+        assert!(!r.complete);
+        assert!(
+            r.issues.is_empty(),
+            "a cut at a record boundary is not damage: {:?}",
+            r.issues
+        );
+    }
+
+    #[test]
+    fn damaged_summary_is_ignored() {
+        let (mut bytes, expected) = recording();
+        let n = bytes.len();
+        let footer = n - MAGIC.len() - FOOTER_LEN;
+        let start = usize::try_from(read_u64(&bytes, footer + RECORD_PREFIX).unwrap()).unwrap();
+        bytes[start + 20] ^= 0x01;
+        let (got, r) = count(&bytes);
+        assert_eq!(got, expected);
+        assert_eq!(r.count("bad_summary_crc"), 1);
+    }
+
+    #[test]
+    fn garbage_and_tiny_inputs_do_not_panic() {
+        for input in [
+            &b""[..],
+            b"\x89MCAP0\r\n",
+            b"not an mcap file at all",
+            &[0x06; 64][..],
+        ] {
+            let (n, _) = count(input);
+            assert_eq!(n, 0);
+        }
+        let (_, r) = count(b"garbage!garbage!");
+        assert_eq!(r.count("bad_magic"), 1);
+    }
+
+    #[test]
+    fn oversized_chunk_is_refused_by_the_limits() {
+        let (bytes, _) = recording();
+        let limits = ReadLimits {
+            max_record_len: 256 << 20,
+            max_chunk_uncompressed: 16,
+        };
+        let mut n = 0;
+        let r = scan(&bytes, &limits, |_| n += 1);
+        assert_eq!(n, 0);
+        assert_eq!(r.count("record_too_large"), r.chunks_skipped);
+        assert!(r.chunks_skipped > 0);
     }
 }

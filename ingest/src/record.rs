@@ -261,3 +261,72 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(w)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{SynthConfig, expected_stats, record_to_vec};
+    use hdsac_schemas::{HDSAC_V1_DESCRIPTOR_SET, names};
+
+    fn small() -> SynthConfig {
+        SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 30,
+            obs_dim: 16,
+            ..SynthConfig::default()
+        }
+    }
+
+    #[test]
+    fn standard_mcap_reader_sees_protobuf_schemas_and_zstd_chunks() {
+        let opts = RecorderOptions {
+            chunk_messages: 50,
+            ..RecorderOptions::default()
+        };
+        let bytes = record_to_vec(small(), opts).unwrap();
+        let mut n = 0u64;
+        let mut step_schema = None;
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            n += 1;
+            assert_eq!(m.channel.message_encoding, MESSAGE_ENCODING_PROTOBUF);
+            let s = m.channel.schema.clone().unwrap();
+            assert_eq!(s.encoding, SCHEMA_ENCODING_PROTOBUF);
+            if s.name == names::STEP_REPORT {
+                step_schema = Some(s.data.to_vec());
+            }
+        }
+        assert_eq!(n, expected_stats(&small()).messages);
+        // The schema data is the embedded FileDescriptorSet itself.
+        assert_eq!(step_schema.as_deref(), Some(HDSAC_V1_DESCRIPTOR_SET));
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert!(summary.chunk_indexes.len() > 3, "small chunks expected");
+        assert!(
+            summary
+                .chunk_indexes
+                .iter()
+                .all(|c| c.compression == "zstd")
+        );
+    }
+
+    #[test]
+    fn chunk_closes_after_the_configured_message_count() {
+        let mut rec = Recorder::new(
+            std::io::Cursor::new(Vec::new()),
+            RecorderOptions {
+                chunk_messages: 10,
+                ..RecorderOptions::default()
+            },
+        )
+        .unwrap();
+        let hb = hdsac_schemas::v1::Heartbeat::default();
+        for t in 0..35 {
+            rec.write("hdsac/v1/a/heartbeat", t, &hb).unwrap();
+        }
+        assert_eq!(rec.messages(), 35);
+        let bytes = rec.finish().unwrap().into_inner();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert_eq!(summary.chunk_indexes.len(), 4);
+    }
+}

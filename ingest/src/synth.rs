@@ -211,7 +211,7 @@ pub fn synthetic_messages(cfg: SynthConfig) -> impl Iterator<Item = SynthMessage
                         kind: v1::episode_event::Kind::End as i32,
                         seed: cfg.seed + e as u64,
                         scenario: "synthetic".into(),
-                        outcome: report.outcome.clone(),
+                        outcome: report.outcome,
                         steps: per_episode as u32,
                         ..Default::default()
                     };
@@ -320,4 +320,37 @@ pub fn record_synthetic<W: Write + Seek>(
         n += 1;
     }
     Ok(n)
+}
+
+/// A small finished recording in memory, for tests.
+///
+/// # Errors
+/// [`RecordError`] from the recorder.
+pub fn record_to_vec(
+    cfg: SynthConfig,
+    options: crate::RecorderOptions,
+) -> Result<Vec<u8>, RecordError> {
+    let mut rec = Recorder::new(std::io::Cursor::new(Vec::new()), options)?;
+    record_synthetic(&mut rec, cfg)?;
+    Ok(rec.finish()?.into_inner())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn expected_stats_count_every_step_and_takeover() {
+        let cfg = SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 3,
+            steps_per_episode: 40,
+            ..SynthConfig::default()
+        };
+        let st = expected_stats(&cfg);
+        assert_eq!(st.transitions, 2 * 3 * 40);
+        assert_eq!(st.episodes, 6);
+        assert!(st.human_transitions > 0 && st.human_transitions < st.transitions);
+        assert!(st.messages > st.transitions * 2);
+    }
 }
