@@ -20,6 +20,10 @@ enum Command {
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
+    /// Build or extend a replay table from MCAP recordings (intervention labels included).
+    Ingest(cmd::ingest::IngestArgs),
+    /// Show what a recording (.mcap) or replay table (directory) holds.
+    Inspect(cmd::inspect::InspectArgs),
     /// Print the crate version.
     Version,
 }
@@ -29,6 +33,14 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(c) => cmd::sim::run(&c),
         Command::Bench(c) => cmd::bench::run(&c),
+        Command::Ingest(args) => {
+            let report = cmd::ingest::run(&args)?;
+            cmd::ingest::print(&report, args.json)
+        }
+        Command::Inspect(args) => {
+            let summary = cmd::inspect::run(&args)?;
+            cmd::inspect::print(&summary, args.json)
+        }
         Command::Version => {
             println!("hdsac {}", env!("CARGO_PKG_VERSION"));
             Ok(())

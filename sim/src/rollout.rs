@@ -204,6 +204,8 @@ pub trait StepObserver {
     fn on_step(&mut self, _record: &StepRecord<'_>) {}
     /// After every episode.
     fn on_episode(&mut self, _stats: &EpisodeStats) {}
+    /// After a reset and after every step, with the whole env (scene views read it).
+    fn on_env(&mut self, _env: &Env) {}
 }
 
 /// An observer that does nothing.
@@ -305,6 +307,7 @@ pub fn run_episode(
         h.reset();
     }
     observer.on_reset(episode, seed, env.observation());
+    observer.on_env(env);
     let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
     let mut stats = EpisodeStats {
         seed,
@@ -351,6 +354,7 @@ pub fn run_episode(
             takeover: decision.takeover,
             takeover_start: decision.takeover_start,
         });
+        observer.on_env(env);
         if result.terminated || result.truncated || stats.episode_length >= cap {
             stats.success = result.info.arrive_dest;
             stats.truncated = !result.terminated;

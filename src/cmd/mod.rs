@@ -2,7 +2,10 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod ingest;
+pub mod inspect;
 pub mod sim;
+pub mod sim_record;
 pub mod train;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};

@@ -61,6 +61,10 @@ pub struct RunArgs {
     /// Also print one row per episode (seed, outcome, cost, length).
     #[arg(long)]
     pub per_episode: bool,
+    /// Record the drive to this MCAP file as the messages a live vehicle publishes, plus a
+    /// foxglove.SceneUpdate top-down view.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// Options of `hdsac sim render`.
@@ -142,16 +146,35 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
         successes: 0,
         cost: 0.0,
     };
-    let report = rollout::run(
-        &mut env,
-        driver.as_mut(),
-        human.as_mut(),
-        args.scenarios,
-        args.episodes,
-        &mut observer,
-    )
+    let mut recorder = args
+        .record
+        .as_deref()
+        .map(super::sim_record::SimRecorder::create)
+        .transpose()?;
+    let report = match recorder.as_mut() {
+        Some(r) => rollout::run(
+            &mut env,
+            driver.as_mut(),
+            human.as_mut(),
+            args.scenarios,
+            args.episodes,
+            &mut super::sim_record::Pair(&mut observer, r),
+        ),
+        None => rollout::run(
+            &mut env,
+            driver.as_mut(),
+            human.as_mut(),
+            args.scenarios,
+            args.episodes,
+            &mut observer,
+        ),
+    }
     .context("running episodes")?;
     observer.bar.finish_and_clear();
+    if let (Some(r), Some(path)) = (recorder, &args.record) {
+        let n = r.finish()?;
+        eprintln!("recorded {n} messages to {}", path.display());
+    }
     Ok(report)
 }
 

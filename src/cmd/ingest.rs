@@ -1,0 +1,106 @@
+//! `hdsac ingest a.mcap b.mcap -o replay/ [--append] [--json]`: recordings into a replay table.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use hdsac_ingest::ingest::{IngestReport, ingest_files};
+
+use crate::report::{Grid, Summary};
+
+/// Build a replay table from recordings, or extend one.
+#[derive(Debug, Clone, clap::Args)]
+pub struct IngestArgs {
+    /// MCAP recordings to ingest.
+    #[arg(required = true, value_name = "FILE.mcap")]
+    pub inputs: Vec<PathBuf>,
+    /// Replay table directory.
+    #[arg(short, long, value_name = "DIR")]
+    pub output: PathBuf,
+    /// Add to an existing table; recordings already in it (same blake3) are skipped.
+    #[arg(long)]
+    pub append: bool,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// # Errors
+/// Unreadable inputs, mismatched dimensions, an existing table without `--append`, or a
+/// failed table commit (the old table is then left as it was).
+pub fn run(args: &IngestArgs) -> anyhow::Result<IngestReport> {
+    ingest_files(&args.inputs, &args.output, args.append)
+        .with_context(|| format!("ingesting into {}", args.output.display()))
+}
+
+/// Prints the report as tables or JSON.
+///
+/// # Errors
+/// JSON serialisation.
+pub fn print(report: &IngestReport, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+        return Ok(());
+    }
+    let mut grid = Grid::new([
+        "file",
+        "MB",
+        "messages",
+        "transitions",
+        "status",
+        "gaps",
+        "rejected",
+        "damage",
+    ]);
+    for f in &report.files {
+        let damage = f.scan.as_ref().map_or_else(String::new, |s| {
+            let mut parts: Vec<String> = s
+                .issue_counts
+                .iter()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect();
+            if let Some(first) = s.issues.first() {
+                parts.push(format!("first: {first}"));
+            }
+            parts.join(" ")
+        });
+        grid.push([
+            f.path.display().to_string(),
+            format!("{:.2}", f.size_bytes as f64 / 1e6),
+            f.scan
+                .as_ref()
+                .map_or_else(|| "-".into(), |s| s.messages.to_string()),
+            f.transitions.to_string(),
+            if f.skipped_duplicate {
+                "already in table".into()
+            } else if f.scan.as_ref().is_some_and(|s| !s.complete) {
+                "added (truncated)".into()
+            } else {
+                "added".into()
+            },
+            f.assembly
+                .as_ref()
+                .map_or_else(|| "-".into(), |a| a.gap_count.to_string()),
+            f.assembly.as_ref().map_or_else(
+                || "-".into(),
+                |a| {
+                    a.rejected
+                        .iter()
+                        .map(|(k, v)| format!("{k}={v}"))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                },
+            ),
+            damage,
+        ]);
+    }
+    println!("{}", grid.render());
+    let c = &report.table.counts;
+    let mut t = Summary::new("replay table");
+    t.row("transitions added", report.transitions_added)
+        .row("transitions", c.transitions)
+        .row("human transitions", c.human_transitions)
+        .row("recordings", c.recordings)
+        .float("seconds", report.elapsed_s);
+    println!("{}", t.render());
+    Ok(())
+}

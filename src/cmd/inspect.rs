@@ -1,0 +1,60 @@
+//! `hdsac inspect PATH [--json]`: what a recording (.mcap) or a replay table (directory) holds.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use hdsac_ingest::Summary as Inspection;
+use hdsac_ingest::inspect::inspect_path;
+
+use crate::report::Summary;
+
+/// Summarise a recording or a replay table.
+#[derive(Debug, Clone, clap::Args)]
+pub struct InspectArgs {
+    /// An MCAP recording or a replay-table directory.
+    pub path: PathBuf,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// # Errors
+/// When the path cannot be read (damage inside a recording is counted, not an error).
+pub fn run(args: &InspectArgs) -> anyhow::Result<Inspection> {
+    inspect_path(&args.path).with_context(|| format!("inspecting {}", args.path.display()))
+}
+
+/// # Errors
+/// JSON serialisation.
+pub fn print(s: &Inspection, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    let mut t = Summary::new(format!("{} {}", s.kind, s.path.display()));
+    t.row("vehicles", s.vehicles.join(", "))
+        .row("episodes", s.episodes)
+        .row("transitions (steps)", s.transitions)
+        .row("human transitions", s.human_transitions)
+        .row("takeover starts", s.takeover_starts)
+        .float("takeover rate", s.takeover_rate)
+        .float("total cost", s.total_cost)
+        .float("total reward", s.total_reward)
+        .row("successes", s.successes)
+        .float("success rate", s.success_rate)
+        .float("duration s", s.duration_s);
+    if let Some((a, b)) = s.time_span_ns {
+        t.row("time span ns", format!("{a} .. {b}"));
+    }
+    if let Some(m) = s.messages {
+        t.row("messages", m);
+    }
+    if let Some(i) = s.issues {
+        t.row("issues", i);
+    }
+    if let Some(r) = s.recordings {
+        t.row("recordings", r);
+    }
+    println!("{}", t.render());
+    Ok(())
+}

@@ -1,0 +1,374 @@
+//! `hdsac sim --record run.mcap`: a [`StepObserver`] that writes a drive as exactly the messages
+//! a live vehicle publishes (Observation, StepReport, EpisodeEvent, Heartbeat), plus a
+//! `foxglove.SceneUpdate` top-down view, so recordings of the simulator and of real vehicles
+//! go through the same ingest.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use hdsac_ingest::{RecordError, Recorder, RecorderOptions};
+use hdsac_schemas::google::protobuf::Timestamp;
+use hdsac_schemas::{Topic, VehicleId, foxglove, v1};
+use hdsac_sim::geom::{OrientedBox, Vec2};
+use hdsac_sim::map::LineType;
+use hdsac_sim::rollout::{EpisodeStats, StepObserver, StepRecord};
+use hdsac_sim::vehicle::ENV_DT;
+use hdsac_sim::{Env, OBS_DIM, Observation};
+
+/// The vehicle id the simulator records under.
+pub const SIM_VEHICLE_ID: &str = "sim-0";
+/// A heartbeat every this many steps (and at every episode start).
+const HEARTBEAT_EVERY: u64 = 100;
+/// Sampling step along curved lane edges for the scene's road lines (m).
+const LINE_STEP_M: f64 = 2.0;
+
+/// Records a run; errors are kept and returned by [`SimRecorder::finish`] since observer hooks
+/// cannot fail.
+pub struct SimRecorder {
+    rec: Option<Recorder<BufWriter<File>>>,
+    error: Option<RecordError>,
+    vehicle: VehicleId,
+    base_ns: u64,
+    /// Distinguishes this run's episodes from other runs' in one table.
+    run_id: u64,
+    steps_total: u64,
+    sequences: [u64; Topic::ALL.len()],
+    episode_id: u64,
+    seed: u64,
+    /// The env was just reset: the next scene carries the map.
+    send_map: bool,
+    last_outcome: Option<v1::Outcome>,
+}
+
+impl std::fmt::Debug for SimRecorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimRecorder")
+            .field("vehicle", &self.vehicle)
+            .field("steps_total", &self.steps_total)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimRecorder {
+    /// # Errors
+    /// When the file cannot be created.
+    pub fn create(path: &Path) -> anyhow::Result<Self> {
+        let rec = Recorder::create(path, RecorderOptions::default())
+            .with_context(|| format!("cannot record to {}", path.display()))?;
+        let base_ns = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX / 2));
+        Ok(Self {
+            rec: Some(rec),
+            error: None,
+            vehicle: VehicleId::new(SIM_VEHICLE_ID)?,
+            base_ns,
+            run_id: (base_ns / 1_000_000) * 1_000,
+            steps_total: 0,
+            sequences: [0; Topic::ALL.len()],
+            episode_id: 0,
+            seed: 0,
+            send_map: false,
+            last_outcome: None,
+        })
+    }
+
+    /// Writes the summary and footer.
+    ///
+    /// # Errors
+    /// The first write failure of the run, or the final one.
+    pub fn finish(mut self) -> anyhow::Result<u64> {
+        if let Some(e) = self.error.take() {
+            return Err(e).context("recording failed");
+        }
+        let Some(rec) = self.rec.take() else {
+            return Ok(0);
+        };
+        let n = rec.messages();
+        rec.finish().context("finishing the recording")?;
+        Ok(n)
+    }
+
+    fn stamp(&self) -> u64 {
+        self.base_ns + (self.steps_total as f64 * ENV_DT * 1e9) as u64
+    }
+
+    fn header(&mut self, topic: Topic, step: u32) -> Option<v1::Header> {
+        let k = topic as usize;
+        let sequence = self.sequences.get(k).copied().unwrap_or(0);
+        if let Some(s) = self.sequences.get_mut(k) {
+            *s += 1;
+        }
+        Some(v1::Header {
+            vehicle_id: self.vehicle.to_string(),
+            sequence,
+            stamp_ns: i64::try_from(self.stamp()).unwrap_or(i64::MAX),
+            episode_id: self.episode_id,
+            step,
+        })
+    }
+
+    fn write<M: hdsac_schemas::NamedMessage>(&mut self, topic: Topic, msg: &M) {
+        if self.error.is_some() {
+            return;
+        }
+        let t = self.stamp();
+        if let Some(rec) = self.rec.as_mut() {
+            if let Err(e) = rec.write_vehicle(&self.vehicle, topic, t, msg) {
+                self.error = Some(e);
+            }
+        }
+    }
+
+    fn observation(&mut self, step: u32, obs: &Observation) {
+        let msg = v1::Observation {
+            header: self.header(Topic::Obs, step),
+            values: obs.to_vec(),
+            dims: OBS_DIM as u32,
+        };
+        self.write(Topic::Obs, &msg);
+    }
+
+    fn heartbeat(&mut self, step: u32) {
+        let msg = v1::Heartbeat {
+            header: self.header(Topic::Heartbeat, step),
+            role: "vehicle".into(),
+            descriptor: Some(v1::StreamDescriptor {
+                obs_dim: OBS_DIM as u32,
+                action_dim: 2,
+                obs_layout: "hdsac-sim".into(),
+            }),
+        };
+        self.write(Topic::Heartbeat, &msg);
+    }
+}
+
+fn outcome(r: &StepRecord<'_>) -> v1::Outcome {
+    let i = &r.result.info;
+    v1::Outcome {
+        success: i.arrive_dest,
+        crash_vehicle: i.crash_vehicle,
+        crash_object: i.crash_object,
+        out_of_road: i.out_of_road,
+        route_completion: i.route_completion as f32,
+        speed: i.speed_ms as f32,
+    }
+}
+
+impl StepObserver for SimRecorder {
+    fn on_reset(&mut self, episode: u64, seed: u64, obs: &Observation) {
+        self.episode_id = self.run_id + episode;
+        self.seed = seed;
+        self.send_map = true;
+        self.heartbeat(0);
+        let start = v1::EpisodeEvent {
+            header: self.header(Topic::Episode, 0),
+            kind: v1::episode_event::Kind::Start as i32,
+            seed,
+            scenario: format!("hdsac-sim/{seed}"),
+            ..Default::default()
+        };
+        self.write(Topic::Episode, &start);
+        self.observation(0, obs);
+    }
+
+    fn on_step(&mut self, r: &StepRecord<'_>) {
+        let step = r.result.info.episode_length.saturating_sub(1);
+        self.steps_total += 1;
+        let out = outcome(r);
+        let report = v1::StepReport {
+            header: self.header(Topic::Step, step),
+            next_obs: r.result.obs.to_vec(),
+            a_n: r.a_n.to_vec(),
+            a_h: r.a_h.map(|a| a.to_vec()).unwrap_or_default(),
+            has_human: r.a_h.is_some(),
+            a_b: r.a_b.to_vec(),
+            takeover: r.takeover,
+            takeover_start: r.takeover_start,
+            reward: r.result.reward as f32,
+            cost: r.result.cost as f32,
+            terminated: r.result.terminated,
+            truncated: r.result.truncated,
+            outcome: Some(out),
+            policy_version: 0,
+        };
+        self.write(Topic::Step, &report);
+        self.last_outcome = Some(out);
+        if !(r.result.terminated || r.result.truncated) {
+            self.observation(step + 1, &r.result.obs);
+        }
+        if self.steps_total % HEARTBEAT_EVERY == 0 {
+            self.heartbeat(step + 1);
+        }
+    }
+
+    fn on_episode(&mut self, stats: &EpisodeStats) {
+        let end = v1::EpisodeEvent {
+            header: self.header(Topic::Episode, stats.episode_length),
+            kind: v1::episode_event::Kind::End as i32,
+            seed: self.seed,
+            scenario: format!("hdsac-sim/{}", self.seed),
+            outcome: self.last_outcome.take(),
+            steps: stats.episode_length,
+            total_reward: stats.episodic_return as f32,
+            total_cost: stats.episodic_cost as f32,
+        };
+        self.write(Topic::Episode, &end);
+    }
+
+    fn on_env(&mut self, env: &Env) {
+        let ts = timestamp(self.stamp());
+        let mut entities = Vec::with_capacity(2);
+        if std::mem::take(&mut self.send_map) {
+            entities.push(map_entity(env, ts));
+        }
+        entities.push(actors_entity(env, ts));
+        let msg = foxglove::SceneUpdate {
+            deletions: Vec::new(),
+            entities,
+        };
+        self.write(Topic::Scene, &msg);
+    }
+}
+
+fn timestamp(ns: u64) -> Timestamp {
+    Timestamp {
+        seconds: i64::try_from(ns / 1_000_000_000).unwrap_or(i64::MAX),
+        nanos: i32::try_from(ns % 1_000_000_000).unwrap_or(0),
+    }
+}
+
+fn color(r: f64, g: f64, b: f64) -> Option<foxglove::Color> {
+    Some(foxglove::Color { r, g, b, a: 1.0 })
+}
+
+fn point(p: Vec2) -> foxglove::Point3 {
+    foxglove::Point3 {
+        x: p.x,
+        y: p.y,
+        z: 0.0,
+    }
+}
+
+/// Lane edges as line strips: continuous lines white, broken ones grey.
+fn map_entity(env: &Env, ts: Timestamp) -> foxglove::SceneEntity {
+    let mut lines = Vec::new();
+    for lane in env.map().network.roads.iter().flat_map(|r| r.lanes.iter()) {
+        for (line, side) in [(lane.line_left, 1.0), (lane.line_right, -1.0)] {
+            let c = match line {
+                LineType::None => continue,
+                LineType::Broken => color(0.6, 0.6, 0.6),
+                LineType::Continuous | LineType::Side => color(1.0, 1.0, 1.0),
+            };
+            let len = lane.length();
+            let steps = if lane.curvature() == 0.0 {
+                1
+            } else {
+                (len / LINE_STEP_M).ceil().max(1.0) as usize
+            };
+            let lat = side * lane.width / 2.0;
+            lines.push(foxglove::LinePrimitive {
+                r#type: foxglove::line_primitive::Type::LineStrip as i32,
+                thickness: 0.15,
+                points: (0..=steps)
+                    .map(|k| point(lane.position(len * k as f64 / steps as f64, lat)))
+                    .collect(),
+                color: c,
+                ..Default::default()
+            });
+        }
+    }
+    foxglove::SceneEntity {
+        timestamp: Some(ts),
+        frame_id: "map".into(),
+        id: "road".into(),
+        lines,
+        ..Default::default()
+    }
+}
+
+fn cube(b: &OrientedBox, height: f64, c: Option<foxglove::Color>) -> foxglove::CubePrimitive {
+    let half = b.heading / 2.0;
+    foxglove::CubePrimitive {
+        pose: Some(foxglove::Pose {
+            position: Some(foxglove::Vector3 {
+                x: b.center.x,
+                y: b.center.y,
+                z: height / 2.0,
+            }),
+            orientation: Some(foxglove::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: half.sin(),
+                w: half.cos(),
+            }),
+        }),
+        size: Some(foxglove::Vector3 {
+            x: 2.0 * b.half_length,
+            y: 2.0 * b.half_width,
+            z: height,
+        }),
+        color: c,
+    }
+}
+
+/// Ego (blue), traffic (grey) and static objects (orange) as boxes.
+fn actors_entity(env: &Env, ts: Timestamp) -> foxglove::SceneEntity {
+    let scene = env.scene();
+    let mut cubes: Vec<_> = scene
+        .vehicles
+        .iter()
+        .map(|(b, ego)| {
+            let c = if *ego {
+                color(0.2, 0.5, 1.0)
+            } else {
+                color(0.7, 0.7, 0.7)
+            };
+            cube(b, 1.5, c)
+        })
+        .collect();
+    cubes.extend(
+        scene
+            .objects
+            .iter()
+            .map(|(b, _)| cube(b, 0.8, color(1.0, 0.5, 0.0))),
+    );
+    foxglove::SceneEntity {
+        timestamp: Some(ts),
+        frame_id: "map".into(),
+        id: "actors".into(),
+        cubes,
+        ..Default::default()
+    }
+}
+
+/// Two observers called in turn (the progress bar and the recorder).
+pub struct Pair<'a>(pub &'a mut dyn StepObserver, pub &'a mut dyn StepObserver);
+
+impl std::fmt::Debug for Pair<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Pair")
+    }
+}
+
+impl StepObserver for Pair<'_> {
+    fn on_reset(&mut self, episode: u64, seed: u64, obs: &Observation) {
+        self.0.on_reset(episode, seed, obs);
+        self.1.on_reset(episode, seed, obs);
+    }
+    fn on_step(&mut self, record: &StepRecord<'_>) {
+        self.0.on_step(record);
+        self.1.on_step(record);
+    }
+    fn on_episode(&mut self, stats: &EpisodeStats) {
+        self.0.on_episode(stats);
+        self.1.on_episode(stats);
+    }
+    fn on_env(&mut self, env: &Env) {
+        self.0.on_env(env);
+        self.1.on_env(env);
+    }
+}
