@@ -13,7 +13,7 @@ use crate::pipeline::read_recording;
 use crate::record::{RecordError, Recorder, RecorderOptions};
 use crate::synth::{SynthConfig, record_synthetic};
 
-/// Measured figures.
+/// Measured figures. Read = scan + CRC + zstd + protobuf decode + transition assembly.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct BenchReport {
     pub obs_dim: usize,
@@ -21,18 +21,21 @@ pub struct BenchReport {
     pub messages: u64,
     pub recording_bytes: u64,
     pub record_s: f64,
-    /// Best of `repeats` single-threaded read + decode + assemble passes.
+    /// Best of `repeats` single-threaded reads.
     pub read_s: f64,
-    pub read_mb_per_s: f64,
-    pub read_transitions_per_s: f64,
-    /// Parquet write of the table (one core).
+    /// One core: transitions assembled per second from the recording in memory.
+    pub transitions_per_second: f64,
+    /// One core: MB (10^6 bytes) of MCAP read per second.
+    pub megabytes_per_second: f64,
+    /// Parquet (zstd) write of the table, one core.
     pub table_write_s: f64,
     pub table_bytes: u64,
-    /// read + table write.
-    pub ingest_transitions_per_s: f64,
-    /// Read of the same recording on every core at once (one copy per thread).
+    /// One core, read and table write together (what `hdsac ingest` does for one file).
+    pub with_table_write_transitions_per_second: f64,
+    /// All cores at once, one recording per thread (how `hdsac ingest` spreads files).
     pub threads: usize,
-    pub parallel_transitions_per_s: f64,
+    pub all_cores_transitions_per_second: f64,
+    pub all_cores_megabytes_per_second: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -43,6 +46,20 @@ pub enum BenchError {
     Table(#[from] table::TableError),
     #[error("temporary directory: {0}")]
     Io(#[from] std::io::Error),
+}
+
+/// A synthetic session of at least `transitions` transitions: 4 vehicles interleaved, episodes
+/// of 500 steps, the simulator's observation size, a scene every 50 steps.
+#[must_use]
+pub fn bench_config(transitions: usize) -> SynthConfig {
+    let (vehicles, steps) = (4, 500);
+    SynthConfig {
+        vehicles,
+        steps_per_episode: steps,
+        episodes_per_vehicle: transitions.div_ceil(vehicles * steps).max(1),
+        scene_every: 50,
+        ..SynthConfig::default()
+    }
 }
 
 /// Records a synthetic session of `cfg` in memory and times ingesting it.
@@ -69,6 +86,7 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
     let mut read_s = f64::INFINITY;
     let mut read = run();
     for _ in 0..repeats.max(1) {
+        // The first pass above warmed caches and the allocator.
         let t = Instant::now();
         read = run();
         read_s = read_s.min(t.elapsed().as_secs_f64());
@@ -105,6 +123,7 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
     let parallel_s = t.elapsed().as_secs_f64();
 
     let mb = bytes.len() as f64 / 1e6;
+    let all = threads as f64 / parallel_s;
     Ok(BenchReport {
         obs_dim: cfg.obs_dim,
         transitions: n,
@@ -112,13 +131,14 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
         recording_bytes: bytes.len() as u64,
         record_s,
         read_s,
-        read_mb_per_s: mb / read_s,
-        read_transitions_per_s: n as f64 / read_s,
+        transitions_per_second: n as f64 / read_s,
+        megabytes_per_second: mb / read_s,
         table_write_s,
         table_bytes,
-        ingest_transitions_per_s: n as f64 / (read_s + table_write_s),
+        with_table_write_transitions_per_second: n as f64 / (read_s + table_write_s),
         threads,
-        parallel_transitions_per_s: (n as f64 * threads as f64) / parallel_s,
+        all_cores_transitions_per_second: n as f64 * all,
+        all_cores_megabytes_per_second: mb * all,
     })
 }
 

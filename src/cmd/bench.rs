@@ -26,6 +26,8 @@ pub struct BenchCommand {
 pub enum BenchTarget {
     /// Env steps/s (zero actions, expert-driven, replayed) and expert decision times.
     Sim(BenchSimArgs),
+    /// Ingest throughput (MB/s of MCAP, transitions/s) on one core and on all cores.
+    Ingest(super::bench_ingest::BenchIngestArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -67,6 +69,10 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
                 print_table(&b);
             }
             Ok(())
+        }
+        BenchTarget::Ingest(args) => {
+            let b = super::bench_ingest::run(args)?;
+            super::bench_ingest::print(&b, args.json)
         }
     }
 }
