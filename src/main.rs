@@ -22,6 +22,10 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Evaluate a trained checkpoint's policy on the native simulator (the keys of `sim --json`).
     Eval(cmd::eval::EvalArgs),
+    /// Build or extend a replay table from MCAP recordings (intervention labels included).
+    Ingest(cmd::ingest::IngestArgs),
+    /// Show what a recording (.mcap) or replay table (directory) holds.
+    Inspect(cmd::inspect::InspectArgs),
     /// Print the crate version.
     Version,
 }
@@ -31,6 +35,14 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(c) => cmd::sim::run(&c),
         Command::Bench(c) => cmd::bench::run(&c),
+        Command::Ingest(args) => {
+            let report = cmd::ingest::run(&args)?;
+            cmd::ingest::print(&report, args.json)
+        }
+        Command::Inspect(args) => {
+            let summary = cmd::inspect::run(&args)?;
+            cmd::inspect::print(&summary, args.json)
+        }
         Command::Version => {
             println!("hdsac {}", env!("CARGO_PKG_VERSION"));
             Ok(())

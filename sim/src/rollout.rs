@@ -18,6 +18,7 @@ use crate::takeover::{
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use std::time::Instant;
 
 /// Steps after which an episode is cut when the env has no horizon (so a run always ends).
@@ -85,6 +86,57 @@ impl Driver for RandomDriver {
             self.rng.random_range(-1.0..=1.0),
             self.rng.random_range(-1.0..=1.0),
         ]
+    }
+}
+
+/// Another driver's action plus Gaussian noise, clipped to [-1, 1]: the noise-injection way
+/// (DART) of recording expert drives that also visit the states just off the expert's path,
+/// so that imitation learns to recover from its own small errors.
+pub struct NoisyDriver {
+    inner: Box<dyn Driver>,
+    /// `None`: no noise.
+    noise: Option<Normal<f32>>,
+    rng: ChaCha8Rng,
+}
+
+impl NoisyDriver {
+    /// `std` is the noise's standard deviation per action component (a non-finite or negative
+    /// value means no noise); `seed` seeds one stream that runs on across episodes.
+    #[must_use]
+    pub fn new(inner: Box<dyn Driver>, std: f32, seed: u64) -> Self {
+        Self {
+            inner,
+            noise: Normal::new(0.0, std).ok().filter(|_| std > 0.0),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x006e_6f69_7379),
+        }
+    }
+}
+
+impl std::fmt::Debug for NoisyDriver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NoisyDriver")
+            .field("inner", &self.inner.name())
+            .field("std", &self.noise.map_or(0.0, |n| n.std_dev()))
+            .finish_non_exhaustive()
+    }
+}
+
+impl Driver for NoisyDriver {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn reset(&mut self, seed: u64) {
+        self.inner.reset(seed);
+    }
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        let a = self.inner.act(env);
+        match self.noise {
+            Some(n) => [
+                (a[0] + n.sample(&mut self.rng)).clamp(-1.0, 1.0),
+                (a[1] + n.sample(&mut self.rng)).clamp(-1.0, 1.0),
+            ],
+            None => a,
+        }
     }
 }
 
@@ -204,6 +256,8 @@ pub trait StepObserver {
     fn on_step(&mut self, _record: &StepRecord<'_>) {}
     /// After every episode.
     fn on_episode(&mut self, _stats: &EpisodeStats) {}
+    /// After a reset and after every step, with the whole env (scene views read it).
+    fn on_env(&mut self, _env: &Env) {}
 }
 
 /// An observer that does nothing.
@@ -305,6 +359,7 @@ pub fn run_episode(
         h.reset();
     }
     observer.on_reset(episode, seed, env.observation());
+    observer.on_env(env);
     let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
     let mut stats = EpisodeStats {
         seed,
@@ -351,6 +406,7 @@ pub fn run_episode(
             takeover: decision.takeover,
             takeover_start: decision.takeover_start,
         });
+        observer.on_env(env);
         if result.terminated || result.truncated || stats.episode_length >= cap {
             stats.success = result.info.arrive_dest;
             stats.truncated = !result.terminated;
@@ -549,5 +605,30 @@ mod tests {
         assert_eq!(s.steps_per_second, 200.0);
         assert_eq!(s.takeover_rate, 0.1);
         assert_eq!(RunSummary::from_episodes(&[], 1.0), RunSummary::default());
+    }
+
+    #[test]
+    fn noisy_driver_perturbs_within_bounds_reproducibly_and_zero_noise_is_the_inner_driver() {
+        let mut env = Env::generated(EnvConfig::default()).unwrap();
+        env.reset(1000).unwrap();
+        let constant = || -> Box<dyn Driver> { Box::new(ZeroDriver) };
+        let mut quiet = NoisyDriver::new(constant(), 0.0, 1);
+        assert_eq!(quiet.act(&env), [0.0, 0.0]);
+        let mut nan = NoisyDriver::new(constant(), f32::NAN, 1);
+        assert_eq!(nan.act(&env), [0.0, 0.0]);
+
+        let draws = |seed| {
+            let mut d = NoisyDriver::new(constant(), 0.5, seed);
+            (0..200).map(|_| d.act(&env)).collect::<Vec<_>>()
+        };
+        let (a, b, c) = (draws(3), draws(3), draws(4));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        assert!(a.iter().flatten().all(|v| (-1.0..=1.0).contains(v)));
+        let mean = a.iter().map(|x| x[0]).sum::<f32>() / 200.0;
+        let var = a.iter().map(|x| (x[0] - mean).powi(2)).sum::<f32>() / 200.0;
+        assert!(mean.abs() < 0.15, "{mean}");
+        // Clipping at +-1 trims the tails a little: the std is close to, not above, 0.5.
+        assert!((0.35..0.55).contains(&var.sqrt()), "{}", var.sqrt());
     }
 }

@@ -29,6 +29,8 @@ pub enum BenchTarget {
     /// H-DSAC gradient steps/s at the paper's configuration next to a plain f32 matmul's FLOP
     /// rate measured in the same run, and one-observation policy inference time.
     Train(BenchTrainArgs),
+    /// Ingest throughput (MB/s of MCAP, transitions/s) on one core and on all cores.
+    Ingest(super::bench_ingest::BenchIngestArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -86,6 +88,10 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchTarget::Train(args) => bench_train(args),
+        BenchTarget::Ingest(args) => {
+            let b = super::bench_ingest::run(args)?;
+            super::bench_ingest::print(&b, args.json)
+        }
     }
 }
 

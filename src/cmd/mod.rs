@@ -2,8 +2,12 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod bench_ingest;
 pub mod eval;
+pub mod ingest;
+pub mod inspect;
 pub mod sim;
+pub mod sim_record;
 pub mod train;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};

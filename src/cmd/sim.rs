@@ -5,7 +5,9 @@ use super::DriverChoice;
 use crate::render::{ActorRole, RenderActor, RenderScene, render_scene};
 use crate::report::{Grid, Summary, format_float, progress};
 use anyhow::Context;
-use hdsac_sim::rollout::{self, EpisodeStats, RunReport, SimulatedHuman, StepObserver};
+use hdsac_sim::rollout::{
+    self, EpisodeStats, NoisyDriver, RunReport, SimulatedHuman, StepObserver,
+};
 use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use std::path::PathBuf;
 
@@ -24,6 +26,15 @@ pub enum SimAction {
     /// Draw a scenario's map (roads, lane lines, route, obstacles, traffic, ego) to a PNG or SVG,
     /// optionally after driving some steps.
     Render(RenderArgs),
+}
+
+fn parse_noise(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "{s:?} is not a finite, non-negative standard deviation"
+        )),
+    }
 }
 
 fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
@@ -55,12 +66,22 @@ pub struct RunArgs {
     /// Steps after which an episode is truncated (SafeMetaDriveEnv's default is 1000).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
     pub horizon: u32,
-    /// Seed of the random driver's action stream (scenario seeds come from --scenarios).
+    /// Gaussian noise (standard deviation per action component) added to the driver's action,
+    /// clipped to [-1, 1]; expert drives with noise visit the states just off its path, which
+    /// imitation needs to learn recovering (DART). Seeded by --seed.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_noise)]
+    pub action_noise: f32,
+    /// Seed of the random driver's and the action noise's streams (scenario seeds come from
+    /// --scenarios).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Also print one row per episode (seed, outcome, cost, length).
     #[arg(long)]
     pub per_episode: bool,
+    /// Record the drive to this MCAP file as the messages a live vehicle publishes, plus a
+    /// foxglove.SceneUpdate top-down view.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// Options of `hdsac sim render`.
@@ -150,18 +171,40 @@ impl StepObserver for Progress {
 pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport> {
     let mut env = make_env(args.horizon)?;
     let mut driver = args.driver.build(args.seed);
+    if args.action_noise > 0.0 {
+        driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
+    }
     let mut human = args.takeover.then(SimulatedHuman::default);
     let mut observer = Progress::new(args.episodes, !show_progress);
-    let report = rollout::run(
-        &mut env,
-        driver.as_mut(),
-        human.as_mut(),
-        args.scenarios,
-        args.episodes,
-        &mut observer,
-    )
+    let mut recorder = args
+        .record
+        .as_deref()
+        .map(super::sim_record::SimRecorder::create)
+        .transpose()?;
+    let report = match recorder.as_mut() {
+        Some(r) => rollout::run(
+            &mut env,
+            driver.as_mut(),
+            human.as_mut(),
+            args.scenarios,
+            args.episodes,
+            &mut super::sim_record::Pair(&mut observer, r),
+        ),
+        None => rollout::run(
+            &mut env,
+            driver.as_mut(),
+            human.as_mut(),
+            args.scenarios,
+            args.episodes,
+            &mut observer,
+        ),
+    }
     .context("running episodes")?;
     observer.bar.finish_and_clear();
+    if let (Some(r), Some(path)) = (recorder, &args.record) {
+        let n = r.finish()?;
+        eprintln!("recorded {n} messages to {}", path.display());
+    }
     Ok(report)
 }
 

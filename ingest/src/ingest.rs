@@ -1,0 +1,428 @@
+//! Recordings in, replay table out: the library side of `hdsac ingest`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use hdsac_dataset::table::{self, NewRecording, RecordingProvenance, TableError, TableInfo};
+use hdsac_dataset::{Dims, TransitionColumns};
+
+use crate::assemble::{AssemblerConfig, AssemblyReport};
+use crate::decode::DecoderRegistry;
+use crate::mcap_read::{ReadLimits, ScanReport};
+use crate::pipeline::{DecodeReport, RecordingRead, read_recording};
+
+/// Ingest settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IngestOptions {
+    pub assembler: AssemblerConfig,
+    pub limits: ReadLimits,
+    /// Files read in parallel (1: one core).
+    pub threads: usize,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        Self {
+            assembler: AssemblerConfig::default(),
+            limits: ReadLimits::default(),
+            threads: std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
+        }
+    }
+}
+
+/// What happened to one input file.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FileReport {
+    pub path: PathBuf,
+    pub size_bytes: u64,
+    pub blake3: String,
+    /// Already in the table (append): not read.
+    pub skipped_duplicate: bool,
+    pub transitions: u64,
+    pub scan: Option<ScanReport>,
+    pub decode: Option<DecodeReport>,
+    pub assembly: Option<AssemblyReport>,
+}
+
+/// What an ingest did.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct IngestReport {
+    pub files: Vec<FileReport>,
+    pub transitions_added: u64,
+    pub table: TableInfo,
+    pub elapsed_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: vectors of {found:?}, the other inputs have {expected:?}")]
+    DimsMismatch {
+        path: PathBuf,
+        expected: Dims,
+        found: Dims,
+    },
+    #[error("no input has any transition, so the table's dimensions are unknown")]
+    NoDims,
+    #[error("{0} already holds a replay table; pass --append to add to it")]
+    TableExists(PathBuf),
+    #[error(transparent)]
+    Table(#[from] TableError),
+}
+
+/// Provenance of one recording from what was read.
+#[must_use]
+pub fn provenance(
+    path: &Path,
+    bytes: &[u8],
+    hash: &str,
+    read: &RecordingRead,
+) -> RecordingProvenance {
+    let a = &read.assembly;
+    RecordingProvenance {
+        file_name: path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        size_bytes: bytes.len() as u64,
+        blake3: hash.to_owned(),
+        messages: read.scan.messages,
+        transitions: read.columns.len() as u64,
+        episodes: a.episodes.values().filter(|e| e.transitions > 0).count() as u64,
+        successes: a
+            .episodes
+            .values()
+            .filter(|e| e.transitions > 0 && e.success == Some(true))
+            .count() as u64,
+        issues: read.scan.issue_counts.values().sum::<u64>()
+            + read.decode.malformed.values().sum::<u64>()
+            + a.rejected_total()
+            + a.gap_count,
+    }
+}
+
+/// blake3 of a file's bytes, hex.
+#[must_use]
+pub fn hash_bytes(bytes: &[u8]) -> String {
+    blake3::hash(bytes).to_hex().to_string()
+}
+
+struct Loaded {
+    path: PathBuf,
+    bytes_len: u64,
+    hash: String,
+    read: Option<(RecordingProvenance, RecordingRead)>,
+}
+
+fn load(
+    path: &Path,
+    skip: &dyn Fn(&str) -> bool,
+    opts: &IngestOptions,
+) -> Result<Loaded, IngestError> {
+    let bytes = std::fs::read(path).map_err(|source| IngestError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let hash = hash_bytes(&bytes);
+    let read = if skip(&hash) {
+        None
+    } else {
+        let source = path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let r = read_recording(
+            &bytes,
+            &source,
+            &DecoderRegistry::hdsac(),
+            opts.assembler,
+            &opts.limits,
+        );
+        Some((provenance(path, &bytes, &hash, &r), r))
+    };
+    Ok(Loaded {
+        path: path.to_owned(),
+        bytes_len: bytes.len() as u64,
+        hash,
+        read,
+    })
+}
+
+/// Ingests `paths` into the table at `out_dir`: a new table, or with `append` added to the
+/// existing one (recordings already in it are skipped by hash). An existing table without
+/// `append` is an error.
+///
+/// # Errors
+/// See [`IngestError`]. Damage inside a recording is not an error: it is in the report.
+pub fn ingest_files(
+    paths: &[PathBuf],
+    out_dir: &Path,
+    append: bool,
+) -> Result<IngestReport, IngestError> {
+    ingest_files_with(paths, out_dir, append, &IngestOptions::default())
+}
+
+/// [`ingest_files`] with explicit options.
+///
+/// # Errors
+/// See [`IngestError`].
+pub fn ingest_files_with(
+    paths: &[PathBuf],
+    out_dir: &Path,
+    append: bool,
+    opts: &IngestOptions,
+) -> Result<IngestReport, IngestError> {
+    let started = Instant::now();
+    let has_table = out_dir.join(table::INFO_FILE).exists();
+    // Replacing a table silently would lose what earlier recordings added.
+    if has_table && !append {
+        return Err(IngestError::TableExists(out_dir.to_owned()));
+    }
+    let existing = if has_table {
+        Some(table::read_info(out_dir)?)
+    } else {
+        None
+    };
+    let skip = |hash: &str| existing.as_ref().is_some_and(|i| i.has_recording(hash));
+    let loaded = load_all(paths, &skip, opts)?;
+
+    let mut dims = existing.as_ref().map(|i| i.dims).or(opts.assembler.dims);
+    for l in &loaded {
+        if let Some((_, r)) = &l.read {
+            if r.columns.is_empty() {
+                continue;
+            }
+            let found = r.columns.dims();
+            match dims {
+                None => dims = Some(found),
+                Some(expected) if expected != found => {
+                    return Err(IngestError::DimsMismatch {
+                        path: l.path.clone(),
+                        expected,
+                        found,
+                    });
+                }
+                Some(_) => {}
+            }
+        }
+    }
+    let Some(dims) = dims else {
+        return Err(IngestError::NoDims);
+    };
+    // Files with no rows carry dims (0, 0); give them the table's so they can be recorded.
+    let empty = TransitionColumns::new(dims);
+    let new: Vec<NewRecording<'_>> = loaded
+        .iter()
+        .filter_map(|l| l.read.as_ref())
+        .map(|(p, r)| NewRecording {
+            provenance: p,
+            columns: if r.columns.is_empty() {
+                &empty
+            } else {
+                &r.columns
+            },
+        })
+        .collect();
+    let outcome = if append {
+        table::append_table(out_dir, dims, &new)?
+    } else {
+        table::write_table(out_dir, dims, &new)?
+    };
+    let added: std::collections::HashSet<&String> = outcome.added.iter().collect();
+    let mut transitions_added = 0;
+    let files = loaded
+        .into_iter()
+        .map(|l| {
+            let (transitions, scan, decode, assembly) = match l.read {
+                Some((p, r)) => {
+                    if added.contains(&p.blake3) {
+                        transitions_added += p.transitions;
+                    }
+                    (
+                        p.transitions,
+                        Some(r.scan),
+                        Some(r.decode),
+                        Some(r.assembly),
+                    )
+                }
+                None => (0, None, None, None),
+            };
+            FileReport {
+                skipped_duplicate: scan.is_none() || !added.contains(&l.hash),
+                path: l.path,
+                size_bytes: l.bytes_len,
+                blake3: l.hash,
+                transitions,
+                scan,
+                decode,
+                assembly,
+            }
+        })
+        .collect();
+    Ok(IngestReport {
+        files,
+        transitions_added,
+        table: outcome.info,
+        elapsed_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn load_all(
+    paths: &[PathBuf],
+    skip: &(dyn Fn(&str) -> bool + Sync),
+    opts: &IngestOptions,
+) -> Result<Vec<Loaded>, IngestError> {
+    let threads = opts.threads.clamp(1, paths.len().max(1));
+    if threads == 1 {
+        return paths.iter().map(|p| load(p, skip, opts)).collect();
+    }
+    // One file per task, results kept in input order so the table is deterministic.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut slots: Vec<Option<Result<Loaded, IngestError>>> =
+        (0..paths.len()).map(|_| None).collect();
+    let results = std::sync::Mutex::new(&mut slots);
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(p) = paths.get(i) else { break };
+                    let r = load(p, skip, opts);
+                    if let Ok(mut g) = results.lock() {
+                        g[i] = Some(r);
+                    }
+                }
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .zip(paths)
+        .map(|(r, p)| {
+            r.unwrap_or_else(|| {
+                Err(IngestError::Read {
+                    path: p.clone(),
+                    source: std::io::Error::other("reader thread failed"),
+                })
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RecorderOptions;
+    use crate::inspect::inspect_path;
+    use crate::synth::{SynthConfig, expected_stats, record_to_vec};
+
+    fn cfg(seed: u64) -> SynthConfig {
+        SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 25,
+            obs_dim: 8,
+            seed,
+            ..SynthConfig::default()
+        }
+    }
+
+    fn write(dir: &Path, name: &str, seed: u64) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(
+            &p,
+            record_to_vec(cfg(seed), RecorderOptions::default()).unwrap(),
+        )
+        .unwrap();
+        p
+    }
+
+    #[test]
+    fn ingest_builds_then_appends_and_never_duplicates() {
+        let tmp = tempfile::tempdir().unwrap();
+        let a = write(tmp.path(), "a.mcap", 1);
+        let b = write(tmp.path(), "b.mcap", 2);
+        let out = tmp.path().join("replay");
+        let per_file = expected_stats(&cfg(1)).transitions;
+
+        let r = ingest_files(std::slice::from_ref(&a), &out, false).unwrap();
+        assert_eq!(r.transitions_added, per_file);
+        assert_eq!(r.table.counts.transitions, per_file);
+
+        // Without --append an existing table is left alone.
+        assert!(matches!(
+            ingest_files(std::slice::from_ref(&b), &out, false),
+            Err(IngestError::TableExists(_))
+        ));
+
+        let r = ingest_files(&[a.clone(), b.clone()], &out, true).unwrap();
+        assert_eq!(r.transitions_added, per_file);
+        assert!(r.files[0].skipped_duplicate && !r.files[1].skipped_duplicate);
+        assert_eq!(r.table.counts.transitions, 2 * per_file);
+
+        let r = ingest_files(&[a, b], &out, true).unwrap();
+        assert_eq!(r.transitions_added, 0);
+        assert_eq!(r.table.counts.recordings, 2);
+
+        let s = inspect_path(&out).unwrap();
+        assert_eq!(s.transitions, 2 * per_file);
+        assert_eq!(
+            s.human_transitions,
+            2 * expected_stats(&cfg(1)).human_transitions
+        );
+    }
+
+    #[test]
+    fn inspect_of_recording_and_table_agree() {
+        let tmp = tempfile::tempdir().unwrap();
+        let a = write(tmp.path(), "a.mcap", 3);
+        let out = tmp.path().join("replay");
+        ingest_files(std::slice::from_ref(&a), &out, false).unwrap();
+        let (rec, tab) = (inspect_path(&a).unwrap(), inspect_path(&out).unwrap());
+        let st = expected_stats(&cfg(3));
+        assert_eq!(rec.kind, "recording");
+        assert_eq!(tab.kind, "table");
+        for s in [&rec, &tab] {
+            assert_eq!(s.transitions, st.transitions);
+            assert_eq!(s.human_transitions, st.human_transitions);
+            assert_eq!(s.episodes, st.episodes);
+            assert_eq!(s.successes, st.successes);
+            assert_eq!(s.vehicles, vec!["veh-0".to_owned(), "veh-1".to_owned()]);
+        }
+        assert_eq!(rec.time_span_ns, tab.time_span_ns);
+        assert_eq!(rec.issues, Some(0));
+    }
+
+    #[test]
+    fn parallel_and_serial_ingest_give_the_same_table() {
+        let tmp = tempfile::tempdir().unwrap();
+        let files: Vec<PathBuf> = (0..4)
+            .map(|i| write(tmp.path(), &format!("{i}.mcap"), i))
+            .collect();
+        let one = IngestOptions {
+            threads: 1,
+            ..IngestOptions::default()
+        };
+        let many = IngestOptions {
+            threads: 4,
+            ..IngestOptions::default()
+        };
+        ingest_files_with(&files, &tmp.path().join("s"), false, &one).unwrap();
+        ingest_files_with(&files, &tmp.path().join("p"), false, &many).unwrap();
+        let (_, s) = table::read_table(&tmp.path().join("s")).unwrap();
+        let (_, p) = table::read_table(&tmp.path().join("p")).unwrap();
+        assert_eq!(s.len(), 4 * expected_stats(&cfg(0)).transitions as usize);
+        assert_eq!(s, p);
+    }
+
+    #[test]
+    fn unreadable_input_is_an_error_and_leaves_no_table() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("replay");
+        let err = ingest_files(&[tmp.path().join("missing.mcap")], &out, false);
+        assert!(matches!(err, Err(IngestError::Read { .. })));
+        assert!(!out.join(table::INFO_FILE).exists());
+    }
+}
