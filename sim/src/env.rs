@@ -385,7 +385,17 @@ impl Env {
         }
         let fp = next.footprint(&self.params);
         let (crash_vehicle, crash_object) = contacts(&fp, &self.map.objects, &self.traffic);
-        if crash_vehicle || crash_object {
+        // A box already overlapping the ego (traffic moved into it) would freeze it forever if
+        // every contact reverted the step: a move that separates from everything it touches is
+        // allowed (still a crash, still a cost), anything else is blocked.
+        let escaping = (crash_vehicle || crash_object)
+            && separates(
+                &prev.footprint(&self.params),
+                &fp,
+                &self.map.objects,
+                &self.traffic,
+            );
+        if (crash_vehicle || crash_object) && !escaping {
             let steering = next.steering;
             next = prev;
             next.vx = 0.0;
@@ -713,6 +723,24 @@ fn contacts(fp: &OrientedBox, objects: &[StaticObject], traffic: &Traffic) -> (b
         }
     }
     (vehicle, object)
+}
+
+/// Whether moving the ego from `before` to `after` takes its centre farther from every box that
+/// `after` touches (a way out of an overlap, never a way into or through a box).
+fn separates(
+    before: &OrientedBox,
+    after: &OrientedBox,
+    objects: &[StaticObject],
+    traffic: &Traffic,
+) -> bool {
+    let away = |b: &OrientedBox| {
+        !b.intersects(after)
+            || (b.intersects(before)
+                && (b.center - after.center).norm_squared()
+                    > (b.center - before.center).norm_squared())
+    };
+    traffic.vehicles().iter().all(|v| away(&v.footprint()))
+        && objects.iter().all(|o| away(&o.footprint))
 }
 
 /// MetaDrive's `_is_out_of_road` with `on_continuous_line_done`: the centre is on no lane, or a

@@ -445,3 +445,47 @@ fn generated_maps_run_clean_under_random_and_lane_following_drivers() {
         "lane following makes progress: {best_completion}"
     );
 }
+
+#[test]
+fn an_ego_inside_an_overlap_can_leave_it_but_not_push_through() {
+    // A barrier placed over the ego's rear (as when traffic creeps into a standing ego): the
+    // old rule froze the ego for ever; now driving forward, away from the box, is allowed.
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    let spawn = lane.position(map.spawn_longitudinal, 0.0);
+    add_object(
+        &mut map,
+        ObjectKind::Barrier,
+        spawn - Vec2::new(2.5, 0.0),
+        (1.0, 3.0),
+    );
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    let start = env.ego().state.position;
+    let mut left_it = false;
+    for _ in 0..30 {
+        let s = env.step([0.0, 1.0]).unwrap();
+        if !s.info.crash_object {
+            left_it = true;
+            break;
+        }
+        assert_eq!(s.cost, 1.0);
+    }
+    assert!(left_it, "the ego stayed stuck in the barrier");
+    assert!(env.ego().state.position.x > start.x);
+
+    // Overlapping the ego's front instead: going on would go through the box, so it is blocked.
+    let mut map = Map::straight(300.0, MapConfig::default());
+    add_object(
+        &mut map,
+        ObjectKind::Barrier,
+        spawn + Vec2::new(2.5, 0.0),
+        (1.0, 3.0),
+    );
+    env.reset_with_map(map, 0).unwrap();
+    for _ in 0..30 {
+        let s = env.step([0.0, 1.0]).unwrap();
+        assert!(s.info.crash_object);
+    }
+    assert_eq!(env.ego().state.position, start);
+}
