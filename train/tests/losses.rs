@@ -167,3 +167,59 @@ fn clamped_log_std_has_zero_gradient() {
     assert_eq!(&d[2..], &[0.0, 0.0]);
     assert!(d[0] != 0.0);
 }
+
+/// The documented DSAC-T surrogate in f64 with every stop-gradient quantity frozen at `base`
+/// (the point the gradient is taken at), as a function of the live `(mu, raw)`.
+fn frozen_surrogate(base: &[f64], live: &[f64], y: &[f64], y_hat: &[f64], mask: &[f64]) -> f64 {
+    let (sb, b, clip) = (f64::from(P.sigma_bar), f64::from(P.b), f64::from(P.clip));
+    let softplus = |x: f64| x.exp().ln_1p();
+    let n = y.len() as f64;
+    let mut sum = 0.0;
+    for r in 0..y.len() {
+        let (mu0, sd0) = (base[2 * r], softplus(base[2 * r + 1]));
+        let (mu, sigma) = (live[2 * r], softplus(live[2 * r + 1]));
+        let y_b = mu0 + (y_hat[r] - mu0).clamp(-clip * sb, clip * sb);
+        sum += mask[r]
+            * (-(y[r] - mu0) / (sd0 * sd0 + b) * mu
+                - ((mu0 - y_b).powi(2) - sd0 * sd0) / (sd0.powi(3) + b) * sigma);
+    }
+    (sb * sb + b) * sum / n
+}
+
+#[test]
+fn critic_gradient_matches_central_finite_differences_of_the_surrogate() {
+    let base: Vec<f64> = out().iter().map(|&v| f64::from(v)).collect();
+    let f64s = |a: &[f32]| a.iter().map(|&v| f64::from(v)).collect::<Vec<_>>();
+    let (y, y_hat, mask) = (f64s(&Y), f64s(&Y_HAT), f64s(&MASK));
+    for (name, target, y_mean, y_sample) in [
+        (
+            "td",
+            Target::Samples {
+                mean: &Y,
+                sample: &Y_HAT,
+            },
+            y.clone(),
+            y_hat.clone(),
+        ),
+        ("proxy", Target::Constant(1.0), vec![1.0; 5], vec![1.0; 5]),
+    ] {
+        let mut d = vec![0.0; 10];
+        dsac_critic_term(&out(), target, &MASK, P, 5, &mut d);
+        let h = 1e-5;
+        for k in 0..10 {
+            let (mut up, mut down) = (base.clone(), base.clone());
+            up[k] += h;
+            down[k] -= h;
+            let fd = (frozen_surrogate(&base, &up, &y_mean, &y_sample, &mask)
+                - frozen_surrogate(&base, &down, &y_mean, &y_sample, &mask))
+                / (2.0 * h);
+            assert!(
+                (f64::from(d[k]) - fd).abs() <= 1e-4 * (1.0 + fd.abs()),
+                "{name}: d[{k}] = {} but finite differences give {fd}",
+                d[k]
+            );
+        }
+        // The masked row (index 2) gets no gradient at all.
+        assert_eq!((d[4], d[5]), (0.0, 0.0), "{name}");
+    }
+}
