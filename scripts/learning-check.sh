@@ -3,9 +3,10 @@
 #  1. a simulated-human session (random novice, the expert takes over) is recorded to MCAP,
 #     ingested into a replay table, and H-DSAC is trained offline on it; the held-out critic
 #     values at human vs novice actions are printed (summary.json: heldout_q_human/_novice);
-#  2. expert drives on scenarios disjoint from `test` are recorded and ingested, BC is trained
+#  2. expert drives (with small action noise, DART-style, so the data shows recoveries) on
+#     scenarios disjoint from `test` are recorded and ingested, BC is trained
 #     on them and evaluated on `test`.
-# Usage: scripts/learning-check.sh [OUT_DIR]   (env: HDSAC_STEPS, BC_STEPS, EXPERT_EPISODES)
+# Usage: scripts/learning-check.sh [OUT_DIR]   (env: HDSAC_STEPS, BC_STEPS, EXPERT_EPISODES, EXPERT_NOISE)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-runs/learning-check}"
@@ -26,7 +27,7 @@ echo "== 1. simulated-human session -> MCAP -> replay table -> H-DSAC"
 
 echo "== 2. expert drives (seeds 2000.., disjoint from test) -> BC -> eval on test"
 "$bin" sim --scenarios "2000..$((2000 + expert_episodes - 1))" --episodes "$expert_episodes" \
-  --driver expert --record "$out/expert.mcap"
+  --driver expert --action-noise "${EXPERT_NOISE:-0.1}" --record "$out/expert.mcap"
 "$bin" ingest "$out/expert.mcap" -o "$out/expert-replay"
 "$bin" train --algo bc --replay "$out/expert-replay" --steps "$bc_steps" -o "$out/bc"
 "$bin" eval --ckpt "$out/bc" --scenarios test --episodes 50
