@@ -106,6 +106,8 @@ struct VehicleState {
     next_sequence: Option<u64>,
     pending: BTreeMap<u64, v1::StepReport>,
     chain: Option<Chain>,
+    /// Episode of the last report and its key in `AssemblyReport::episodes`.
+    stat_key: Option<(u64, String)>,
     /// Observation messages the chain may still need, by (episode, step).
     observations: BTreeMap<(u64, u32), Vec<f32>>,
 }
@@ -362,17 +364,25 @@ impl Assembler {
         };
         let obs = chain_obs.or_else(|| state.observations.remove(&(episode, step)));
         let ends = r.terminated || r.truncated;
-        let key = format!("{id}/{episode}");
-        let stat = self
-            .report
-            .episodes
-            .entry(key)
-            .or_insert_with(|| EpisodeStat {
-                vehicle_id: id.to_owned(),
-                episode_id: episode,
-                first_stamp_ns: h.stamp_ns,
-                ..EpisodeStat::default()
-            });
+        // The key string is built once per episode, not once per step.
+        if state.stat_key.as_ref().is_none_or(|(e, _)| *e != episode) {
+            state.stat_key = Some((episode, format!("{id}/{episode}")));
+        }
+        let key = state.stat_key.as_ref().map_or("", |(_, k)| k.as_str());
+        if !self.report.episodes.contains_key(key) {
+            self.report.episodes.insert(
+                key.to_owned(),
+                EpisodeStat {
+                    vehicle_id: id.to_owned(),
+                    episode_id: episode,
+                    first_stamp_ns: h.stamp_ns,
+                    ..EpisodeStat::default()
+                },
+            );
+        }
+        let Some(stat) = self.report.episodes.get_mut(key) else {
+            return;
+        };
         stat.last_stamp_ns = h.stamp_ns;
         if ends && let Some(o) = &r.outcome {
             stat.success = Some(o.success);

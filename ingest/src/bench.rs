@@ -8,7 +8,7 @@ use hdsac_dataset::table::{self, NewRecording};
 use crate::assemble::AssemblerConfig;
 use crate::decode::DecoderRegistry;
 use crate::ingest::{hash_bytes, provenance};
-use crate::mcap_read::ReadLimits;
+use crate::mcap_read::{ReadLimits, scan};
 use crate::pipeline::read_recording;
 use crate::record::{RecordError, Recorder, RecorderOptions};
 use crate::synth::{SynthConfig, record_synthetic};
@@ -21,8 +21,14 @@ pub struct BenchReport {
     pub messages: u64,
     pub recording_bytes: u64,
     pub record_s: f64,
-    /// Best of `repeats` single-threaded reads.
+    /// Best of `repeats` single-threaded reads (wall clock).
     pub read_s: f64,
+    /// CPU time of that thread for the best read (Linux), and the throughput it gives: on a
+    /// loaded machine this is the per-core figure, wall time includes waiting for a core.
+    pub read_cpu_s: Option<f64>,
+    pub transitions_per_cpu_second: Option<f64>,
+    /// Of `read_s`, the record layer alone: chunk zstd + CRC + framing, nothing decoded.
+    pub scan_s: f64,
     /// One core: transitions assembled per second from the recording in memory.
     pub transitions_per_second: f64,
     /// One core: MB (10^6 bytes) of MCAP read per second.
@@ -84,14 +90,26 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
         )
     };
     let mut read_s = f64::INFINITY;
+    let mut read_cpu_s = f64::INFINITY;
     let mut read = run();
     for _ in 0..repeats.max(1) {
         // The first pass above warmed caches and the allocator.
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), thread_cpu_s());
         read = run();
         read_s = read_s.min(t.elapsed().as_secs_f64());
+        if let (Some(a), Some(b)) = (c, thread_cpu_s()) {
+            read_cpu_s = read_cpu_s.min(b - a);
+        }
     }
     let n = read.columns.len() as u64;
+    // The record layer alone (zstd + CRC + framing), to show where the time goes.
+    let t = Instant::now();
+    let mut seen = 0u64;
+    scan(&bytes, &ReadLimits::default(), |m| {
+        seen += m.data.len() as u64
+    });
+    let scan_s = t.elapsed().as_secs_f64();
+    std::hint::black_box(seen);
 
     let dir = std::env::temp_dir().join(format!("hdsac-bench-{}", std::process::id()));
     let t = Instant::now();
@@ -131,6 +149,9 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
         recording_bytes: bytes.len() as u64,
         record_s,
         read_s,
+        read_cpu_s: read_cpu_s.is_finite().then_some(read_cpu_s),
+        transitions_per_cpu_second: read_cpu_s.is_finite().then(|| n as f64 / read_cpu_s),
+        scan_s,
         transitions_per_second: n as f64 / read_s,
         megabytes_per_second: mb / read_s,
         table_write_s,
@@ -140,6 +161,13 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
         all_cores_transitions_per_second: n as f64 * all,
         all_cores_megabytes_per_second: mb * all,
     })
+}
+
+/// CPU time of the calling thread in seconds (Linux `schedstat`: ns on the CPU).
+fn thread_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: u64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns as f64 * 1e-9)
 }
 
 fn dir_size(dir: &std::path::Path) -> u64 {

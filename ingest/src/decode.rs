@@ -31,21 +31,64 @@ pub trait Decoder: Send + Sync + std::fmt::Debug {
     fn decode(&self, data: &[u8]) -> Result<StreamMessage, DecodeError>;
 }
 
+/// The `repeated float` field of a message with this tag, if it has one.
+type FloatField<M> = fn(&mut M, u32) -> Option<&mut Vec<f32>>;
+
 #[derive(Debug)]
 struct Protobuf<M> {
     schema: &'static str,
     wrap: fn(M) -> StreamMessage,
+    floats: FloatField<M>,
 }
 
 impl<M: prost::Message + Default + Send + Sync + std::fmt::Debug> Decoder for Protobuf<M> {
     fn decode(&self, data: &[u8]) -> Result<StreamMessage, DecodeError> {
-        M::decode(data)
+        decode_with_packed_floats(data, self.floats)
             .map(self.wrap)
-            .map_err(|e| DecodeError::Malformed {
+            .map_err(|message| DecodeError::Malformed {
                 schema: self.schema,
-                message: e.to_string(),
+                message,
             })
     }
+}
+
+/// Decodes `M`, reading packed `repeated float` fields with one bounds check per field: prost's
+/// element-by-element loop (and the reallocations of its growing Vec) dominated ingest time.
+/// Every other field, unpacked floats included, goes through prost's own `merge_field`.
+fn decode_with_packed_floats<M: prost::Message + Default>(
+    mut buf: &[u8],
+    floats: FloatField<M>,
+) -> Result<M, String> {
+    use prost::encoding::{DecodeContext, WireType, decode_key, decode_varint};
+    let mut msg = M::default();
+    while !buf.is_empty() {
+        let (tag, wire_type) = decode_key(&mut buf).map_err(|e| e.to_string())?;
+        if wire_type == WireType::LengthDelimited
+            && let Some(values) = floats(&mut msg, tag)
+        {
+            let len = decode_varint(&mut buf).map_err(|e| e.to_string())?;
+            let len = usize::try_from(len).unwrap_or(usize::MAX);
+            if len > buf.len() || len % 4 != 0 {
+                return Err(format!("packed float field {tag}: bad length {len}"));
+            }
+            let (packed, rest) = buf.split_at(len);
+            values.reserve(len / 4);
+            values.extend(
+                packed
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4]))),
+            );
+            buf = rest;
+            continue;
+        }
+        msg.merge_field(tag, wire_type, &mut buf, DecodeContext::default())
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(msg)
+}
+
+fn no_floats<M>(_: &mut M, _: u32) -> Option<&mut Vec<f32>> {
+    None
 }
 
 /// Decoders by (schema encoding, schema name).
@@ -71,6 +114,7 @@ impl DecoderRegistry {
             Arc::new(Protobuf::<v1::Observation> {
                 schema: names::OBSERVATION,
                 wrap: StreamMessage::Observation,
+                floats: |m, tag| (tag == 2).then_some(&mut m.values),
             }),
         );
         r.register(
@@ -79,6 +123,13 @@ impl DecoderRegistry {
             Arc::new(Protobuf::<v1::StepReport> {
                 schema: names::STEP_REPORT,
                 wrap: StreamMessage::Step,
+                floats: |m, tag| match tag {
+                    2 => Some(&mut m.next_obs),
+                    3 => Some(&mut m.a_n),
+                    4 => Some(&mut m.a_h),
+                    6 => Some(&mut m.a_b),
+                    _ => None,
+                },
             }),
         );
         r.register(
@@ -87,6 +138,7 @@ impl DecoderRegistry {
             Arc::new(Protobuf::<v1::EpisodeEvent> {
                 schema: names::EPISODE_EVENT,
                 wrap: StreamMessage::Episode,
+                floats: no_floats,
             }),
         );
         r.register(
@@ -95,6 +147,7 @@ impl DecoderRegistry {
             Arc::new(Protobuf::<v1::Heartbeat> {
                 schema: names::HEARTBEAT,
                 wrap: StreamMessage::Heartbeat,
+                floats: no_floats,
             }),
         );
         r
@@ -163,5 +216,73 @@ mod tests {
         assert_eq!(d.decode(&msg.encode_to_vec()), Ok(StreamMessage::Step(msg)));
         // Field 1 as a length-delimited value running past the end.
         assert!(d.decode(&[0x0a, 0x7f, 1]).is_err());
+        // Packed floats whose length is not a multiple of 4, or runs past the end.
+        assert!(d.decode(&[0x12, 0x03, 0, 0, 0]).is_err());
+        assert!(d.decode(&[0x12, 0x08, 0, 0, 0, 0]).is_err());
+    }
+
+    #[test]
+    fn fast_float_path_agrees_with_prost() {
+        let msg = v1::StepReport {
+            header: Some(v1::Header {
+                vehicle_id: "v".into(),
+                sequence: 9,
+                stamp_ns: -3,
+                episode_id: 4,
+                step: 2,
+            }),
+            next_obs: (0..259).map(|i| i as f32 * 0.25 - 7.0).collect(),
+            a_n: vec![0.5, -1.0],
+            a_h: vec![f32::MIN_POSITIVE, 1e30],
+            has_human: true,
+            a_b: vec![-0.0, 0.75],
+            takeover: true,
+            reward: 2.5,
+            cost: 1.0,
+            outcome: Some(v1::Outcome {
+                success: true,
+                speed: 3.0,
+                ..Default::default()
+            }),
+            policy_version: 12,
+            ..Default::default()
+        };
+        let bytes = msg.encode_to_vec();
+        let r = DecoderRegistry::hdsac();
+        let d = r.get("protobuf", names::STEP_REPORT).unwrap();
+        assert_eq!(d.decode(&bytes), Ok(StreamMessage::Step(msg.clone())));
+        // A repeated field split in two packed runs is concatenated, as protobuf requires.
+        let mut split = v1::StepReport {
+            a_n: vec![1.0],
+            ..Default::default()
+        }
+        .encode_to_vec();
+        split.extend(
+            v1::StepReport {
+                a_n: vec![2.0, 3.0],
+                ..Default::default()
+            }
+            .encode_to_vec(),
+        );
+        let Ok(StreamMessage::Step(s)) = d.decode(&split) else {
+            panic!("split packed field did not decode");
+        };
+        assert_eq!(s.a_n, vec![1.0, 2.0, 3.0]);
+        // Unpacked encoding (wire type 5 per element) goes through prost and still decodes.
+        let unpacked = [0x1d, 0, 0, 0x80, 0x3f, 0x1d, 0, 0, 0, 0x40];
+        let Ok(StreamMessage::Step(u)) = d.decode(&unpacked) else {
+            panic!("unpacked floats did not decode");
+        };
+        assert_eq!(u.a_n, vec![1.0, 2.0]);
+        let o = v1::Observation {
+            header: msg.header.clone(),
+            values: msg.next_obs.clone(),
+            dims: 259,
+        };
+        let d = r.get("protobuf", names::OBSERVATION).unwrap();
+        assert_eq!(
+            d.decode(&o.encode_to_vec()),
+            Ok(StreamMessage::Observation(o))
+        );
     }
 }
