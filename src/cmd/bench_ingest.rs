@@ -49,11 +49,11 @@ pub fn print(b: &BenchReport, json: bool) -> anyhow::Result<()> {
             b.with_table_write_transitions_per_second,
         )
         .float(
-            &format!("transitions/s, {} threads", b.threads),
+            format!("transitions/s, {} threads", b.threads),
             b.all_cores_transitions_per_second,
         )
         .float(
-            &format!("MB/s, {} threads", b.threads),
+            format!("MB/s, {} threads", b.threads),
             b.all_cores_megabytes_per_second,
         );
     println!("{}", t.render());

@@ -116,10 +116,10 @@ impl SimRecorder {
             return;
         }
         let t = self.stamp();
-        if let Some(rec) = self.rec.as_mut() {
-            if let Err(e) = rec.write_vehicle(&self.vehicle, topic, t, msg) {
-                self.error = Some(e);
-            }
+        if let Some(rec) = self.rec.as_mut()
+            && let Err(e) = rec.write_vehicle(&self.vehicle, topic, t, msg)
+        {
+            self.error = Some(e);
         }
     }
 
@@ -200,7 +200,7 @@ impl StepObserver for SimRecorder {
         if !(r.result.terminated || r.result.truncated) {
             self.observation(step + 1, &r.result.obs);
         }
-        if self.steps_total % HEARTBEAT_EVERY == 0 {
+        if self.steps_total.is_multiple_of(HEARTBEAT_EVERY) {
             self.heartbeat(step + 1);
         }
     }
