@@ -135,7 +135,10 @@ fn sigkilled_recorder_leaves_every_complete_chunk() {
         hdsac_ingest::AssemblerConfig::default(),
         &hdsac_ingest::ReadLimits::default(),
     );
-    assert!(!read.scan.complete, "no footer after SIGKILL");
+    assert!(
+        !read.scan.complete && read.scan.truncated,
+        "no footer after SIGKILL"
+    );
     assert_eq!(read.scan.chunks_skipped, 0, "a complete chunk was lost");
     assert!(read.scan.chunks_read > 5);
     // At most the partly written last chunk is damage, and it lies after every chunk read.
@@ -152,5 +155,6 @@ fn sigkilled_recorder_leaves_every_complete_chunk() {
     ));
     let file = &rep["files"][0];
     assert_eq!(file["scan"]["complete"], false);
+    assert_eq!(file["scan"]["truncated"], true);
     assert_eq!(u(&rep, "transitions_added"), read.columns.len() as u64);
 }

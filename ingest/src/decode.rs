@@ -159,6 +159,23 @@ impl DecoderRegistry {
             .insert((encoding.to_owned(), schema_name.to_owned()), decoder);
     }
 
+    /// Decodes one message (a live subscriber's path: zenoh gives the schema name with the
+    /// payload). `Ok(None)`: no decoder for this schema.
+    ///
+    /// # Errors
+    /// [`DecodeError`] when the decoder refuses the bytes.
+    pub fn decode(
+        &self,
+        encoding: &str,
+        schema_name: &str,
+        data: &[u8],
+    ) -> Result<Option<StreamMessage>, DecodeError> {
+        self.decoders
+            .get(&(encoding.to_owned(), schema_name.to_owned()))
+            .map(|d| d.decode(data))
+            .transpose()
+    }
+
     #[must_use]
     pub fn get(&self, encoding: &str, schema_name: &str) -> Option<Arc<dyn Decoder>> {
         self.decoders

@@ -164,6 +164,8 @@ pub struct ScanReport {
     pub chunks_skipped: u64,
     /// Footer and summary present (the writer finished).
     pub complete: bool,
+    /// The file ends early: no footer (a killed writer) or a record cut short.
+    pub truncated: bool,
     pub issue_counts: BTreeMap<String, u64>,
     pub issues: Vec<ReadIssue>,
     /// Chunks read whole, in file order.
@@ -258,7 +260,9 @@ pub fn scan(
         buf: Vec::new(),
     };
     scanner.run(bytes, on_message);
-    scanner.report
+    let mut report = scanner.report;
+    report.truncated = !report.complete || report.count("truncated") > 0;
+    report
 }
 
 struct Scanner {
@@ -756,7 +760,7 @@ mod tests {
         let (n, r) = count(&bytes);
         assert_eq!(n, expected);
         assert_eq!(r.messages, expected);
-        assert!(r.complete);
+        assert!(r.complete && !r.truncated);
         assert!(r.issues.is_empty(), "{:?}", r.issues);
         assert_eq!(r.chunks_skipped, 0);
         assert!(r.chunks_read > 5);
@@ -772,7 +776,7 @@ mod tests {
         let (n, r) = count(&bytes[..cut]);
         let before: u64 = clean.chunks[..3].iter().map(|c| c.messages).sum();
         assert_eq!(n, before);
-        assert!(!r.complete);
+        assert!(!r.complete && r.truncated);
         assert_eq!(r.count("truncated"), 1);
         assert!(
             matches!(r.issues.last(), Some(ReadIssue::Truncated { offset, .. }) if *offset == third.offset)

@@ -104,7 +104,7 @@ proptest! {
             let prefix = read(&f.bytes[..good_prefix(f, cut)]);
             prop_assert_eq!(&r.columns, &prefix.columns);
             if cut < f.bytes.len() {
-                prop_assert!(!r.scan.complete);
+                prop_assert!(!r.scan.complete && r.scan.truncated);
             }
         }
     }

@@ -72,7 +72,7 @@ pub fn print(report: &IngestReport, json: bool) -> anyhow::Result<()> {
             f.transitions.to_string(),
             if f.skipped_duplicate {
                 "already in table".into()
-            } else if f.scan.as_ref().is_some_and(|s| !s.complete) {
+            } else if f.scan.as_ref().is_some_and(|s| s.truncated) {
                 "added (truncated)".into()
             } else {
                 "added".into()
