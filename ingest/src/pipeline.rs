@@ -116,3 +116,57 @@ impl Route {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::{Recorder, RecorderOptions};
+    use crate::synth::{SynthConfig, expected_stats, record_synthetic};
+    use hdsac_schemas::{HDSAC_V1_DESCRIPTOR_SET, names};
+
+    #[test]
+    fn unknown_schemas_and_malformed_messages_are_counted_not_fatal() {
+        let cfg = SynthConfig {
+            vehicles: 1,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 20,
+            obs_dim: 6,
+            ..SynthConfig::default()
+        };
+        let mut rec =
+            Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
+        record_synthetic(&mut rec, cfg).unwrap();
+        for t in 0..3 {
+            rec.write_encoded("vendor/blob", "vendor.Blob", b"\x00", t, b"opaque")
+                .unwrap();
+        }
+        // Bytes that are not a StepReport, on a StepReport channel.
+        rec.write_encoded(
+            "hdsac/v1/veh-0/step",
+            names::STEP_REPORT,
+            HDSAC_V1_DESCRIPTOR_SET,
+            99,
+            &[0x12, 0xff, 0x01],
+        )
+        .unwrap();
+        let bytes = rec.finish().unwrap().into_inner();
+        let r = read_recording(
+            &bytes,
+            "t.mcap",
+            &DecoderRegistry::hdsac(),
+            AssemblerConfig::default(),
+            &ReadLimits::default(),
+        );
+        assert_eq!(r.columns.len() as u64, expected_stats(&cfg).transitions);
+        assert_eq!(
+            r.decode.unknown_schema.get("protobuf:vendor.Blob"),
+            Some(&3)
+        );
+        assert_eq!(r.decode.malformed.get(names::STEP_REPORT), Some(&1));
+        assert_eq!(r.decode.malformed_offsets.len(), 1);
+        assert!(
+            r.decode.ignored > 0,
+            "actions, human input and scenes are recorded, not decoded"
+        );
+    }
+}
