@@ -57,7 +57,7 @@ pub enum RecordError {
 pub struct Recorder<W: Write + Seek> {
     writer: mcap::Writer<W>,
     options: RecorderOptions,
-    schemas: HashMap<&'static str, u16>,
+    schemas: HashMap<String, u16>,
     channels: HashMap<String, u16>,
     /// Per channel MCAP sequence number.
     sequences: HashMap<u16, u32>,
@@ -127,7 +127,7 @@ impl<W: Write + Seek> Recorder<W> {
     fn channel(
         &mut self,
         topic: &str,
-        schema_name: &'static str,
+        schema_name: &str,
         descriptor_set: &[u8],
     ) -> Result<u16, RecordError> {
         if let Some(&id) = self.channels.get(topic) {
@@ -144,7 +144,7 @@ impl<W: Write + Seek> Recorder<W> {
                     .writer
                     .add_schema(schema_name, SCHEMA_ENCODING_PROTOBUF, descriptor_set)
                     .map_err(mcap_err)?;
-                self.schemas.insert(schema_name, id);
+                self.schemas.insert(schema_name.to_owned(), id);
                 id
             }
         };
@@ -167,14 +167,15 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     /// Writes already encoded protobuf bytes of message `schema_name` (defined in
-    /// `descriptor_set`) on `topic`.
+    /// `descriptor_set`) on `topic`: what a live recorder does with a zenoh sample (key
+    /// expression as topic, the encoding's schema as name).
     ///
     /// # Errors
     /// [`RecordError::Mcap`] on a write failure.
     pub fn write_encoded(
         &mut self,
         topic: &str,
-        schema_name: &'static str,
+        schema_name: &str,
         descriptor_set: &[u8],
         log_time_ns: u64,
         data: &[u8],
