@@ -43,7 +43,12 @@ pub fn print(b: &BenchReport, json: bool) -> anyhow::Result<()> {
         }
     ));
     t.float("transitions/s, 1 core", b.transitions_per_second)
-        .float("MB/s, 1 core", b.megabytes_per_second)
+        .float("MB/s, 1 core", b.megabytes_per_second);
+    if let Some(cpu) = b.transitions_per_cpu_second {
+        // Wall time on a shared machine includes waiting for a core; CPU time does not.
+        t.float("transitions per CPU-second, 1 core", cpu);
+    }
+    t.float("record layer alone (zstd + CRC), s", b.scan_s)
         .float(
             "transitions/s, 1 core, with Parquet write",
             b.with_table_write_transitions_per_second,
