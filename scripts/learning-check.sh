@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-runs/learning-check}"
 hdsac_steps="${HDSAC_STEPS:-5000}"
-bc_steps="${BC_STEPS:-10000}"
+bc_steps="${BC_STEPS:-40000}"
 expert_episodes="${EXPERT_EPISODES:-100}"
 mkdir -p "$out"
 cargo build --release --locked --quiet
