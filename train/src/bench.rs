@@ -40,10 +40,12 @@ impl Default for BenchOptions {
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BenchReport {
+    /// Mean over every timed step.
     pub grad_steps_per_second: f64,
-    /// Achieved FLOP rate of the H-DSAC step (GFLOP/s).
+    /// Achieved FLOP rate of the H-DSAC step in its best round (GFLOP/s).
     pub step_gflops: f64,
-    /// FLOP rate of one single-threaded `n x n x n` f32 matmul (GFLOP/s).
+    /// FLOP rate of one single-threaded `n x n x n` f32 matmul in its best round (GFLOP/s),
+    /// measured between the step rounds.
     pub matmul_gflops: f64,
     /// Deterministic policy action for one observation, microseconds (mean).
     pub inference_us: f64,
@@ -128,14 +130,25 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
     let buffers = synthetic_buffers(dims, 4096, 1);
     let mut algo = Hdsac::new(dims, cfg);
     train_offline(&mut algo, &buffers, opt.warmup_steps, 7, |_, _| {})?;
-    let t = Instant::now();
-    train_offline(&mut algo, &buffers, opt.steps, 7, |_, _| {})?;
-    let secs = t.elapsed().as_secs_f64();
-    let sps = opt.steps as f64 / secs;
+    // The machine is shared: the step and the matmul baseline are measured in interleaved
+    // rounds, and each rate is its best round, so both see the same conditions.
+    let rounds = 5_u64.min(opt.steps.max(1));
+    let per_round = opt.steps.div_ceil(rounds).max(1);
+    let (mut total_steps, mut total_secs) = (0_u64, 0.0_f64);
+    let (mut best_sps, mut mm) = (0.0_f64, 0.0_f64);
+    for _ in 0..rounds {
+        mm = mm.max(matmul_gflops(opt.matmul_n));
+        let t = Instant::now();
+        train_offline(&mut algo, &buffers, per_round, 7, |_, _| {})?;
+        let secs = t.elapsed().as_secs_f64();
+        best_sps = best_sps.max(per_round as f64 / secs);
+        total_steps += per_round;
+        total_secs += secs;
+    }
+    let sps = total_steps as f64 / total_secs;
     let f_crit = algo.step_flops(rows, false) as f64;
     let f_pol = algo.step_flops(rows, true) as f64;
     let flops = f_crit + (f_pol - f_crit) / delay;
-    let mm = matmul_gflops(opt.matmul_n);
     let obs: Vec<f32> = (0..dims.obs).map(|i| (i % 10) as f32 * 0.1).collect();
     let mut act = vec![0.0; dims.action];
     for _ in 0..50 {
@@ -146,7 +159,7 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
         algo.act_into(&obs, true, &mut act);
     }
     let inference_us = t.elapsed().as_secs_f64() * 1e6 / f64::from(opt.inference_reps);
-    let step_gflops = flops * sps / 1e9;
+    let step_gflops = flops * best_sps / 1e9;
     let formula = format!(
         "B = {rows} rows, C = critic MACs/row = {cm}, P = policy MACs/row = {pm}; \
          every step: target policy fwd 2BP + 2 target critics fwd 2*2BC + 2 critics on 2B rows \

@@ -48,15 +48,15 @@ pub fn fast_tanh(x: f32) -> f32 {
 const GELU_K: f32 = 0.797_884_6; // sqrt(2/pi)
 const GELU_C: f32 = 0.044_715;
 
+/// The tanh inside GELU at `x`.
 #[inline]
-fn gelu(x: f32) -> f32 {
-    let t = fast_tanh(GELU_K * (x + GELU_C * x * x * x));
-    0.5 * x * (1.0 + t)
+fn gelu_tanh(x: f32) -> f32 {
+    fast_tanh(GELU_K * (x + GELU_C * x * x * x))
 }
 
+/// GELU's derivative at `x` given `t = gelu_tanh(x)` (kept from the forward pass).
 #[inline]
-fn gelu_grad(x: f32) -> f32 {
-    let t = fast_tanh(GELU_K * (x + GELU_C * x * x * x));
+fn gelu_grad(x: f32, t: f32) -> f32 {
     0.5 * (1.0 + t) + 0.5 * x * (1.0 - t * t) * GELU_K * (1.0 + 3.0 * GELU_C * x * x)
 }
 
@@ -86,6 +86,8 @@ pub struct Mlp {
     /// layers), `pre[l]` = pre-activation of hidden layer `l`.
     acts: Vec<Vec<f32>>,
     pre: Vec<Vec<f32>>,
+    /// GELU's inner tanh of each pre-activation, so backward does not evaluate it again.
+    gelu_t: Vec<Vec<f32>>,
     delta: Vec<f32>,
     delta_prev: Vec<f32>,
 }
@@ -123,6 +125,7 @@ impl Mlp {
             rows: 0,
             acts: vec![Vec::new(); sizes.len()],
             pre: vec![Vec::new(); sizes.len().saturating_sub(2)],
+            gelu_t: vec![Vec::new(); sizes.len().saturating_sub(2)],
             delta: Vec::new(),
             delta_prev: Vec::new(),
         }
@@ -166,8 +169,9 @@ impl Mlp {
         for (k, a) in self.acts.iter_mut().enumerate() {
             a.resize(rows * self.sizes[k], 0.0);
         }
-        for (k, p) in self.pre.iter_mut().enumerate() {
+        for (k, (p, t)) in self.pre.iter_mut().zip(&mut self.gelu_t).enumerate() {
             p.resize(rows * self.sizes[k + 1], 0.0);
+            t.resize(rows * self.sizes[k + 1], 0.0);
         }
         let widest = self.sizes.iter().copied().max().unwrap_or(0);
         self.delta.resize(rows * widest, 0.0);
@@ -213,11 +217,22 @@ impl Mlp {
                 Par::Seq,
             );
             if l + 1 < nl {
+                // One pass keeps the pre-activation for backward and activates in place.
                 let pre = &mut self.pre[l];
-                pre.copy_from_slice(y);
                 match self.activation {
-                    Activation::Gelu => y.iter_mut().for_each(|v| *v = gelu(*v)),
-                    Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+                    Activation::Gelu => {
+                        let ts = &mut self.gelu_t[l];
+                        for ((v, p), t) in y.iter_mut().zip(pre.iter_mut()).zip(ts.iter_mut()) {
+                            let x = *v;
+                            *p = x;
+                            *t = gelu_tanh(x);
+                            *v = 0.5 * x * (1.0 + *t);
+                        }
+                    }
+                    Activation::Relu => y.iter_mut().zip(pre.iter_mut()).for_each(|(v, p)| {
+                        *p = *v;
+                        *v = v.max(0.0);
+                    }),
                 }
             }
         }
@@ -282,7 +297,8 @@ impl Mlp {
                     Activation::Gelu => dx
                         .iter_mut()
                         .zip(pre)
-                        .for_each(|(d, &z)| *d *= gelu_grad(z)),
+                        .zip(&self.gelu_t[l - 1])
+                        .for_each(|((d, &z), &t)| *d *= gelu_grad(z, t)),
                     Activation::Relu => dx.iter_mut().zip(pre).for_each(|(d, &z)| {
                         if z <= 0.0 {
                             *d = 0.0;
