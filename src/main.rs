@@ -20,6 +20,9 @@ enum Command {
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
+    /// A live H-DSAC session over zenoh with the simulated human, then its replay table,
+    /// checkpoint and an evaluation on `test`.
+    Online(cmd::online::OnlineArgs),
     /// Print the crate version.
     Version,
 }
@@ -32,6 +35,10 @@ fn main() -> anyhow::Result<()> {
         Command::Version => {
             println!("hdsac {}", env!("CARGO_PKG_VERSION"));
             Ok(())
+        }
+        Command::Online(args) => {
+            let r = cmd::online::run_online(&args)?;
+            cmd::online::print(&r, args.json)
         }
         Command::Train(args) => {
             let summary = cmd::train::run(&args)?;

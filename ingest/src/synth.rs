@@ -203,6 +203,7 @@ pub fn synthetic_messages(cfg: SynthConfig) -> impl Iterator<Item = SynthMessage
                         ..Default::default()
                     }),
                     policy_version: (e / 2) as u64,
+                    watchdog_stop: false,
                 };
                 out.push(message(Topic::Step.mcap_topic(id), t, &report));
                 if last {

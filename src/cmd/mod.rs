@@ -2,6 +2,7 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod online;
 pub mod sim;
 pub mod train;
 

@@ -110,6 +110,49 @@ pub fn weights_bytes(
     Ok(safetensors::serialize(views, metadata)?)
 }
 
+/// Reads f32 tensors from safetensors bytes (the inverse of [`weights_bytes`]): the tensors
+/// named in `names`, in that order, or with `None` every tensor, sorted by name.
+///
+/// # Errors
+/// Malformed bytes, a missing tensor, or a dtype other than F32.
+pub fn weights_from_bytes(
+    bytes: &[u8],
+    names: Option<&[String]>,
+) -> Result<Vec<NamedTensor>, CheckpointError> {
+    let st = SafeTensors::deserialize(bytes)?;
+    let all: Vec<String>;
+    let names = match names {
+        Some(n) => n,
+        None => {
+            let mut n: Vec<String> = st.names().into_iter().map(str::to_owned).collect();
+            n.sort_unstable();
+            all = n;
+            &all
+        }
+    };
+    let mut tensors = Vec::with_capacity(names.len());
+    for name in names {
+        let v = st.tensor(name)?;
+        if v.dtype() != Dtype::F32 {
+            return Err(CheckpointError::Dtype {
+                name: name.clone(),
+                found: format!("{:?}", v.dtype()),
+            });
+        }
+        let data = v
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        tensors.push(NamedTensor {
+            name: name.clone(),
+            shape: v.shape().to_vec(),
+            data,
+        });
+    }
+    Ok(tensors)
+}
+
 /// Writes `algo` (and optionally the sampler) to checkpoint directory `dir`.
 ///
 /// # Errors
@@ -156,27 +199,7 @@ pub fn read_checkpoint(dir: &Path) -> Result<(AlgoState, Manifest), CheckpointEr
     }
     let wpath = dir.join(WEIGHTS_FILE);
     let bytes = std::fs::read(&wpath).map_err(io_err(&wpath))?;
-    let st = SafeTensors::deserialize(&bytes)?;
-    let mut tensors = Vec::new();
-    for name in &manifest.tensors {
-        let v = st.tensor(name)?;
-        if v.dtype() != Dtype::F32 {
-            return Err(CheckpointError::Dtype {
-                name: name.clone(),
-                found: format!("{:?}", v.dtype()),
-            });
-        }
-        let data = v
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        tensors.push(NamedTensor {
-            name: name.clone(),
-            shape: v.shape().to_vec(),
-            data,
-        });
-    }
+    let tensors = weights_from_bytes(&bytes, Some(&manifest.tensors))?;
     let state = AlgoState {
         algorithm: manifest.algorithm.clone(),
         dims: manifest.dims,

@@ -1,0 +1,224 @@
+//! The actor node: answers each observation with the policy's action and swaps in new weights
+//! when a PolicyUpdate arrives. It shares nothing with the learner but the wire, so a slow or
+//! crashed learner only means older weights.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use hdsac_schemas::{Topic, VehicleId, v1};
+use hdsac_train::Algorithm;
+use hdsac_train::algo::NamedTensor;
+use hdsac_train::checkpoint::weights_from_bytes;
+use prost::Message;
+
+use crate::error::OnlineError;
+use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
+
+/// How often a waiting node looks at its stop flag.
+pub(crate) const POLL: Duration = Duration::from_millis(20);
+
+/// Tensors a PolicyUpdate carries: the policy network only (`policy.<layer>.weight|bias`),
+/// not its target or optimiser moments, which the actor never uses.
+#[must_use]
+pub fn is_policy_tensor(name: &str) -> bool {
+    name.strip_prefix("policy.")
+        .is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit()))
+}
+
+/// What the actor did.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ActorReport {
+    /// Observations answered.
+    pub answered: u64,
+    /// Observations superseded by a newer one before they were answered.
+    pub superseded: u64,
+    /// Observations refused (undecodable, wrong size, not finite).
+    pub bad_observations: u64,
+    pub policy_updates: u64,
+    /// PolicyUpdates refused (undecodable, unknown tensors, wrong shapes, old versions).
+    pub bad_updates: u64,
+    /// Version of the weights in use at the end.
+    pub policy_version: u64,
+}
+
+/// Overwrites the tensors of `state` named in `update`, refusing the whole update if one of
+/// them is unknown or has another shape.
+fn merge(state: &mut hdsac_train::AlgoState, update: Vec<NamedTensor>) -> Result<(), OnlineError> {
+    for t in update {
+        let Some(dst) = state.tensors.iter_mut().find(|d| d.name == t.name) else {
+            return Err(OnlineError::Config(format!("unknown tensor {}", t.name)));
+        };
+        if dst.shape != t.shape {
+            return Err(OnlineError::Config(format!(
+                "tensor {} has shape {:?}, the policy {:?}",
+                t.name, t.shape, dst.shape
+            )));
+        }
+        dst.data = t.data;
+    }
+    Ok(())
+}
+
+struct Actor {
+    algo: Box<dyn Algorithm + Send>,
+    deterministic: bool,
+    vehicle: VehicleId,
+    act_pub: ProtoPublisher<v1::ActionCommand>,
+    obs_rx: Receiver<Received>,
+    policy_rx: Receiver<Received>,
+    sequence: u64,
+    report: ActorReport,
+    action: Vec<f32>,
+}
+
+impl Actor {
+    fn apply_update(&mut self, r: &Received) {
+        let ok = v1::PolicyUpdate::decode(r.payload.as_slice())
+            .ok()
+            .filter(|u| u.version > self.report.policy_version)
+            .and_then(|u| {
+                let tensors = weights_from_bytes(&u.safetensors, None).ok()?;
+                let mut state = self.algo.state();
+                merge(&mut state, tensors).ok()?;
+                self.algo.load_state(&state).ok()?;
+                Some(u.version)
+            });
+        match ok {
+            Some(v) => {
+                self.report.policy_version = v;
+                self.report.policy_updates += 1;
+            }
+            None => self.report.bad_updates += 1,
+        }
+    }
+
+    fn answer(&mut self, r: &Received) -> Result<(), OnlineError> {
+        let dims = self.algo.dims();
+        let obs = match v1::Observation::decode(r.payload.as_slice()) {
+            Ok(o) if o.values.len() == dims.obs && o.values.iter().all(|x| x.is_finite()) => o,
+            _ => {
+                self.report.bad_observations += 1;
+                return Ok(());
+            }
+        };
+        self.action.resize(dims.action, 0.0);
+        self.algo
+            .act_into(&obs.values, self.deterministic, &mut self.action);
+        let h = obs.header.unwrap_or_default();
+        let cmd = v1::ActionCommand {
+            header: Some(v1::Header {
+                vehicle_id: self.vehicle.to_string(),
+                sequence: self.sequence,
+                stamp_ns: now_ns(),
+                episode_id: h.episode_id,
+                step: h.step,
+            }),
+            action: self.action.clone(),
+            policy_version: self.report.policy_version,
+            answers_sequence: h.sequence,
+        };
+        self.sequence += 1;
+        self.act_pub.put(&cmd)?;
+        self.report.answered += 1;
+        Ok(())
+    }
+
+    fn run(mut self, stop: &AtomicBool) -> Result<ActorReport, OnlineError> {
+        while !stop.load(Ordering::Relaxed) {
+            // Newest weights before the next answer.
+            while let Ok(p) = self.policy_rx.try_recv() {
+                self.apply_update(&p);
+            }
+            let mut r = match self.obs_rx.recv_timeout(POLL) {
+                Ok(r) => r,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
+            // Only the latest observation is worth answering: older ones would be stale.
+            while let Ok(newer) = self.obs_rx.try_recv() {
+                self.report.superseded += 1;
+                r = newer;
+            }
+            self.answer(&r)?;
+        }
+        Ok(self.report)
+    }
+}
+
+/// A running actor thread.
+#[derive(Debug)]
+pub struct ActorHandle {
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<Result<ActorReport, OnlineError>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl ActorHandle {
+    /// Starts the actor of `vehicle` with `algo`'s current weights as version 0. Its
+    /// subscriptions exist when this returns.
+    ///
+    /// # Errors
+    /// [`OnlineError::Zenoh`] when a declaration fails.
+    pub fn spawn(
+        session: &zenoh::Session,
+        vehicle: &VehicleId,
+        algo: Box<dyn Algorithm + Send>,
+        deterministic: bool,
+    ) -> Result<Self, OnlineError> {
+        let (obs_sub, obs_rx) = subscribe(session, Topic::Obs.key_expr(vehicle))?;
+        let (policy_sub, policy_rx) = subscribe(session, Topic::Policy.key_expr(vehicle))?;
+        let actor = Actor {
+            algo,
+            deterministic,
+            vehicle: vehicle.clone(),
+            act_pub: ProtoPublisher::new(session, Topic::Act.key_expr(vehicle))?,
+            obs_rx,
+            policy_rx,
+            sequence: 0,
+            report: ActorReport::default(),
+            action: Vec::new(),
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("hdsac-actor".into())
+            .spawn(move || actor.run(&flag))
+            .map_err(|source| OnlineError::Io {
+                path: "actor thread".into(),
+                source,
+            })?;
+        Ok(Self {
+            stop,
+            thread,
+            _subs: vec![obs_sub, policy_sub],
+        })
+    }
+
+    /// Stops the actor (its subscriptions go with it) and returns its report.
+    ///
+    /// # Errors
+    /// The actor's own error, or [`OnlineError::Panicked`].
+    pub fn stop(self) -> Result<ActorReport, OnlineError> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .join()
+            .map_err(|_| OnlineError::Panicked("actor"))?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_policy_layers_travel() {
+        assert!(is_policy_tensor("policy.0.weight"));
+        assert!(is_policy_tensor("policy.3.bias"));
+        assert!(!is_policy_tensor("policy.adam_m"));
+        assert!(!is_policy_tensor("policy_target.0.weight"));
+        assert!(!is_policy_tensor("q1.0.weight"));
+    }
+}

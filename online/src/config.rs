@@ -1,0 +1,170 @@
+//! The session file: every option of a live session, read from TOML (`--config`) and written
+//! back next to the results with what was actually used.
+
+use std::time::Duration;
+
+use hdsac_sim::takeover::TakeoverConfig;
+use hdsac_sim::{EnvConfig, ExpertConfig, ScenarioSet};
+
+/// How the vehicle's clock advances.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClockMode {
+    /// Each step waits for the action that answers its observation (up to the deadline), then
+    /// runs at once: as fast as the actor answers, for experiments.
+    #[default]
+    Lockstep,
+    /// Steps start on a fixed-rate tick (the paper's vehicle: 10 Hz), for human drivers.
+    Realtime,
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClockConfig {
+    pub mode: ClockMode,
+    /// Step rate of the real-time clock.
+    pub hz: f64,
+    /// Watchdog: no valid action answering the observation within this time brakes the
+    /// vehicle. `None`: 1000 ms in lockstep, 200 ms in real time.
+    pub action_deadline_ms: Option<u64>,
+}
+
+impl Default for ClockConfig {
+    fn default() -> Self {
+        Self {
+            mode: ClockMode::Lockstep,
+            hz: 10.0,
+            action_deadline_ms: None,
+        }
+    }
+}
+
+impl ClockConfig {
+    #[must_use]
+    pub fn deadline(&self) -> Duration {
+        Duration::from_millis(self.action_deadline_ms.unwrap_or(match self.mode {
+            ClockMode::Lockstep => 1000,
+            ClockMode::Realtime => 200,
+        }))
+    }
+
+    /// Period of the real-time tick.
+    #[must_use]
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.hz.max(1e-3))
+    }
+}
+
+/// The simulated human on the vehicle side.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HumanConfig {
+    /// `false`: nobody supervises (the policy drives alone).
+    pub disabled: bool,
+    pub expert: ExpertConfig,
+    pub takeover: TakeoverConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Gradient steps per received transition once warmed up (update-to-data ratio).
+    pub updates_per_step: f64,
+    /// Transitions in the buffers before the first update.
+    pub warmup: usize,
+    /// A PolicyUpdate to the actor every this many gradient steps.
+    pub publish_every: u64,
+    pub human_capacity: usize,
+    pub novice_capacity: usize,
+    /// After the drive, take the updates the ratio still owes (the learner may lag the
+    /// vehicle, since it never blocks it).
+    pub catch_up: bool,
+    /// Seed of the minibatch stream.
+    pub seed: u64,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            updates_per_step: 1.0,
+            warmup: 1000,
+            publish_every: 500,
+            human_capacity: 100_000,
+            novice_capacity: 100_000,
+            catch_up: true,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorConfig {
+    /// Act with the policy's mean instead of sampling (training explores: `false`).
+    pub deterministic: bool,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        Self {
+            deterministic: false,
+        }
+    }
+}
+
+/// Zenoh endpoints of the session.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// Where the session listens (loopback only by default; port 0 picks a free one).
+    pub listen: Vec<String>,
+    /// Peers or routers to connect to.
+    pub connect: Vec<String>,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: Vec::new(),
+        }
+    }
+}
+
+/// Everything a session needs.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionConfig {
+    pub vehicle_id: String,
+    /// Environment steps to drive.
+    pub steps: u64,
+    pub scenarios: ScenarioSet,
+    /// A heartbeat every this many steps (and at every episode start).
+    pub heartbeat_every: u64,
+    pub clock: ClockConfig,
+    pub env: EnvConfig,
+    pub human: HumanConfig,
+    pub actor: ActorConfig,
+    pub learner: LearnerConfig,
+    pub net: NetConfig,
+    /// Overrides of the H-DSAC config (e.g. `hidden = [64, 64]`); unknown keys are refused.
+    pub algo: serde_json::Map<String, serde_json::Value>,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            vehicle_id: "sim-0".into(),
+            steps: 50_000,
+            scenarios: ScenarioSet::TRAIN,
+            heartbeat_every: 100,
+            clock: ClockConfig::default(),
+            env: EnvConfig::default(),
+            human: HumanConfig::default(),
+            actor: ActorConfig::default(),
+            learner: LearnerConfig::default(),
+            net: NetConfig::default(),
+            algo: serde_json::Map::new(),
+        }
+    }
+}

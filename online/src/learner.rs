@@ -1,0 +1,277 @@
+//! The learner node: step reports off the wire, through the same transition assembler as
+//! `ingest`, into the human/novice replay buffers; H-DSAC updates at a fixed update-to-data
+//! ratio once warmed up; a PolicyUpdate to the actor every N updates.
+//!
+//! It runs on its own thread and never answers the vehicle, so it cannot block driving: when
+//! updates are slower than the vehicle, it lags (the lag is reported) and, with `catch_up`,
+//! takes the owed updates after the drive.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use hdsac_dataset::{ReplayBuffers, TransitionColumns};
+use hdsac_ingest::{Assembler, AssemblerConfig, AssemblyReport, DecoderRegistry};
+use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
+use hdsac_train::checkpoint::weights_bytes;
+use hdsac_train::{AlgoState, Algorithm, UpdateMetrics, train_offline};
+
+use crate::actor::{POLL, is_policy_tensor};
+use crate::config::LearnerConfig;
+use crate::error::OnlineError;
+use crate::net::{ProtoPublisher, Received, now_ns, subscribe_into};
+
+/// After a stop, messages still arriving within this time are taken in.
+pub(crate) const QUIET: Duration = Duration::from_millis(100);
+
+/// What the learner ends with.
+pub struct LearnerResult {
+    pub algo: Box<dyn Algorithm + Send>,
+    pub buffers: ReplayBuffers,
+    /// Every transition the assembler produced, in order: what the buffers were fed.
+    pub live: TransitionColumns,
+    pub assembly: AssemblyReport,
+    pub report: LearnerReport,
+}
+
+impl std::fmt::Debug for LearnerResult {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnerResult")
+            .field("report", &self.report)
+            .field("live_rows", &self.live.len())
+            .finish_non_exhaustive()
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LearnerReport {
+    pub transitions: u64,
+    /// Gradient steps taken while the vehicle drove, and after it (catch-up).
+    pub updates_live: u64,
+    pub updates_catch_up: u64,
+    /// Largest number of updates owed at any time while driving.
+    pub max_lag_updates: u64,
+    pub policy_versions_published: u64,
+    /// Messages that did not decode.
+    pub malformed: u64,
+    pub update_seconds: f64,
+    pub last_metrics: UpdateMetrics,
+}
+
+struct Learner {
+    algo: Box<dyn Algorithm + Send>,
+    cfg: LearnerConfig,
+    vehicle: VehicleId,
+    policy_pub: ProtoPublisher<v1::PolicyUpdate>,
+    rx: Receiver<Received>,
+    registry: DecoderRegistry,
+    assembler: Assembler,
+    buffers: ReplayBuffers,
+    live: TransitionColumns,
+    report: LearnerReport,
+    updates: u64,
+}
+
+impl Learner {
+    fn push(&mut self, r: &Received) {
+        let Some((_, topic)) = Topic::parse(&r.key) else {
+            return;
+        };
+        let Some(decoder) = self
+            .registry
+            .get(SCHEMA_ENCODING_PROTOBUF, topic.message_name())
+        else {
+            return;
+        };
+        match decoder.decode(&r.payload) {
+            Ok(m) => self.assembler.push(m),
+            Err(_) => self.report.malformed += 1,
+        }
+    }
+
+    /// Moves completed transitions into the buffers.
+    fn absorb(&mut self) -> Result<(), OnlineError> {
+        let cols = self.assembler.pop();
+        if cols.is_empty() {
+            return Ok(());
+        }
+        self.buffers.extend_from_columns(&cols)?;
+        self.live.extend_from(&cols)?;
+        self.report.transitions += cols.len() as u64;
+        Ok(())
+    }
+
+    /// Updates owed by the ratio so far.
+    fn due(&self) -> u64 {
+        let n = self.report.transitions;
+        let warm = self.cfg.warmup as u64;
+        if n < warm.max(1) {
+            return 0;
+        }
+        ((n - warm) as f64 * self.cfg.updates_per_step).floor() as u64
+    }
+
+    fn update_once(&mut self) -> Result<(), OnlineError> {
+        let t = Instant::now();
+        let mut last = None;
+        train_offline(
+            self.algo.as_mut(),
+            &self.buffers,
+            1,
+            self.cfg.seed,
+            |_, m| last = Some(m.clone()),
+        )?;
+        self.report.update_seconds += t.elapsed().as_secs_f64();
+        if let Some(m) = last {
+            self.report.last_metrics = m;
+        }
+        self.updates += 1;
+        if self.cfg.publish_every > 0 && self.updates.is_multiple_of(self.cfg.publish_every) {
+            self.publish()?;
+        }
+        Ok(())
+    }
+
+    fn publish(&mut self) -> Result<(), OnlineError> {
+        let state = self.algo.state();
+        let policy = AlgoState {
+            tensors: state
+                .tensors
+                .into_iter()
+                .filter(|t| is_policy_tensor(&t.name))
+                .collect(),
+            ..state
+        };
+        let bytes = weights_bytes(&policy, None)?;
+        let sequence = self.report.policy_versions_published;
+        self.report.policy_versions_published += 1;
+        let msg = v1::PolicyUpdate {
+            header: Some(v1::Header {
+                vehicle_id: self.vehicle.to_string(),
+                sequence,
+                stamp_ns: now_ns(),
+                episode_id: 0,
+                step: 0,
+            }),
+            version: self.report.policy_versions_published,
+            safetensors: bytes,
+        };
+        self.policy_pub.put(&msg)
+    }
+
+    fn run(mut self, stop: &AtomicBool) -> Result<LearnerResult, OnlineError> {
+        loop {
+            while let Ok(r) = self.rx.try_recv() {
+                self.push(&r);
+            }
+            self.absorb()?;
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let due = self.due();
+            if self.updates < due {
+                self.report.max_lag_updates = self.report.max_lag_updates.max(due - self.updates);
+                self.update_once()?;
+                continue;
+            }
+            match self.rx.recv_timeout(POLL) {
+                Ok(r) => self.push(&r),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        while let Ok(r) = self.rx.recv_timeout(QUIET) {
+            self.push(&r);
+        }
+        // End of stream, as ingest ends a recording.
+        self.assembler.finish();
+        self.absorb()?;
+        self.report.updates_live = self.updates;
+        if self.cfg.catch_up {
+            while self.updates < self.due() {
+                self.update_once()?;
+            }
+        }
+        self.report.updates_catch_up = self.updates - self.report.updates_live;
+        Ok(LearnerResult {
+            algo: self.algo,
+            buffers: self.buffers,
+            live: self.live,
+            assembly: self.assembler.report().clone(),
+            report: self.report,
+        })
+    }
+}
+
+/// A running learner thread.
+#[derive(Debug)]
+pub struct LearnerHandle {
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<Result<LearnerResult, OnlineError>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl LearnerHandle {
+    /// Starts the learner of `vehicle`; `source` fills the rows' source column (the
+    /// recording's file name, so the live rows equal those ingest makes of the recording).
+    /// Its subscriptions exist when this returns.
+    ///
+    /// # Errors
+    /// [`OnlineError::Zenoh`] when a declaration fails.
+    pub fn spawn(
+        session: &zenoh::Session,
+        vehicle: &VehicleId,
+        algo: Box<dyn Algorithm + Send>,
+        cfg: LearnerConfig,
+        source: &str,
+    ) -> Result<Self, OnlineError> {
+        // One channel for every topic the assembler reads, so it sees them in publish order.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let subs = [Topic::Obs, Topic::Step, Topic::Episode, Topic::Heartbeat]
+            .into_iter()
+            .map(|t| subscribe_into(session, t.key_expr(vehicle), tx.clone()))
+            .collect::<Result<Vec<_>, _>>()?;
+        let dims = algo.dims();
+        let learner = Learner {
+            cfg: cfg.clone(),
+            vehicle: vehicle.clone(),
+            policy_pub: ProtoPublisher::new(session, Topic::Policy.key_expr(vehicle))?,
+            rx,
+            registry: DecoderRegistry::hdsac(),
+            assembler: Assembler::new(AssemblerConfig::default(), source),
+            buffers: ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity),
+            live: TransitionColumns::new(dims),
+            report: LearnerReport::default(),
+            updates: 0,
+            algo,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("hdsac-learner".into())
+            .spawn(move || learner.run(&flag))
+            .map_err(|source| OnlineError::Io {
+                path: "learner thread".into(),
+                source,
+            })?;
+        Ok(Self {
+            stop,
+            thread,
+            _subs: subs,
+        })
+    }
+
+    /// Stops the learner after it took in what is still arriving (and, with `catch_up`, the
+    /// updates it owes).
+    ///
+    /// # Errors
+    /// The learner's own error, or [`OnlineError::Panicked`].
+    pub fn stop(self) -> Result<LearnerResult, OnlineError> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .join()
+            .map_err(|_| OnlineError::Panicked("learner"))?
+    }
+}

@@ -1,0 +1,156 @@
+//! Zenoh plumbing: the session config of the embedded default, protobuf publishers and
+//! subscribers that hand samples to a plain channel.
+
+use std::sync::mpsc;
+
+use hdsac_schemas::NamedMessage;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+
+use crate::config::NetConfig;
+use crate::error::OnlineError;
+
+/// Zenoh config: peer mode, listening and connecting only where `net` says, no multicast or
+/// gossip scouting (a session on loopback must not discover or be discovered by anything
+/// else on the network).
+///
+/// # Errors
+/// [`OnlineError::Zenoh`] when an endpoint is not valid JSON5 for zenoh.
+pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, OnlineError> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|e| OnlineError::zenoh(format!("config {key} = {value}"), e))
+    };
+    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "listen/endpoints", list(&net.listen))?;
+    set(&mut c, "connect/endpoints", list(&net.connect))?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    Ok(c)
+}
+
+/// `net` with every `tcp/HOST:0` listen endpoint given a free port, so the endpoints a
+/// session listens on are known (and can be printed for peers to connect to).
+#[must_use]
+pub fn with_free_ports(net: &NetConfig) -> NetConfig {
+    let listen = net
+        .listen
+        .iter()
+        .map(|e| {
+            let Some(host) = e.strip_prefix("tcp/").and_then(|a| a.strip_suffix(":0")) else {
+                return e.clone();
+            };
+            // Bind and release: the port stays free for zenoh unless another process takes
+            // it in between, which then fails the open loudly.
+            match std::net::TcpListener::bind((host, 0)).and_then(|l| l.local_addr()) {
+                Ok(addr) => format!("tcp/{host}:{}", addr.port()),
+                Err(_) => e.clone(),
+            }
+        })
+        .collect();
+    NetConfig {
+        listen,
+        connect: net.connect.clone(),
+    }
+}
+
+/// Opens a zenoh session for `net` (see [`with_free_ports`] to know its ports first).
+///
+/// # Errors
+/// [`OnlineError::Zenoh`] when the config is invalid or an endpoint cannot be bound.
+pub fn open(net: &NetConfig) -> Result<zenoh::Session, OnlineError> {
+    zenoh::open(zenoh_config(net)?)
+        .wait()
+        .map_err(|e| OnlineError::zenoh("open session", e))
+}
+
+/// A publisher of one protobuf message type on one key (encoding `application/protobuf` with
+/// the message name as schema). Express and blocking: every message is a control message of
+/// the loop, to be sent at once and never dropped.
+#[derive(Debug)]
+pub struct ProtoPublisher<M> {
+    publisher: Publisher<'static>,
+    _message: std::marker::PhantomData<fn(&M)>,
+}
+
+impl<M: NamedMessage> ProtoPublisher<M> {
+    /// # Errors
+    /// [`OnlineError::Zenoh`] when the publisher cannot be declared.
+    pub fn new(session: &zenoh::Session, key: String) -> Result<Self, OnlineError> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(Encoding::APPLICATION_PROTOBUF.with_schema(M::FULL_NAME))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(|e| OnlineError::zenoh(format!("declare publisher {key}"), e))?;
+        Ok(Self {
+            publisher,
+            _message: std::marker::PhantomData,
+        })
+    }
+
+    /// # Errors
+    /// [`OnlineError::Zenoh`] when the put fails (session closed).
+    pub fn put(&self, msg: &M) -> Result<(), OnlineError> {
+        self.publisher
+            .put(msg.encode_to_vec())
+            .wait()
+            .map_err(|e| OnlineError::zenoh("put", e))
+    }
+}
+
+/// A received message: its key and payload bytes.
+#[derive(Clone, Debug)]
+pub struct Received {
+    pub key: String,
+    pub payload: Vec<u8>,
+}
+
+/// Subscribes `key_expr` into an unbounded channel: zenoh's callback never blocks on a slow
+/// consumer (the learner mid-update, the recorder mid-chunk), and nothing is dropped.
+///
+/// # Errors
+/// [`OnlineError::Zenoh`] when the subscriber cannot be declared.
+pub fn subscribe(
+    session: &zenoh::Session,
+    key_expr: String,
+) -> Result<(Subscriber<()>, mpsc::Receiver<Received>), OnlineError> {
+    let (tx, rx) = mpsc::channel();
+    Ok((subscribe_into(session, key_expr, tx)?, rx))
+}
+
+/// Subscribes `key_expr` into an existing channel (several keys into one channel keep the
+/// order in which their messages arrive).
+///
+/// # Errors
+/// [`OnlineError::Zenoh`] when the subscriber cannot be declared.
+pub fn subscribe_into(
+    session: &zenoh::Session,
+    key_expr: String,
+    tx: mpsc::Sender<Received>,
+) -> Result<Subscriber<()>, OnlineError> {
+    session
+        .declare_subscriber(key_expr.clone())
+        .callback(move |sample| {
+            // A closed receiver means the node stopped: dropping the sample is correct.
+            let _ = tx.send(Received {
+                key: sample.key_expr().as_str().to_owned(),
+                payload: sample.payload().to_bytes().into_owned(),
+            });
+        })
+        .wait()
+        .map_err(|e| OnlineError::zenoh(format!("declare subscriber {key_expr}"), e))
+}
+
+/// Nanoseconds since the Unix epoch.
+#[must_use]
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+}

@@ -1,0 +1,228 @@
+//! Live-session tests: a short session end to end, its recording re-ingested against the
+//! learner's live buffer, and the vehicle's watchdog and action checks.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::Duration;
+
+use hdsac_dataset::read_table;
+use hdsac_online::config::{ClockConfig, HumanConfig, NetConfig};
+use hdsac_online::net::{ProtoPublisher, Received, open, subscribe};
+use hdsac_online::session::build_algorithm;
+use hdsac_online::vehicle::{BRAKE, VehicleNode, VehicleReport, VehicleSettings};
+use hdsac_online::{SessionConfig, run_session};
+use hdsac_schemas::{Topic, VehicleId, v1};
+use hdsac_sim::{EnvConfig, ScenarioSet};
+use prost::Message;
+
+fn tiny_session(steps: u64) -> SessionConfig {
+    let mut cfg = SessionConfig {
+        steps,
+        ..SessionConfig::default()
+    };
+    cfg.learner.warmup = 50;
+    cfg.learner.publish_every = 20;
+    cfg.learner.updates_per_step = 0.5;
+    cfg.env.horizon = Some(120);
+    cfg.algo
+        .insert("hidden".into(), serde_json::json!([32, 32]));
+    cfg.algo.insert(
+        "batch".into(),
+        serde_json::json!({ "human": 16, "novice": 16 }),
+    );
+    cfg
+}
+
+#[test]
+fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_session(300);
+    let recording = dir.path().join("session.mcap");
+    let algo = build_algorithm(&cfg).unwrap();
+    let mut seen = 0;
+    let r = run_session(&cfg, &recording, algo, &mut |v| seen = v.steps).unwrap();
+    assert_eq!(seen, 300);
+    assert_eq!(r.vehicle.steps, 300);
+    // The actor answered in time every step: nothing braked, nothing refused.
+    assert_eq!(r.vehicle.watchdog_stops, 0, "{:?}", r.vehicle);
+    assert_eq!(r.vehicle.stale_actions + r.vehicle.invalid_actions, 0);
+    assert!(r.vehicle.human_steps > 0, "the human never took over");
+    let l = &r.learner.report;
+    assert_eq!(l.transitions, 300);
+    assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
+    assert!(l.policy_versions_published >= 6, "{l:?}");
+    // Weights reached the actor and its actions say which version produced them.
+    assert!(r.actor.policy_updates > 0, "{:?}", r.actor);
+    assert_eq!(r.actor.bad_updates, 0);
+    assert!(r.learner.live.policy_version.iter().any(|&v| v > 0));
+    assert_eq!(r.learner.buffers.len(), 300);
+    assert_eq!(
+        r.learner.buffers.human.len(),
+        r.learner.live.human_rows(),
+        "human rows are routed to the human buffer"
+    );
+
+    let table = dir.path().join("replay");
+    let report = hdsac_ingest::ingest_files(&[recording], &table, false).unwrap();
+    assert_eq!(report.transitions_added, 300);
+    let (_, cols) = read_table(&table).unwrap();
+    assert_eq!(cols.len(), r.learner.live.len());
+    assert_eq!(cols, r.learner.live, "ingest rebuilt a different buffer");
+}
+
+/// A stand-in actor on the wire: answers observation number `n` (0-based) as `reply(n, seq)`
+/// says, until stopped.
+fn fake_actor(
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    reply: impl Fn(u64, u64) -> Vec<v1::ActionCommand> + Send + 'static,
+) -> (
+    Arc<AtomicBool>,
+    std::thread::JoinHandle<()>,
+    zenoh::pubsub::Subscriber<()>,
+) {
+    let (sub, rx): (_, mpsc::Receiver<Received>) =
+        subscribe(session, Topic::Obs.key_expr(vehicle)).unwrap();
+    let act =
+        ProtoPublisher::<v1::ActionCommand>::new(session, Topic::Act.key_expr(vehicle)).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let t = std::thread::spawn(move || {
+        let mut n = 0;
+        while !flag.load(Ordering::Relaxed) {
+            let Ok(r) = rx.recv_timeout(Duration::from_millis(10)) else {
+                continue;
+            };
+            let obs = v1::Observation::decode(r.payload.as_slice()).unwrap();
+            let seq = obs.header.unwrap().sequence;
+            for cmd in reply(n, seq) {
+                act.put(&cmd).unwrap();
+            }
+            n += 1;
+        }
+    });
+    (stop, t, sub)
+}
+
+fn cmd(answers: u64, action: [f32; 2]) -> v1::ActionCommand {
+    v1::ActionCommand {
+        header: Some(v1::Header::default()),
+        action: action.to_vec(),
+        policy_version: 1,
+        answers_sequence: answers,
+    }
+}
+
+fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNode {
+    VehicleNode::new(
+        session,
+        VehicleSettings {
+            vehicle: VehicleId::new("wd").unwrap(),
+            steps,
+            scenarios: ScenarioSet::TEST,
+            clock: ClockConfig {
+                action_deadline_ms: Some(deadline_ms),
+                ..ClockConfig::default()
+            },
+            heartbeat_every: 0,
+            env: EnvConfig::default(),
+            // Nobody takes over: what the vehicle executes is what the checks let through.
+            human: HumanConfig {
+                disabled: true,
+                ..HumanConfig::default()
+            },
+            run_id: 0,
+        },
+    )
+    .unwrap()
+}
+
+fn reports(rx: &mpsc::Receiver<Received>) -> Vec<v1::StepReport> {
+    rx.try_iter()
+        .map(|r| v1::StepReport::decode(r.payload.as_slice()).unwrap())
+        .collect()
+}
+
+fn speed(r: &v1::StepReport) -> f32 {
+    r.outcome.unwrap().speed
+}
+
+#[test]
+fn without_an_actor_the_vehicle_brakes_to_a_stop_and_recovers_when_it_returns() {
+    let session = open(&NetConfig::default()).unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (_steps_sub, steps_rx) = subscribe(&session, Topic::Step.key_expr(&id)).unwrap();
+    // Full throttle for 40 observations, silence (an actor killed) for 30, then back.
+    let (stop, t, _sub) = fake_actor(&session, &id, |n, seq| {
+        if (40..70).contains(&n) {
+            Vec::new()
+        } else {
+            vec![cmd(seq, [0.0, 1.0])]
+        }
+    });
+    let report: VehicleReport = vehicle(&session, 100, 30).run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    let steps = reports(&steps_rx);
+    assert_eq!(steps.len(), 100);
+    let stopped: Vec<usize> = (0..100).filter(|&i| steps[i].watchdog_stop).collect();
+    assert_eq!(stopped, (40..70).collect::<Vec<_>>());
+    assert_eq!(report.watchdog_stops, 30);
+    assert!(
+        speed(&steps[39]) > 5.0,
+        "the car was moving: {}",
+        speed(&steps[39])
+    );
+    for s in &steps[40..70] {
+        assert_eq!(s.a_b, BRAKE.to_vec());
+        assert_eq!(s.a_n, BRAKE.to_vec());
+        assert_eq!(s.policy_version, 0);
+    }
+    assert!(
+        speed(&steps[69]) < 0.1,
+        "not stopped: {}",
+        speed(&steps[69])
+    );
+    // The session goes on with the actor back.
+    assert!(
+        speed(&steps[99]) > 2.0,
+        "did not drive on: {}",
+        speed(&steps[99])
+    );
+    assert_eq!(steps[99].policy_version, 1);
+}
+
+#[test]
+fn stale_and_invalid_actions_are_refused_and_counted() {
+    let session = open(&NetConfig::default()).unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (_steps_sub, steps_rx) = subscribe(&session, Topic::Step.key_expr(&id)).unwrap();
+    // Every observation gets a stale answer (to the one before), a NaN, an out-of-range and
+    // a wrong-length action before the good one; every fifth gets no good one at all.
+    let (stop, t, _sub) = fake_actor(&session, &id, |n, seq| {
+        let mut v = vec![
+            cmd(seq.wrapping_sub(1), [0.0, 0.5]),
+            cmd(seq, [f32::NAN, 0.5]),
+            cmd(seq, [0.0, 1.5]),
+            v1::ActionCommand {
+                action: vec![0.1],
+                ..cmd(seq, [0.0, 0.0])
+            },
+        ];
+        if n % 5 != 4 {
+            v.push(cmd(seq, [0.25, 0.5]));
+        }
+        v
+    });
+    let report = vehicle(&session, 20, 30).run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(report.stale_actions, 20);
+    assert_eq!(report.invalid_actions, 60);
+    assert_eq!(report.watchdog_stops, 4);
+    for (i, s) in reports(&steps_rx).iter().enumerate() {
+        let expected = if i % 5 == 4 { BRAKE } else { [0.25, 0.5] };
+        assert_eq!(s.a_b, expected.to_vec(), "step {i}");
+        assert_eq!(s.watchdog_stop, i % 5 == 4);
+    }
+}

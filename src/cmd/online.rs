@@ -1,0 +1,238 @@
+//! `hdsac online`: a live H-DSAC session (vehicle, simulated human, actor, learner, recorder on
+//! one zenoh session), then its replay table, checkpoint, used config, and an evaluation of the
+//! deterministic policy on the `test` scenarios.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use hdsac_online::session::{SessionResult, build_algorithm};
+use hdsac_online::{SessionConfig, run_session};
+use hdsac_sim::rollout::{Driver, NoObserver, RunSummary, run};
+use hdsac_sim::{Env, ScenarioSet};
+use hdsac_train::{Algorithm, save_checkpoint};
+
+use crate::report::{Summary, progress};
+
+/// A live session on the `train` scenarios with the simulated human.
+#[derive(Debug, Args)]
+pub struct OnlineArgs {
+    /// Environment steps to drive (default: the session file's, else 50000).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Output directory: session.mcap, replay/, checkpoint/, config.toml, summary.json.
+    #[arg(short = 'o', long = "out", default_value = "runs/online")]
+    pub out: PathBuf,
+    /// TOML session file (every option of the session; see config.toml in a run's output).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Episodes of the evaluation on `test` (0: no evaluation).
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: u64,
+    /// Print the summary as one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The figures of `--json`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct OnlineSummary {
+    pub human_steps: u64,
+    pub total_steps: u64,
+    pub training_cost: f64,
+    pub takeover_rate: f64,
+    pub wall_seconds: f64,
+    pub success_rate: f64,
+    pub episodic_return: f64,
+    pub episodic_cost: f64,
+}
+
+/// The deterministic policy as a simulator driver, for the evaluation.
+struct PolicyDriver<'a> {
+    algo: &'a mut (dyn Algorithm + Send),
+    action: Vec<f32>,
+}
+
+impl Driver for PolicyDriver<'_> {
+    fn name(&self) -> &'static str {
+        "policy"
+    }
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        self.action.resize(2, 0.0);
+        self.algo
+            .act_into(env.observation(), true, &mut self.action);
+        [self.action[0], self.action[1]]
+    }
+}
+
+fn read_config(path: Option<&Path>) -> Result<SessionConfig> {
+    let Some(p) = path else {
+        return Ok(SessionConfig::default());
+    };
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+}
+
+/// The config as used: resolved deadline, the algorithm's full config (TOML has no null, so
+/// unset options are left out and mean their default).
+fn used_config(cfg: &SessionConfig, algo: &dyn Algorithm) -> SessionConfig {
+    let mut used = cfg.clone();
+    used.clock.action_deadline_ms =
+        Some(u64::try_from(cfg.clock.deadline().as_millis()).unwrap_or(u64::MAX));
+    if let serde_json::Value::Object(mut m) = algo.state().config {
+        m.retain(|_, v| !v.is_null());
+        used.algo = m;
+    }
+    used
+}
+
+pub struct OnlineRun {
+    pub summary: OnlineSummary,
+    pub session: SessionResult,
+    pub eval: Option<RunSummary>,
+    pub out: PathBuf,
+}
+
+pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
+    let mut cfg = read_config(args.config.as_deref())?;
+    if let Some(n) = args.steps {
+        cfg.steps = n;
+    }
+    let out = &args.out;
+    let ckpt_dir = out.join("checkpoint");
+    if ckpt_dir.join("manifest.json").exists() {
+        bail!(
+            "{} already holds a session; choose another --out",
+            out.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let algo = build_algorithm(&cfg)?;
+    hdsac_train::checkpoint::write_atomic(
+        &out.join("config.toml"),
+        toml::to_string_pretty(&used_config(&cfg, algo.as_ref()))?.as_bytes(),
+    )?;
+
+    let started = Instant::now();
+    let recording = out.join("session.mcap");
+    let bar = progress(cfg.steps, "online", args.json);
+    let mut on_step = |r: &hdsac_online::vehicle::VehicleReport| {
+        bar.set_position(r.steps);
+        if r.steps.is_multiple_of(100) {
+            bar.set_message(format!(
+                "takeover {:.2} watchdog {}",
+                r.human_steps as f64 / r.steps.max(1) as f64,
+                r.watchdog_stops
+            ));
+        }
+    };
+    let mut session = run_session(&cfg, &recording, algo, &mut on_step)?;
+    bar.finish_and_clear();
+
+    let ingest =
+        hdsac_ingest::ingest_files(std::slice::from_ref(&recording), &out.join("replay"), false)
+            .context("ingesting the session's recording")?;
+    let provenance: Vec<String> = ingest
+        .files
+        .iter()
+        .map(|f| format!("online:{}:{}", f.path.display(), f.blake3))
+        .collect();
+    save_checkpoint(&ckpt_dir, session.learner.algo.as_ref(), None, &provenance)?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+
+    let eval = if args.eval_episodes > 0 {
+        let mut env = Env::generated(cfg.env.clone())?;
+        let mut driver = PolicyDriver {
+            algo: session.learner.algo.as_mut(),
+            action: Vec::new(),
+        };
+        let r = run(
+            &mut env,
+            &mut driver,
+            None,
+            ScenarioSet::TEST,
+            args.eval_episodes,
+            &mut NoObserver,
+        )?;
+        Some(r.summary)
+    } else {
+        None
+    };
+    let v = &session.vehicle;
+    let e = eval.unwrap_or_default();
+    let summary = OnlineSummary {
+        human_steps: v.human_steps,
+        total_steps: v.steps,
+        training_cost: v.total_cost,
+        takeover_rate: v.human_steps as f64 / v.steps.max(1) as f64,
+        wall_seconds,
+        success_rate: e.success_rate,
+        episodic_return: e.episodic_return,
+        episodic_cost: e.episodic_cost,
+    };
+    let full = serde_json::json!({
+        "summary": summary,
+        "vehicle": v,
+        "actor": session.actor,
+        "learner": session.learner.report,
+        "assembly": session.learner.assembly,
+        "recorder": session.recorder,
+        "eval": eval,
+        "actor_latency_p50_us": v.latency_quantile_us(0.5),
+        "actor_latency_p99_us": v.latency_quantile_us(0.99),
+        "locators": session.locators,
+    });
+    hdsac_train::checkpoint::write_atomic(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&full)?.as_bytes(),
+    )?;
+    Ok(OnlineRun {
+        summary,
+        session,
+        eval,
+        out: out.clone(),
+    })
+}
+
+pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(&r.summary)?);
+        return Ok(());
+    }
+    let s0 = &r.summary;
+    let v = &r.session.vehicle;
+    let l = &r.session.learner.report;
+    let mut s = Summary::new("online");
+    s.row("total steps", s0.total_steps)
+        .row("human steps", s0.human_steps)
+        .float("takeover rate", s0.takeover_rate)
+        .float("training cost", s0.training_cost)
+        .row("episodes finished", v.episodes.len())
+        .float("drive steps/s", v.steps as f64 / v.wall_seconds.max(1e-9))
+        .row(
+            "gradient updates (live + catch-up)",
+            format!("{} + {}", l.updates_live, l.updates_catch_up),
+        )
+        .row("policy versions published", l.policy_versions_published)
+        .row(
+            "stale / invalid actions",
+            format!("{} / {}", v.stale_actions, v.invalid_actions),
+        )
+        .row("watchdog stops", v.watchdog_stops);
+    if let (Some(p50), Some(p99)) = (v.latency_quantile_us(0.5), v.latency_quantile_us(0.99)) {
+        s.row(
+            "actor latency p50 / p99 (us)",
+            format!("{p50:.0} / {p99:.0}"),
+        );
+    }
+    if r.eval.is_some() {
+        s.float("test success rate", s0.success_rate)
+            .float("test episodic return", s0.episodic_return)
+            .float("test episodic cost", s0.episodic_cost);
+    }
+    s.float("wall seconds", s0.wall_seconds)
+        .row("results", r.out.display());
+    println!("{}", s.render());
+    Ok(())
+}

@@ -1,0 +1,87 @@
+//! End-to-end test of `hdsac online` through the binary: a short session with a tiny network.
+
+use std::process::Command;
+
+const KEYS: [&str; 8] = [
+    "human_steps",
+    "total_steps",
+    "training_cost",
+    "takeover_rate",
+    "wall_seconds",
+    "success_rate",
+    "episodic_return",
+    "episodic_cost",
+];
+
+#[test]
+fn a_short_online_session_writes_table_checkpoint_config_and_one_json_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("session.toml");
+    std::fs::write(
+        &session,
+        r#"
+[env]
+horizon = 100
+
+[learner]
+warmup = 40
+updates_per_step = 0.5
+publish_every = 25
+
+[algo]
+hidden = [32, 32]
+batch = { human = 16, novice = 16 }
+"#,
+    )
+    .unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "200", "--eval-episodes", "1", "--json"])
+        .arg("--config")
+        .arg(&session)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let text = String::from_utf8_lossy(&o.stdout);
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    let obj = v.as_object().unwrap();
+    assert_eq!(obj.len(), KEYS.len(), "{text}");
+    for k in KEYS {
+        assert!(obj[k].is_number(), "{k} missing in {text}");
+    }
+    assert_eq!(obj["total_steps"], 200);
+    let human = obj["human_steps"].as_u64().unwrap();
+    assert!(human > 0 && human <= 200);
+    let rate = obj["takeover_rate"].as_f64().unwrap();
+    assert!((rate - human as f64 / 200.0).abs() < 1e-9);
+
+    for f in [
+        "session.mcap",
+        "replay/meta/info.json",
+        "checkpoint/manifest.json",
+        "summary.json",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    // The written config is complete and reads back as a session file.
+    let used = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let back: hdsac_online::SessionConfig = toml::from_str(&used).unwrap();
+    assert_eq!(back.steps, 200);
+    assert_eq!(back.learner.warmup, 40);
+    assert_eq!(back.algo["hidden"], serde_json::json!([32, 32]));
+    assert!(back.algo.contains_key("proxy_bound"), "{used}");
+    let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+    assert_eq!(cols.len(), 200);
+    assert_eq!(info.recordings.len(), 1);
+
+    // The same output directory is refused rather than overwritten.
+    let again = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "10", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+}
