@@ -36,13 +36,18 @@ fn tiny_session(steps: u64) -> SessionConfig {
 #[test]
 fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = tiny_session(300);
+    let mut cfg = tiny_session(300);
+    // A real-time clock (fast) paces the vehicle so the learner keeps up and its weights
+    // reach the actor while driving; lockstep would finish 300 steps before the first update.
+    cfg.clock.mode = hdsac_online::ClockMode::Realtime;
+    cfg.clock.hz = 200.0;
     let recording = dir.path().join("session.mcap");
     let algo = build_algorithm(&cfg).unwrap();
     let mut seen = 0;
     let r = run_session(&cfg, &recording, algo, &mut |v| seen = v.steps).unwrap();
     assert_eq!(seen, 300);
     assert_eq!(r.vehicle.steps, 300);
+    assert!(r.vehicle.wall_seconds > 1.4, "{}", r.vehicle.wall_seconds);
     // The actor answered in time every step: nothing braked, nothing refused.
     assert_eq!(r.vehicle.watchdog_stops, 0, "{:?}", r.vehicle);
     assert_eq!(r.vehicle.stale_actions + r.vehicle.invalid_actions, 0);
@@ -52,7 +57,7 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
     assert!(l.policy_versions_published >= 6, "{l:?}");
     // Weights reached the actor and its actions say which version produced them.
-    assert!(r.actor.policy_updates > 0, "{:?}", r.actor);
+    assert!(r.actor.policy_updates > 0, "{:?} {l:?}", r.actor);
     assert_eq!(r.actor.bad_updates, 0);
     assert!(r.learner.live.policy_version.iter().any(|&v| v > 0));
     assert_eq!(r.learner.buffers.len(), 300);
