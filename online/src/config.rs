@@ -97,19 +97,11 @@ impl Default for LearnerConfig {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ActorConfig {
     /// Act with the policy's mean instead of sampling (training explores: `false`).
     pub deterministic: bool,
-}
-
-impl Default for ActorConfig {
-    fn default() -> Self {
-        Self {
-            deterministic: false,
-        }
-    }
 }
 
 /// Zenoh endpoints of the session.

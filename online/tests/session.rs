@@ -1,6 +1,9 @@
 //! Live-session tests: a short session end to end, its recording re-ingested against the
 //! learner's live buffer, and the vehicle's watchdog and action checks.
 
+// The helpers below run inside tests: a failure there is a test failure.
+#![allow(clippy::unwrap_used)]
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::Duration;

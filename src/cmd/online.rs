@@ -87,6 +87,7 @@ fn used_config(cfg: &SessionConfig, algo: &dyn Algorithm) -> SessionConfig {
     used
 }
 
+#[derive(Debug)]
 pub struct OnlineRun {
     pub summary: OnlineSummary,
     pub session: SessionResult,
