@@ -26,6 +26,11 @@ enum Command {
     Ingest(cmd::ingest::IngestArgs),
     /// Show what a recording (.mcap) or replay table (directory) holds.
     Inspect(cmd::inspect::InspectArgs),
+    /// A live H-DSAC session over zenoh with the simulated human, then its replay table,
+    /// checkpoint and an evaluation on `test`.
+    Online(cmd::online::OnlineArgs),
+    /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
+    Record(cmd::record::RecordArgs),
     /// Print the crate version.
     Version,
 }
@@ -48,6 +53,11 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval(args) => cmd::eval::run(&args),
+        Command::Record(args) => cmd::record::run(&args),
+        Command::Online(args) => {
+            let r = cmd::online::run_online(&args)?;
+            cmd::online::print(&r, args.json)
+        }
         Command::Train(args) => {
             let summary = cmd::train::run(&args)?;
             cmd::train::print(&summary, args.json)

@@ -6,6 +6,8 @@ pub mod bench_ingest;
 pub mod eval;
 pub mod ingest;
 pub mod inspect;
+pub mod online;
+pub mod record;
 pub mod sim;
 pub mod sim_record;
 pub mod train;

@@ -10,13 +10,14 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use hdsac_ingest::{RecordError, Recorder, RecorderOptions};
+use hdsac_online::convert::{self, Headers};
 use hdsac_schemas::google::protobuf::Timestamp;
 use hdsac_schemas::{Topic, VehicleId, foxglove, v1};
 use hdsac_sim::geom::{OrientedBox, Vec2};
 use hdsac_sim::map::LineType;
 use hdsac_sim::rollout::{EpisodeStats, StepObserver, StepRecord};
 use hdsac_sim::vehicle::ENV_DT;
-use hdsac_sim::{Env, OBS_DIM, Observation};
+use hdsac_sim::{Env, Observation};
 
 /// The vehicle id the simulator records under.
 pub const SIM_VEHICLE_ID: &str = "sim-0";
@@ -35,8 +36,7 @@ pub struct SimRecorder {
     /// Distinguishes this run's episodes from other runs' in one table.
     run_id: u64,
     steps_total: u64,
-    sequences: [u64; Topic::ALL.len()],
-    episode_id: u64,
+    headers: Headers,
     seed: u64,
     /// The env was just reset: the next scene carries the map.
     send_map: bool,
@@ -58,18 +58,18 @@ impl SimRecorder {
     pub fn create(path: &Path) -> anyhow::Result<Self> {
         let rec = Recorder::create(path, RecorderOptions::default())
             .with_context(|| format!("cannot record to {}", path.display()))?;
+        let vehicle = VehicleId::new(SIM_VEHICLE_ID)?;
         let base_ns = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX / 2));
         Ok(Self {
             rec: Some(rec),
             error: None,
-            vehicle: VehicleId::new(SIM_VEHICLE_ID)?,
+            vehicle: vehicle.clone(),
             base_ns,
             run_id: (base_ns / 1_000_000) * 1_000,
             steps_total: 0,
-            sequences: [0; Topic::ALL.len()],
-            episode_id: 0,
+            headers: Headers::new(vehicle),
             seed: 0,
             send_map: false,
             last_outcome: None,
@@ -97,18 +97,8 @@ impl SimRecorder {
     }
 
     fn header(&mut self, topic: Topic, step: u32) -> Option<v1::Header> {
-        let k = topic as usize;
-        let sequence = self.sequences.get(k).copied().unwrap_or(0);
-        if let Some(s) = self.sequences.get_mut(k) {
-            *s += 1;
-        }
-        Some(v1::Header {
-            vehicle_id: self.vehicle.to_string(),
-            sequence,
-            stamp_ns: i64::try_from(self.stamp()).unwrap_or(i64::MAX),
-            episode_id: self.episode_id,
-            step,
-        })
+        let stamp = i64::try_from(self.stamp()).unwrap_or(i64::MAX);
+        self.headers.next(topic, stamp, step)
     }
 
     fn write<M: hdsac_schemas::NamedMessage>(&mut self, topic: Topic, msg: &M) {
@@ -124,53 +114,23 @@ impl SimRecorder {
     }
 
     fn observation(&mut self, step: u32, obs: &Observation) {
-        let msg = v1::Observation {
-            header: self.header(Topic::Obs, step),
-            values: obs.to_vec(),
-            dims: OBS_DIM as u32,
-        };
+        let msg = convert::observation(self.header(Topic::Obs, step), obs);
         self.write(Topic::Obs, &msg);
     }
 
     fn heartbeat(&mut self, step: u32) {
-        let msg = v1::Heartbeat {
-            header: self.header(Topic::Heartbeat, step),
-            role: "vehicle".into(),
-            descriptor: Some(v1::StreamDescriptor {
-                obs_dim: OBS_DIM as u32,
-                action_dim: 2,
-                obs_layout: "hdsac-sim".into(),
-            }),
-        };
+        let msg = convert::vehicle_heartbeat(self.header(Topic::Heartbeat, step));
         self.write(Topic::Heartbeat, &msg);
-    }
-}
-
-fn outcome(r: &StepRecord<'_>) -> v1::Outcome {
-    let i = &r.result.info;
-    v1::Outcome {
-        success: i.arrive_dest,
-        crash_vehicle: i.crash_vehicle,
-        crash_object: i.crash_object,
-        out_of_road: i.out_of_road,
-        route_completion: i.route_completion as f32,
-        speed: i.speed_ms as f32,
     }
 }
 
 impl StepObserver for SimRecorder {
     fn on_reset(&mut self, episode: u64, seed: u64, obs: &Observation) {
-        self.episode_id = self.run_id + episode;
+        self.headers.episode_id = self.run_id + episode;
         self.seed = seed;
         self.send_map = true;
         self.heartbeat(0);
-        let start = v1::EpisodeEvent {
-            header: self.header(Topic::Episode, 0),
-            kind: v1::episode_event::Kind::Start as i32,
-            seed,
-            scenario: format!("hdsac-sim/{seed}"),
-            ..Default::default()
-        };
+        let start = convert::episode_start(self.header(Topic::Episode, 0), seed);
         self.write(Topic::Episode, &start);
         self.observation(0, obs);
     }
@@ -178,23 +138,8 @@ impl StepObserver for SimRecorder {
     fn on_step(&mut self, r: &StepRecord<'_>) {
         let step = r.result.info.episode_length.saturating_sub(1);
         self.steps_total += 1;
-        let out = outcome(r);
-        let report = v1::StepReport {
-            header: self.header(Topic::Step, step),
-            next_obs: r.result.obs.to_vec(),
-            a_n: r.a_n.to_vec(),
-            a_h: r.a_h.map(|a| a.to_vec()).unwrap_or_default(),
-            has_human: r.a_h.is_some(),
-            a_b: r.a_b.to_vec(),
-            takeover: r.takeover,
-            takeover_start: r.takeover_start,
-            reward: r.result.reward as f32,
-            cost: r.result.cost as f32,
-            terminated: r.result.terminated,
-            truncated: r.result.truncated,
-            outcome: Some(out),
-            policy_version: 0,
-        };
+        let report = convert::step_report(self.header(Topic::Step, step), r, 0);
+        let out = convert::outcome(&r.result.info);
         self.write(Topic::Step, &report);
         self.last_outcome = Some(out);
         if !(r.result.terminated || r.result.truncated) {
@@ -206,16 +151,8 @@ impl StepObserver for SimRecorder {
     }
 
     fn on_episode(&mut self, stats: &EpisodeStats) {
-        let end = v1::EpisodeEvent {
-            header: self.header(Topic::Episode, stats.episode_length),
-            kind: v1::episode_event::Kind::End as i32,
-            seed: self.seed,
-            scenario: format!("hdsac-sim/{}", self.seed),
-            outcome: self.last_outcome.take(),
-            steps: stats.episode_length,
-            total_reward: stats.episodic_return as f32,
-            total_cost: stats.episodic_cost as f32,
-        };
+        let header = self.header(Topic::Episode, stats.episode_length);
+        let end = convert::episode_end(header, stats, self.last_outcome.take());
         self.write(Topic::Episode, &end);
     }
 
