@@ -234,3 +234,40 @@ fn stale_and_invalid_actions_are_refused_and_counted() {
         assert_eq!(s.watchdog_stop, i % 5 == 4);
     }
 }
+
+/// Waits until `key` published from `session` has a subscriber somewhere (a remote one once
+/// the peers have exchanged declarations).
+fn wait_matching(session: &zenoh::Session, key: String) {
+    use zenoh::Wait;
+    let probe = session.declare_publisher(key).wait().unwrap();
+    let until = std::time::Instant::now() + Duration::from_secs(10);
+    while !probe.matching_status().wait().unwrap().matching() {
+        assert!(std::time::Instant::now() < until, "peers never matched");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn vehicle_and_actor_in_two_sessions_talk_over_loopback_tcp() {
+    let net = hdsac_online::net::with_free_ports(&NetConfig::default());
+    let endpoint = net.listen[0].clone();
+    assert!(endpoint.starts_with("tcp/127.0.0.1:") && !endpoint.ends_with(":0"));
+    let a = open(&net).unwrap();
+    let b = open(&NetConfig {
+        listen: Vec::new(),
+        connect: vec![endpoint],
+    })
+    .unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (stop, t, _sub) = fake_actor(&b, &id, |_, seq| vec![cmd(seq, [0.0, 0.5])]);
+    let node = vehicle(&a, 50, 1000);
+    wait_matching(&a, Topic::Obs.key_expr(&id));
+    wait_matching(&b, Topic::Act.key_expr(&id));
+    let report = node.run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(report.steps, 50);
+    assert_eq!(report.watchdog_stops, 0, "{report:?}");
+    assert_eq!(report.stale_actions + report.invalid_actions, 0);
+    assert_eq!(report.action_latency_ns.len(), 50);
+}

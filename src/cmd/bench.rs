@@ -26,6 +26,8 @@ pub struct BenchCommand {
 pub enum BenchTarget {
     /// Env steps/s (zero actions, expert-driven, replayed) and expert decision times.
     Sim(BenchSimArgs),
+    /// Actor latency (observation -> action, p50/p99) of a lockstep session while it trains.
+    Online(crate::cmd::online::BenchOnlineArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -68,6 +70,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        BenchTarget::Online(args) => crate::cmd::online::bench(args),
     }
 }
 

@@ -11,7 +11,7 @@ use hdsac_online::session::{SessionResult, build_algorithm};
 use hdsac_online::{SessionConfig, run_session};
 use hdsac_sim::rollout::{Driver, NoObserver, RunSummary, run};
 use hdsac_sim::{Env, ScenarioSet};
-use hdsac_train::{Algorithm, save_checkpoint};
+use hdsac_train::{Algorithm, registry, save_checkpoint};
 
 use crate::report::{Summary, progress};
 
@@ -30,6 +30,10 @@ pub struct OnlineArgs {
     /// Episodes of the evaluation on `test` (0: no evaluation).
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: u64,
+    /// Start from this checkpoint (an offline `hdsac train` run directory or its
+    /// `checkpoint/`) instead of a fresh network; its algorithm config is used.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -109,7 +113,24 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         );
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let algo = build_algorithm(&cfg)?;
+    let algo = match &args.init {
+        Some(dir) => {
+            if !cfg.algo.is_empty() {
+                bail!(
+                    "--init uses the checkpoint's algorithm config; remove [algo] from the session file"
+                );
+            }
+            let ckpt = if dir.join("checkpoint").join("manifest.json").exists() {
+                dir.join("checkpoint")
+            } else {
+                dir.clone()
+            };
+            registry::from_checkpoint(&ckpt)
+                .with_context(|| format!("loading --init {}", ckpt.display()))?
+                .0
+        }
+        None => build_algorithm(&cfg)?,
+    };
     hdsac_train::checkpoint::write_atomic(
         &out.join("config.toml"),
         toml::to_string_pretty(&used_config(&cfg, algo.as_ref()))?.as_bytes(),
@@ -234,6 +255,69 @@ pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
     }
     s.float("wall seconds", s0.wall_seconds)
         .row("results", r.out.display());
+    println!("{}", s.render());
+    Ok(())
+}
+
+/// `hdsac bench online`: actor latency (observation published -> action received at the
+/// vehicle) over a lockstep session while the learner trains, and the session's step rate.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchOnlineArgs {
+    /// Steps of the measured session.
+    #[arg(long, default_value_t = 10_000)]
+    pub steps: u64,
+    /// Session file (default: the embedded default, lockstep).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct OnlineBench {
+    pub steps: u64,
+    pub steps_per_second: f64,
+    pub latency_p50_us: Option<f64>,
+    pub latency_p99_us: Option<f64>,
+    pub latency_max_us: Option<f64>,
+    pub gradient_updates_live: u64,
+    pub watchdog_stops: u64,
+}
+
+pub fn bench(args: &BenchOnlineArgs) -> Result<()> {
+    let mut cfg = read_config(args.config.as_deref())?;
+    cfg.steps = args.steps;
+    let dir = tempfile::tempdir()?;
+    let algo = build_algorithm(&cfg)?;
+    let bar = progress(cfg.steps, "bench", args.json);
+    let r = run_session(&cfg, &dir.path().join("bench.mcap"), algo, &mut |v| {
+        bar.set_position(v.steps);
+    })?;
+    bar.finish_and_clear();
+    let v = &r.vehicle;
+    let b = OnlineBench {
+        steps: v.steps,
+        steps_per_second: v.steps as f64 / v.wall_seconds.max(1e-9),
+        latency_p50_us: v.latency_quantile_us(0.5),
+        latency_p99_us: v.latency_quantile_us(0.99),
+        latency_max_us: v.latency_quantile_us(1.0),
+        gradient_updates_live: r.learner.report.updates_live,
+        watchdog_stops: v.watchdog_stops,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&b)?);
+        return Ok(());
+    }
+    let us = |x: Option<f64>| x.map_or_else(|| "-".to_owned(), |v| format!("{v:.0}"));
+    let mut s = Summary::new("bench online (lockstep, learner training)");
+    s.row("steps", b.steps)
+        .float("steps/s", b.steps_per_second)
+        .row("actor latency p50 (us)", us(b.latency_p50_us))
+        .row("actor latency p99 (us)", us(b.latency_p99_us))
+        .row("actor latency max (us)", us(b.latency_max_us))
+        .row("gradient updates while driving", b.gradient_updates_live)
+        .row("watchdog stops", b.watchdog_stops);
     println!("{}", s.render());
     Ok(())
 }
