@@ -27,6 +27,13 @@ pub struct ClockConfig {
     /// Watchdog: no valid action answering the observation within this time brakes the
     /// vehicle. `None`: 1000 ms in lockstep, 200 ms in real time.
     pub action_deadline_ms: Option<u64>,
+    /// Lockstep only: before each step wait until the learner has trained on all but this
+    /// many transitions (its `trained_through` heartbeat), so the vehicle runs as fast as the
+    /// learner allows and the actor's weights stay current. `None`: never wait.
+    pub learner_slack_steps: Option<u64>,
+    /// Longest wait for the learner; after it the vehicle drives on without pacing until the
+    /// learner is heard again (a crashed learner never stops the vehicle).
+    pub learner_timeout_ms: u64,
 }
 
 impl Default for ClockConfig {
@@ -35,6 +42,8 @@ impl Default for ClockConfig {
             mode: ClockMode::Lockstep,
             hz: 10.0,
             action_deadline_ms: None,
+            learner_slack_steps: Some(10),
+            learner_timeout_ms: 5000,
         }
     }
 }

@@ -102,6 +102,7 @@ pub fn vehicle_heartbeat(header: Option<v1::Header>) -> v1::Heartbeat {
             action_dim: ACTION_DIM as u32,
             obs_layout: SIM_OBS_LAYOUT.into(),
         }),
+        trained_through: 0,
     }
 }
 

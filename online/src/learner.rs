@@ -22,6 +22,7 @@ use crate::actor::{POLL, is_policy_tensor};
 use crate::config::LearnerConfig;
 use crate::error::OnlineError;
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe_into};
+use crate::vehicle::LEARNER_ROLE;
 
 /// After a stop, messages still arriving within this time are taken in.
 pub(crate) const QUIET: Duration = Duration::from_millis(100);
@@ -54,6 +55,8 @@ pub struct LearnerReport {
     /// Largest number of updates owed at any time while driving.
     pub max_lag_updates: u64,
     pub policy_versions_published: u64,
+    /// Progress heartbeats sent (lockstep vehicles pace on them).
+    pub heartbeats: u64,
     /// Messages that did not decode.
     pub malformed: u64,
     pub update_seconds: f64,
@@ -72,6 +75,8 @@ struct Learner {
     live: TransitionColumns,
     report: LearnerReport,
     updates: u64,
+    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    trained_through: u64,
 }
 
 impl Learner {
@@ -111,6 +116,42 @@ impl Learner {
             return 0;
         }
         ((n - warm) as f64 * self.cfg.updates_per_step).floor() as u64
+    }
+
+    /// Transitions whose owed updates are all done (see `Heartbeat.trained_through`).
+    fn trained_through(&self) -> u64 {
+        let (n, warm, utd) = (
+            self.report.transitions,
+            self.cfg.warmup as u64,
+            self.cfg.updates_per_step,
+        );
+        if n < warm.max(1) || utd <= 0.0 {
+            return n;
+        }
+        n.min(warm + (self.updates as f64 / utd).floor() as u64)
+    }
+
+    /// Tells the vehicle how far training has got, when that changed.
+    fn progress(&mut self) -> Result<(), OnlineError> {
+        let t = self.trained_through();
+        if t == self.trained_through {
+            return Ok(());
+        }
+        self.trained_through = t;
+        let hb = v1::Heartbeat {
+            header: Some(v1::Header {
+                vehicle_id: self.vehicle.to_string(),
+                sequence: self.report.heartbeats,
+                stamp_ns: now_ns(),
+                episode_id: 0,
+                step: 0,
+            }),
+            role: LEARNER_ROLE.into(),
+            descriptor: None,
+            trained_through: t,
+        };
+        self.report.heartbeats += 1;
+        self.heartbeat_pub.put(&hb)
     }
 
     fn update_once(&mut self) -> Result<(), OnlineError> {
@@ -167,6 +208,7 @@ impl Learner {
                 self.push(&r);
             }
             self.absorb()?;
+            self.progress()?;
             if stop.load(Ordering::Relaxed) {
                 break;
             }
@@ -245,6 +287,8 @@ impl LearnerHandle {
             live: TransitionColumns::new(dims),
             report: LearnerReport::default(),
             updates: 0,
+            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
+            trained_through: 0,
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

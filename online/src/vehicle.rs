@@ -40,6 +40,53 @@ pub struct VehicleSettings {
     pub run_id: u64,
 }
 
+/// Lockstep pacing on the learner's `trained_through` heartbeats.
+#[derive(Debug)]
+struct Pacing {
+    rx: mpsc::Receiver<Received>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    slack: u64,
+    timeout: std::time::Duration,
+    trained_through: u64,
+    /// The learner was not heard within the timeout: drive on until it is.
+    suspended: bool,
+}
+
+impl Pacing {
+    fn take(&mut self, r: &Received) {
+        if let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice())
+            && hb.role == LEARNER_ROLE
+        {
+            self.trained_through = self.trained_through.max(hb.trained_through);
+            self.suspended = false;
+        }
+    }
+
+    /// Waits until the learner is within `slack` of `steps`; returns whether it timed out.
+    fn wait(&mut self, steps: u64) -> bool {
+        while let Ok(r) = self.rx.try_recv() {
+            self.take(&r);
+        }
+        let until = Instant::now() + self.timeout;
+        while !self.suspended && steps > self.trained_through + self.slack {
+            match self
+                .rx
+                .recv_timeout(until.saturating_duration_since(Instant::now()))
+            {
+                Ok(r) => self.take(&r),
+                Err(_) => {
+                    self.suspended = true;
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Heartbeat role of the learner.
+pub const LEARNER_ROLE: &str = "learner";
+
 /// What happened on the vehicle side.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct VehicleReport {
@@ -58,6 +105,9 @@ pub struct VehicleReport {
     pub invalid_actions: u64,
     /// Steps braked by the watchdog.
     pub watchdog_stops: u64,
+    /// Lockstep pacing: time spent waiting for the learner, and waits that timed out.
+    pub learner_wait_seconds: f64,
+    pub learner_timeouts: u64,
     /// Observation published -> valid action received, per step that got one (ns).
     #[serde(skip)]
     pub action_latency_ns: Vec<u64>,
@@ -96,6 +146,7 @@ pub struct VehicleNode {
     heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
     _act_sub: zenoh::pubsub::Subscriber<()>,
     act_rx: mpsc::Receiver<Received>,
+    pacing: Option<Pacing>,
     headers: Headers,
     report: VehicleReport,
 }
@@ -108,7 +159,22 @@ impl VehicleNode {
     pub fn new(session: &zenoh::Session, settings: VehicleSettings) -> Result<Self, OnlineError> {
         let v = &settings.vehicle;
         let (act_sub, act_rx) = subscribe(session, Topic::Act.key_expr(v))?;
+        let pacing = match (settings.clock.mode, settings.clock.learner_slack_steps) {
+            (ClockMode::Lockstep, Some(slack)) => {
+                let (sub, rx) = subscribe(session, Topic::Heartbeat.key_expr(v))?;
+                Some(Pacing {
+                    rx,
+                    _sub: sub,
+                    slack,
+                    timeout: std::time::Duration::from_millis(settings.clock.learner_timeout_ms),
+                    trained_through: 0,
+                    suspended: false,
+                })
+            }
+            _ => None,
+        };
         Ok(Self {
+            pacing,
             obs_pub: ProtoPublisher::new(session, Topic::Obs.key_expr(v))?,
             step_pub: ProtoPublisher::new(session, Topic::Step.key_expr(v))?,
             episode_pub: ProtoPublisher::new(session, Topic::Episode.key_expr(v))?,
@@ -190,6 +256,11 @@ impl VehicleNode {
                     }
                     // A late step moves the tick instead of bunching the next ones up.
                     next_tick = (next_tick + s.clock.period()).max(Instant::now());
+                }
+                if let Some(p) = self.pacing.as_mut() {
+                    let t = Instant::now();
+                    self.report.learner_timeouts += u64::from(p.wait(self.report.steps));
+                    self.report.learner_wait_seconds += t.elapsed().as_secs_f64();
                 }
                 let step = env.info().episode_length;
                 let obs = *env.observation();

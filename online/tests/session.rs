@@ -78,6 +78,21 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     assert_eq!(cols, r.learner.live, "ingest rebuilt a different buffer");
 }
 
+#[test]
+fn a_lockstep_session_runs_as_fast_as_the_learner_allows() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_session(300);
+    let algo = build_algorithm(&cfg).unwrap();
+    let r = run_session(&cfg, &dir.path().join("s.mcap"), algo, &mut |_| {}).unwrap();
+    let l = &r.learner.report;
+    assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
+    // Paced on the learner's heartbeats: at most the slack (10 steps at 0.5) is left owed.
+    assert!(l.updates_catch_up <= 6, "{l:?}");
+    assert_eq!(r.vehicle.learner_timeouts, 0, "{:?}", r.vehicle);
+    assert!(r.actor.policy_updates >= 5, "{:?}", r.actor);
+    assert_eq!(r.vehicle.watchdog_stops, 0);
+}
+
 /// A stand-in actor on the wire: answers observation number `n` (0-based) as `reply(n, seq)`
 /// says, until stopped.
 fn fake_actor(
@@ -130,6 +145,8 @@ fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNod
             scenarios: ScenarioSet::TEST,
             clock: ClockConfig {
                 action_deadline_ms: Some(deadline_ms),
+                // No learner here to pace on.
+                learner_slack_steps: None,
                 ..ClockConfig::default()
             },
             heartbeat_every: 0,
