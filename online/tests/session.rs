@@ -288,3 +288,39 @@ fn vehicle_and_actor_in_two_sessions_talk_over_loopback_tcp() {
     assert_eq!(report.stale_actions + report.invalid_actions, 0);
     assert_eq!(report.action_latency_ns.len(), 50);
 }
+
+#[test]
+fn a_lockstep_vehicle_drives_on_when_the_learner_is_not_heard() {
+    let session = open(&NetConfig::default()).unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (stop, t, _sub) = fake_actor(&session, &id, |_, seq| vec![cmd(seq, [0.0, 0.3])]);
+    let node = VehicleNode::new(
+        &session,
+        VehicleSettings {
+            vehicle: id.clone(),
+            steps: 60,
+            scenarios: ScenarioSet::TEST,
+            clock: ClockConfig {
+                learner_slack_steps: Some(0),
+                learner_timeout_ms: 200,
+                ..ClockConfig::default()
+            },
+            heartbeat_every: 0,
+            env: EnvConfig::default(),
+            human: HumanConfig {
+                disabled: true,
+                ..HumanConfig::default()
+            },
+            run_id: 0,
+        },
+    )
+    .unwrap();
+    let report = node.run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(report.steps, 60);
+    // One wait ran out; then the vehicle stopped waiting for a learner that is gone.
+    assert_eq!(report.learner_timeouts, 1, "{report:?}");
+    assert!(report.learner_wait_seconds < 0.5, "{report:?}");
+    assert_eq!(report.watchdog_stops, 0);
+}
