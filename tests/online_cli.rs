@@ -77,6 +77,44 @@ batch = { human = 16, novice = 16 }
     assert_eq!(cols.len(), 200);
     assert_eq!(info.recordings.len(), 1);
 
+    // --init starts from that checkpoint: its network (32x32), not a fresh default one.
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(&plain, "[learner]\nwarmup = 20\n[env]\nhorizon = 50\n").unwrap();
+    let out2 = dir.path().join("run2");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--steps",
+            "40",
+            "--eval-episodes",
+            "0",
+            "--json",
+            "--init",
+        ])
+        .arg(&out)
+        .arg("--config")
+        .arg(&plain)
+        .arg("-o")
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out2.join("checkpoint/manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["config"]["hidden"], serde_json::json!([32, 32]));
+    // ... and refuses [algo] overrides it would silently ignore.
+    let refused = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "10", "--init"])
+        .arg(&out)
+        .arg("--config")
+        .arg(&session)
+        .arg("-o")
+        .arg(dir.path().join("run3"))
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+
     // The same output directory is refused rather than overwritten.
     let again = Command::new(env!("CARGO_BIN_EXE_hdsac"))
         .args(["online", "--steps", "10", "-o"])
