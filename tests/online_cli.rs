@@ -115,6 +115,44 @@ batch = { human = 16, novice = 16 }
         .unwrap();
     assert!(!refused.status.success());
 
+    // --resume continues the run: 200 -> 260 steps, the table gains the new recording, the
+    // learner carries on from its checkpoint's counters.
+    let steps_before = serde_json::from_slice::<serde_json::Value>(
+        &std::fs::read(out.join("checkpoint/manifest.json")).unwrap(),
+    )
+    .unwrap()["state"]["steps"]
+        .as_u64()
+        .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--resume",
+            "--steps",
+            "260",
+            "--eval-episodes",
+            "0",
+            "--json",
+            "-o",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    assert_eq!(v["total_steps"], 260);
+    assert!(v["human_steps"].as_u64().unwrap() >= human);
+    let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+    assert_eq!((cols.len(), info.recordings.len()), (260, 2));
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("checkpoint/manifest.json")).unwrap())
+            .unwrap();
+    // 30 more updates at 0.5 per transition.
+    assert_eq!(
+        manifest["state"]["steps"].as_u64().unwrap(),
+        steps_before + 30
+    );
+
     // The same output directory is refused rather than overwritten.
     let again = Command::new(env!("CARGO_BIN_EXE_hdsac"))
         .args(["online", "--steps", "10", "-o"])

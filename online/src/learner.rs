@@ -46,9 +46,20 @@ impl std::fmt::Debug for LearnerResult {
     }
 }
 
+/// Where a resumed session's learner starts: the earlier transitions (refilled into the
+/// buffers) and the updates already taken for them, so the ratio carries on.
+#[derive(Clone, Debug, Default)]
+pub struct Resume {
+    pub previous: TransitionColumns,
+    pub updates_before: u64,
+}
+
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct LearnerReport {
+    /// Transitions of this session.
     pub transitions: u64,
+    /// Updates counted by the ratio over every session so far (what `--resume` carries on).
+    pub updates_total: u64,
     /// Gradient steps taken while the vehicle drove, and after it (catch-up).
     pub updates_live: u64,
     pub updates_catch_up: u64,
@@ -77,6 +88,9 @@ struct Learner {
     updates: u64,
     heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
     trained_through: u64,
+    /// Transitions and updates of earlier sessions (resume).
+    transitions_before: u64,
+    updates_before: u64,
 }
 
 impl Learner {
@@ -110,7 +124,7 @@ impl Learner {
 
     /// Updates owed by the ratio so far.
     fn due(&self) -> u64 {
-        let n = self.report.transitions;
+        let n = self.transitions_before + self.report.transitions;
         let warm = self.cfg.warmup as u64;
         if n < warm.max(1) {
             return 0;
@@ -121,14 +135,17 @@ impl Learner {
     /// Transitions whose owed updates are all done (see `Heartbeat.trained_through`).
     fn trained_through(&self) -> u64 {
         let (n, warm, utd) = (
-            self.report.transitions,
+            self.transitions_before + self.report.transitions,
             self.cfg.warmup as u64,
             self.cfg.updates_per_step,
         );
-        if n < warm.max(1) || utd <= 0.0 {
-            return n;
-        }
-        n.min(warm + (self.updates as f64 / utd).floor() as u64)
+        let all = if n < warm.max(1) || utd <= 0.0 {
+            n
+        } else {
+            n.min(warm + (self.updates as f64 / utd).floor() as u64)
+        };
+        // In this session's steps, which is what the vehicle counts.
+        all.saturating_sub(self.transitions_before)
     }
 
     /// Tells the vehicle how far training has got, when that changed.
@@ -169,7 +186,8 @@ impl Learner {
             self.report.last_metrics = m;
         }
         self.updates += 1;
-        if self.cfg.publish_every > 0 && self.updates.is_multiple_of(self.cfg.publish_every) {
+        let this_session = self.updates - self.updates_before;
+        if self.cfg.publish_every > 0 && this_session.is_multiple_of(self.cfg.publish_every) {
             self.publish()?;
         }
         Ok(())
@@ -230,13 +248,15 @@ impl Learner {
         // End of stream, as ingest ends a recording.
         self.assembler.finish();
         self.absorb()?;
-        self.report.updates_live = self.updates;
+        self.report.updates_live = self.updates - self.updates_before;
         if self.cfg.catch_up {
             while self.updates < self.due() {
                 self.update_once()?;
             }
         }
-        self.report.updates_catch_up = self.updates - self.report.updates_live;
+        self.report.updates_catch_up =
+            self.updates - self.updates_before - self.report.updates_live;
+        self.report.updates_total = self.updates;
         Ok(LearnerResult {
             algo: self.algo,
             buffers: self.buffers,
@@ -268,6 +288,7 @@ impl LearnerHandle {
         algo: Box<dyn Algorithm + Send>,
         cfg: LearnerConfig,
         source: &str,
+        resume: Option<Resume>,
     ) -> Result<Self, OnlineError> {
         // One channel for every topic the assembler reads, so it sees them in publish order.
         let (tx, rx) = std::sync::mpsc::channel();
@@ -276,6 +297,11 @@ impl LearnerHandle {
             .map(|t| subscribe_into(session, t.key_expr(vehicle), tx.clone()))
             .collect::<Result<Vec<_>, _>>()?;
         let dims = algo.dims();
+        let resume = resume.unwrap_or_default();
+        let mut buffers = ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity);
+        if !resume.previous.is_empty() {
+            buffers.extend_from_columns(&resume.previous)?;
+        }
         let learner = Learner {
             cfg: cfg.clone(),
             vehicle: vehicle.clone(),
@@ -283,10 +309,12 @@ impl LearnerHandle {
             rx,
             registry: DecoderRegistry::hdsac(),
             assembler: Assembler::new(AssemblerConfig::default(), source),
-            buffers: ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity),
+            buffers,
             live: TransitionColumns::new(dims),
             report: LearnerReport::default(),
-            updates: 0,
+            updates: resume.updates_before,
+            transitions_before: resume.previous.len() as u64,
+            updates_before: resume.updates_before,
             heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
             trained_through: 0,
             algo,

@@ -14,7 +14,7 @@ use crate::actor::{ActorHandle, ActorReport};
 use crate::config::SessionConfig;
 use crate::convert::ACTION_DIM;
 use crate::error::OnlineError;
-use crate::learner::{LearnerHandle, LearnerResult};
+use crate::learner::{LearnerHandle, LearnerResult, Resume};
 use crate::net;
 use crate::recorder::{RecorderHandle, RecorderReport};
 use crate::vehicle::{VehicleNode, VehicleReport, VehicleSettings};
@@ -67,7 +67,8 @@ fn run_id() -> u64 {
     u64::try_from(net::now_ns() / 1_000_000).unwrap_or(0) * 1_000
 }
 
-/// Runs a session: drives `cfg.steps` steps, recording to `recording`, learning with `algo`.
+/// Runs a session: drives `cfg.steps` steps, recording to `recording`, learning with `algo`
+/// (after the transitions and updates of `resume`, when continuing a session).
 /// `on_step` sees the vehicle's figures after every step (progress bars).
 ///
 /// # Errors
@@ -77,6 +78,7 @@ pub fn run_session(
     cfg: &SessionConfig,
     recording: &Path,
     algo: Box<dyn Algorithm + Send>,
+    resume: Option<Resume>,
     on_step: &mut dyn FnMut(&VehicleReport),
 ) -> Result<SessionResult, OnlineError> {
     let started = Instant::now();
@@ -95,7 +97,14 @@ pub fn run_session(
     let locators = net.listen;
     let recorder = RecorderHandle::spawn(&session, recording)?;
     let actor_algo = clone_algorithm(algo.as_ref())?;
-    let learner = LearnerHandle::spawn(&session, &vehicle, algo, cfg.learner.clone(), &source)?;
+    let learner = LearnerHandle::spawn(
+        &session,
+        &vehicle,
+        algo,
+        cfg.learner.clone(),
+        &source,
+        resume,
+    )?;
     let actor = ActorHandle::spawn(&session, &vehicle, actor_algo, cfg.actor.deterministic)?;
     let driven = VehicleNode::new(
         &session,

@@ -47,7 +47,7 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     let recording = dir.path().join("session.mcap");
     let algo = build_algorithm(&cfg).unwrap();
     let mut seen = 0;
-    let r = run_session(&cfg, &recording, algo, &mut |v| seen = v.steps).unwrap();
+    let r = run_session(&cfg, &recording, algo, None, &mut |v| seen = v.steps).unwrap();
     assert_eq!(seen, 300);
     assert_eq!(r.vehicle.steps, 300);
     assert!(r.vehicle.wall_seconds > 1.4, "{}", r.vehicle.wall_seconds);
@@ -83,7 +83,7 @@ fn a_lockstep_session_runs_as_fast_as_the_learner_allows() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_session(300);
     let algo = build_algorithm(&cfg).unwrap();
-    let r = run_session(&cfg, &dir.path().join("s.mcap"), algo, &mut |_| {}).unwrap();
+    let r = run_session(&cfg, &dir.path().join("s.mcap"), algo, None, &mut |_| {}).unwrap();
     let l = &r.learner.report;
     assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
     // Paced on the learner's heartbeats: at most the slack (10 steps at 0.5) is left owed.

@@ -7,6 +7,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use hdsac_dataset::read_table;
+use hdsac_online::learner::Resume;
 use hdsac_online::session::{SessionResult, build_algorithm};
 use hdsac_online::{SessionConfig, run_session};
 use hdsac_sim::rollout::{Driver, NoObserver, RunSummary, run};
@@ -34,13 +36,18 @@ pub struct OnlineArgs {
     /// `checkpoint/`) instead of a fresh network; its algorithm config is used.
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Continue the session in --out: its checkpoint (weights, optimiser, counters), its replay
+    /// table refilled into the buffers, a new recording appended to the table. --steps is then
+    /// the total to reach; the session file defaults to the run's config.toml.
+    #[arg(long, conflicts_with = "init")]
+    pub resume: bool,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
 }
 
-/// The figures of `--json`.
-#[derive(Clone, Debug, serde::Serialize)]
+/// The figures of `--json` (with --resume: over every session of the run).
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct OnlineSummary {
     pub human_steps: u64,
     pub total_steps: u64,
@@ -99,21 +106,72 @@ pub struct OnlineRun {
     pub out: PathBuf,
 }
 
+/// What `--resume` continues from.
+struct Previous {
+    summary: OnlineSummary,
+    resume: Resume,
+    recordings: usize,
+}
+
+fn previous(out: &Path) -> Result<Previous> {
+    let path = out.join("summary.json");
+    let full: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+    )?;
+    let summary: OnlineSummary = serde_json::from_value(full["summary"].clone())
+        .with_context(|| format!("{} has no session summary", path.display()))?;
+    let updates_before = full["learner"]["updates_total"]
+        .as_u64()
+        .with_context(|| format!("{} has no learner update count", path.display()))?;
+    let (_, columns) = read_table(&out.join("replay")).context("reading the session's table")?;
+    let recordings = std::fs::read_dir(out)?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".mcap"))
+        .count();
+    Ok(Previous {
+        summary,
+        resume: Resume {
+            previous: columns,
+            updates_before,
+        },
+        recordings,
+    })
+}
+
 pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
-    let mut cfg = read_config(args.config.as_deref())?;
+    let out = &args.out;
+    let ckpt_dir = out.join("checkpoint");
+    let config = match (&args.config, args.resume) {
+        (Some(p), _) => Some(p.clone()),
+        (None, true) => Some(out.join("config.toml")),
+        (None, false) => None,
+    };
+    let mut cfg = read_config(config.as_deref())?;
     if let Some(n) = args.steps {
         cfg.steps = n;
     }
-    let out = &args.out;
-    let ckpt_dir = out.join("checkpoint");
-    if ckpt_dir.join("manifest.json").exists() {
-        bail!(
-            "{} already holds a session; choose another --out",
-            out.display()
-        );
+    let prev = if args.resume {
+        Some(previous(out)?)
+    } else {
+        if ckpt_dir.join("manifest.json").exists() {
+            bail!(
+                "{} already holds a session; pass --resume to continue it or choose another --out",
+                out.display()
+            );
+        }
+        None
+    };
+    let steps_before = prev.as_ref().map_or(0, |p| p.summary.total_steps);
+    if cfg.steps <= steps_before {
+        bail!("the run already has {steps_before} steps; --steps is the total to reach");
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let algo = match &args.init {
+        _ if args.resume => {
+            registry::from_checkpoint(&ckpt_dir)
+                .with_context(|| format!("resuming from {}", ckpt_dir.display()))?
+                .0
+        }
         Some(dir) => {
             if !cfg.algo.is_empty() {
                 bail!(
@@ -137,8 +195,13 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     )?;
 
     let started = Instant::now();
-    let recording = out.join("session.mcap");
-    let bar = progress(cfg.steps, "online", args.json);
+    let recording = match &prev {
+        Some(p) => out.join(format!("session-{}.mcap", p.recordings + 1)),
+        None => out.join("session.mcap"),
+    };
+    let mut this = cfg.clone();
+    this.steps = cfg.steps - steps_before;
+    let bar = progress(this.steps, "online", args.json);
     let mut on_step = |r: &hdsac_online::vehicle::VehicleReport| {
         bar.set_position(r.steps);
         if r.steps.is_multiple_of(100) {
@@ -149,12 +212,16 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
             ));
         }
     };
-    let mut session = run_session(&cfg, &recording, algo, &mut on_step)?;
+    let resume = prev.as_ref().map(|p| p.resume.clone());
+    let mut session = run_session(&this, &recording, algo, resume, &mut on_step)?;
     bar.finish_and_clear();
 
-    let ingest =
-        hdsac_ingest::ingest_files(std::slice::from_ref(&recording), &out.join("replay"), false)
-            .context("ingesting the session's recording")?;
+    let ingest = hdsac_ingest::ingest_files(
+        std::slice::from_ref(&recording),
+        &out.join("replay"),
+        args.resume,
+    )
+    .context("ingesting the session's recording")?;
     let provenance: Vec<String> = ingest
         .files
         .iter()
@@ -183,12 +250,17 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     };
     let v = &session.vehicle;
     let e = eval.unwrap_or_default();
+    let before = prev.map(|p| p.summary).unwrap_or_default();
+    let (human, total) = (
+        before.human_steps + v.human_steps,
+        before.total_steps + v.steps,
+    );
     let summary = OnlineSummary {
-        human_steps: v.human_steps,
-        total_steps: v.steps,
-        training_cost: v.total_cost,
-        takeover_rate: v.human_steps as f64 / v.steps.max(1) as f64,
-        wall_seconds,
+        human_steps: human,
+        total_steps: total,
+        training_cost: before.training_cost + v.total_cost,
+        takeover_rate: human as f64 / total.max(1) as f64,
+        wall_seconds: before.wall_seconds + wall_seconds,
         success_rate: e.success_rate,
         episodic_return: e.episodic_return,
         episodic_cost: e.episodic_cost,
@@ -291,7 +363,7 @@ pub fn bench(args: &BenchOnlineArgs) -> Result<()> {
     let dir = tempfile::tempdir()?;
     let algo = build_algorithm(&cfg)?;
     let bar = progress(cfg.steps, "bench", args.json);
-    let r = run_session(&cfg, &dir.path().join("bench.mcap"), algo, &mut |v| {
+    let r = run_session(&cfg, &dir.path().join("bench.mcap"), algo, None, &mut |v| {
         bar.set_position(v.steps);
     })?;
     bar.finish_and_clear();
