@@ -21,19 +21,19 @@ pub enum PolicyDriverError {
 }
 
 /// Drives with an algorithm's policy (deterministic: the tanh of the mean, or stochastic).
-pub struct PolicyDriver {
-    algo: Box<dyn Algorithm + Send>,
+pub struct PolicyDriver<'a> {
+    algo: &'a mut (dyn Algorithm + Send),
     deterministic: bool,
     action: [f32; 2],
 }
 
-impl PolicyDriver {
+impl<'a> PolicyDriver<'a> {
     /// Wraps `algo`; refuses a policy whose dimensions are not the simulator's.
     ///
     /// # Errors
     /// [`PolicyDriverError::DimensionMismatch`].
     pub fn new(
-        algo: Box<dyn Algorithm + Send>,
+        algo: &'a mut (dyn Algorithm + Send),
         deterministic: bool,
     ) -> Result<Self, PolicyDriverError> {
         let dims = algo.dims();
@@ -52,7 +52,7 @@ impl PolicyDriver {
     }
 }
 
-impl std::fmt::Debug for PolicyDriver {
+impl std::fmt::Debug for PolicyDriver<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PolicyDriver")
             .field("algorithm", &self.algo.name())
@@ -61,7 +61,7 @@ impl std::fmt::Debug for PolicyDriver {
     }
 }
 
-impl Driver for PolicyDriver {
+impl Driver for PolicyDriver<'_> {
     fn name(&self) -> &'static str {
         "policy"
     }

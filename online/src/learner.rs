@@ -22,6 +22,7 @@ use crate::actor::{POLL, is_policy_tensor};
 use crate::config::LearnerConfig;
 use crate::error::OnlineError;
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe_into};
+use crate::vehicle::LEARNER_ROLE;
 
 /// After a stop, messages still arriving within this time are taken in.
 pub(crate) const QUIET: Duration = Duration::from_millis(100);
@@ -45,15 +46,28 @@ impl std::fmt::Debug for LearnerResult {
     }
 }
 
+/// Where a resumed session's learner starts: the earlier transitions (refilled into the
+/// buffers) and the updates already taken for them, so the ratio carries on.
+#[derive(Clone, Debug, Default)]
+pub struct Resume {
+    pub previous: TransitionColumns,
+    pub updates_before: u64,
+}
+
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct LearnerReport {
+    /// Transitions of this session.
     pub transitions: u64,
+    /// Updates counted by the ratio over every session so far (what `--resume` carries on).
+    pub updates_total: u64,
     /// Gradient steps taken while the vehicle drove, and after it (catch-up).
     pub updates_live: u64,
     pub updates_catch_up: u64,
     /// Largest number of updates owed at any time while driving.
     pub max_lag_updates: u64,
     pub policy_versions_published: u64,
+    /// Progress heartbeats sent (lockstep vehicles pace on them).
+    pub heartbeats: u64,
     /// Messages that did not decode.
     pub malformed: u64,
     pub update_seconds: f64,
@@ -72,6 +86,11 @@ struct Learner {
     live: TransitionColumns,
     report: LearnerReport,
     updates: u64,
+    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    trained_through: u64,
+    /// Transitions and updates of earlier sessions (resume).
+    transitions_before: u64,
+    updates_before: u64,
 }
 
 impl Learner {
@@ -105,12 +124,51 @@ impl Learner {
 
     /// Updates owed by the ratio so far.
     fn due(&self) -> u64 {
-        let n = self.report.transitions;
+        let n = self.transitions_before + self.report.transitions;
         let warm = self.cfg.warmup as u64;
         if n < warm.max(1) {
             return 0;
         }
         ((n - warm) as f64 * self.cfg.updates_per_step).floor() as u64
+    }
+
+    /// Transitions whose owed updates are all done (see `Heartbeat.trained_through`).
+    fn trained_through(&self) -> u64 {
+        let (n, warm, utd) = (
+            self.transitions_before + self.report.transitions,
+            self.cfg.warmup as u64,
+            self.cfg.updates_per_step,
+        );
+        let all = if n < warm.max(1) || utd <= 0.0 {
+            n
+        } else {
+            n.min(warm + (self.updates as f64 / utd).floor() as u64)
+        };
+        // In this session's steps, which is what the vehicle counts.
+        all.saturating_sub(self.transitions_before)
+    }
+
+    /// Tells the vehicle how far training has got, when that changed.
+    fn progress(&mut self) -> Result<(), OnlineError> {
+        let t = self.trained_through();
+        if t == self.trained_through {
+            return Ok(());
+        }
+        self.trained_through = t;
+        let hb = v1::Heartbeat {
+            header: Some(v1::Header {
+                vehicle_id: self.vehicle.to_string(),
+                sequence: self.report.heartbeats,
+                stamp_ns: now_ns(),
+                episode_id: 0,
+                step: 0,
+            }),
+            role: LEARNER_ROLE.into(),
+            descriptor: None,
+            trained_through: t,
+        };
+        self.report.heartbeats += 1;
+        self.heartbeat_pub.put(&hb)
     }
 
     fn update_once(&mut self) -> Result<(), OnlineError> {
@@ -128,7 +186,8 @@ impl Learner {
             self.report.last_metrics = m;
         }
         self.updates += 1;
-        if self.cfg.publish_every > 0 && self.updates.is_multiple_of(self.cfg.publish_every) {
+        let this_session = self.updates - self.updates_before;
+        if self.cfg.publish_every > 0 && this_session.is_multiple_of(self.cfg.publish_every) {
             self.publish()?;
         }
         Ok(())
@@ -167,6 +226,7 @@ impl Learner {
                 self.push(&r);
             }
             self.absorb()?;
+            self.progress()?;
             if stop.load(Ordering::Relaxed) {
                 break;
             }
@@ -188,13 +248,15 @@ impl Learner {
         // End of stream, as ingest ends a recording.
         self.assembler.finish();
         self.absorb()?;
-        self.report.updates_live = self.updates;
+        self.report.updates_live = self.updates - self.updates_before;
         if self.cfg.catch_up {
             while self.updates < self.due() {
                 self.update_once()?;
             }
         }
-        self.report.updates_catch_up = self.updates - self.report.updates_live;
+        self.report.updates_catch_up =
+            self.updates - self.updates_before - self.report.updates_live;
+        self.report.updates_total = self.updates;
         Ok(LearnerResult {
             algo: self.algo,
             buffers: self.buffers,
@@ -226,6 +288,7 @@ impl LearnerHandle {
         algo: Box<dyn Algorithm + Send>,
         cfg: LearnerConfig,
         source: &str,
+        resume: Option<Resume>,
     ) -> Result<Self, OnlineError> {
         // One channel for every topic the assembler reads, so it sees them in publish order.
         let (tx, rx) = std::sync::mpsc::channel();
@@ -234,6 +297,11 @@ impl LearnerHandle {
             .map(|t| subscribe_into(session, t.key_expr(vehicle), tx.clone()))
             .collect::<Result<Vec<_>, _>>()?;
         let dims = algo.dims();
+        let resume = resume.unwrap_or_default();
+        let mut buffers = ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity);
+        if !resume.previous.is_empty() {
+            buffers.extend_from_columns(&resume.previous)?;
+        }
         let learner = Learner {
             cfg: cfg.clone(),
             vehicle: vehicle.clone(),
@@ -241,10 +309,14 @@ impl LearnerHandle {
             rx,
             registry: DecoderRegistry::hdsac(),
             assembler: Assembler::new(AssemblerConfig::default(), source),
-            buffers: ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity),
+            buffers,
             live: TransitionColumns::new(dims),
             report: LearnerReport::default(),
-            updates: 0,
+            updates: resume.updates_before,
+            transitions_before: resume.previous.len() as u64,
+            updates_before: resume.updates_before,
+            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
+            trained_through: 0,
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

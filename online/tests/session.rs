@@ -47,7 +47,7 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     let recording = dir.path().join("session.mcap");
     let algo = build_algorithm(&cfg).unwrap();
     let mut seen = 0;
-    let r = run_session(&cfg, &recording, algo, &mut |v| seen = v.steps).unwrap();
+    let r = run_session(&cfg, &recording, algo, None, &mut |v| seen = v.steps).unwrap();
     assert_eq!(seen, 300);
     assert_eq!(r.vehicle.steps, 300);
     assert!(r.vehicle.wall_seconds > 1.4, "{}", r.vehicle.wall_seconds);
@@ -76,6 +76,21 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     let (_, cols) = read_table(&table).unwrap();
     assert_eq!(cols.len(), r.learner.live.len());
     assert_eq!(cols, r.learner.live, "ingest rebuilt a different buffer");
+}
+
+#[test]
+fn a_lockstep_session_runs_as_fast_as_the_learner_allows() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_session(300);
+    let algo = build_algorithm(&cfg).unwrap();
+    let r = run_session(&cfg, &dir.path().join("s.mcap"), algo, None, &mut |_| {}).unwrap();
+    let l = &r.learner.report;
+    assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
+    // Paced on the learner's heartbeats: at most the slack (10 steps at 0.5) is left owed.
+    assert!(l.updates_catch_up <= 6, "{l:?}");
+    assert_eq!(r.vehicle.learner_timeouts, 0, "{:?}", r.vehicle);
+    assert!(r.actor.policy_updates >= 5, "{:?}", r.actor);
+    assert_eq!(r.vehicle.watchdog_stops, 0);
 }
 
 /// A stand-in actor on the wire: answers observation number `n` (0-based) as `reply(n, seq)`
@@ -130,6 +145,8 @@ fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNod
             scenarios: ScenarioSet::TEST,
             clock: ClockConfig {
                 action_deadline_ms: Some(deadline_ms),
+                // No learner here to pace on.
+                learner_slack_steps: None,
                 ..ClockConfig::default()
             },
             heartbeat_every: 0,
@@ -233,4 +250,77 @@ fn stale_and_invalid_actions_are_refused_and_counted() {
         assert_eq!(s.a_b, expected.to_vec(), "step {i}");
         assert_eq!(s.watchdog_stop, i % 5 == 4);
     }
+}
+
+/// Waits until `key` published from `session` has a subscriber somewhere (a remote one once
+/// the peers have exchanged declarations).
+fn wait_matching(session: &zenoh::Session, key: String) {
+    use zenoh::Wait;
+    let probe = session.declare_publisher(key).wait().unwrap();
+    let until = std::time::Instant::now() + Duration::from_secs(10);
+    while !probe.matching_status().wait().unwrap().matching() {
+        assert!(std::time::Instant::now() < until, "peers never matched");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn vehicle_and_actor_in_two_sessions_talk_over_loopback_tcp() {
+    let net = hdsac_online::net::with_free_ports(&NetConfig::default());
+    let endpoint = net.listen[0].clone();
+    assert!(endpoint.starts_with("tcp/127.0.0.1:") && !endpoint.ends_with(":0"));
+    let a = open(&net).unwrap();
+    let b = open(&NetConfig {
+        listen: Vec::new(),
+        connect: vec![endpoint],
+    })
+    .unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (stop, t, _sub) = fake_actor(&b, &id, |_, seq| vec![cmd(seq, [0.0, 0.5])]);
+    let node = vehicle(&a, 50, 1000);
+    wait_matching(&a, Topic::Obs.key_expr(&id));
+    wait_matching(&b, Topic::Act.key_expr(&id));
+    let report = node.run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(report.steps, 50);
+    assert_eq!(report.watchdog_stops, 0, "{report:?}");
+    assert_eq!(report.stale_actions + report.invalid_actions, 0);
+    assert_eq!(report.action_latency_ns.len(), 50);
+}
+
+#[test]
+fn a_lockstep_vehicle_drives_on_when_the_learner_is_not_heard() {
+    let session = open(&NetConfig::default()).unwrap();
+    let id = VehicleId::new("wd").unwrap();
+    let (stop, t, _sub) = fake_actor(&session, &id, |_, seq| vec![cmd(seq, [0.0, 0.3])]);
+    let node = VehicleNode::new(
+        &session,
+        VehicleSettings {
+            vehicle: id.clone(),
+            steps: 60,
+            scenarios: ScenarioSet::TEST,
+            clock: ClockConfig {
+                learner_slack_steps: Some(0),
+                learner_timeout_ms: 200,
+                ..ClockConfig::default()
+            },
+            heartbeat_every: 0,
+            env: EnvConfig::default(),
+            human: HumanConfig {
+                disabled: true,
+                ..HumanConfig::default()
+            },
+            run_id: 0,
+        },
+    )
+    .unwrap();
+    let report = node.run(&mut |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(report.steps, 60);
+    // One wait ran out; then the vehicle stopped waiting for a learner that is gone.
+    assert_eq!(report.learner_timeouts, 1, "{report:?}");
+    assert!(report.learner_wait_seconds < 0.5, "{report:?}");
+    assert_eq!(report.watchdog_stops, 0);
 }

@@ -31,6 +31,8 @@ pub enum BenchTarget {
     Train(BenchTrainArgs),
     /// Ingest throughput (MB/s of MCAP, transitions/s) on one core and on all cores.
     Ingest(super::bench_ingest::BenchIngestArgs),
+    /// Actor latency (observation -> action, p50/p99) of a lockstep session while it trains.
+    Online(crate::cmd::online::BenchOnlineArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -92,6 +94,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             let b = super::bench_ingest::run(args)?;
             super::bench_ingest::print(&b, args.json)
         }
+        BenchTarget::Online(args) => crate::cmd::online::bench(args),
     }
 }
 

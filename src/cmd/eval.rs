@@ -58,10 +58,10 @@ fn checkpoint_dir(path: &Path) -> PathBuf {
 /// Unreadable checkpoints, a policy that does not fit the simulator, env failures.
 pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, String)> {
     let dir = checkpoint_dir(&args.ckpt);
-    let (algo, manifest) = registry::from_checkpoint(&dir)
+    let (mut algo, manifest) = registry::from_checkpoint(&dir)
         .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
     let steps = algo.steps();
-    let mut driver = PolicyDriver::new(algo, !args.stochastic)?;
+    let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
     let mut env = make_env(args.horizon)?;
     let mut progress = Progress::new(args.episodes, !show_progress);
     let report = rollout::run(
