@@ -13,8 +13,7 @@ use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::Instant;
 
 use hdsac_schemas::{Topic, VehicleId, v1};
-use hdsac_sim::rollout::{DEFAULT_STEP_CAP, EpisodeStats, SimulatedHuman, StepRecord};
-use hdsac_sim::takeover::TakeoverDecision;
+use hdsac_sim::rollout::{DEFAULT_STEP_CAP, EpisodeStats, SimulatedHuman, StepRecord, mix_human};
 use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use prost::Message;
 
@@ -280,23 +279,8 @@ impl VehicleNode {
                     None => (BRAKE, 0, true),
                 };
                 // The human judges only a policy action; a watchdog stop is the vehicle's own.
-                let (a_h, decision) = match human.as_mut() {
-                    Some(h) if !watchdog => {
-                        let v = h.judge(&env, a_n);
-                        (Some(v.a_h), v.decision)
-                    }
-                    _ => (
-                        None,
-                        TakeoverDecision {
-                            takeover: false,
-                            takeover_start: false,
-                        },
-                    ),
-                };
-                let a_b = match a_h {
-                    Some(a) if decision.takeover => a,
-                    _ => a_n,
-                };
+                let judge = human.as_mut().filter(|_| !watchdog);
+                let (a_h, decision, a_b) = mix_human(judge, &env, a_n);
                 let result = env.step(a_b)?;
                 let record = StepRecord {
                     episode,

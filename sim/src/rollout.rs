@@ -341,6 +341,33 @@ pub struct RunReport {
     pub seconds: f64,
 }
 
+/// The vehicle side's mixing: the human (if any) judges `a_n`; the executed action is
+/// `a_b = I * a_h + (1 - I) * a_n` with `I` the takeover flag. Returns `(a_h, decision, a_b)`.
+pub fn mix_human(
+    human: Option<&mut SimulatedHuman>,
+    env: &Env,
+    a_n: [f32; 2],
+) -> (Option<[f32; 2]>, TakeoverDecision, [f32; 2]) {
+    let (a_h, decision) = match human {
+        Some(h) => {
+            let v = h.judge(env, a_n);
+            (Some(v.a_h), v.decision)
+        }
+        None => (
+            None,
+            TakeoverDecision {
+                takeover: false,
+                takeover_start: false,
+            },
+        ),
+    };
+    let a_b = match a_h {
+        Some(a) if decision.takeover => a,
+        _ => a_n,
+    };
+    (a_h, decision, a_b)
+}
+
 /// Runs one episode of scenario `seed`.
 ///
 /// # Errors
@@ -368,23 +395,7 @@ pub fn run_episode(
     loop {
         let obs = *env.observation();
         let a_n = driver.act(env);
-        let (a_h, decision) = match human.as_deref_mut() {
-            Some(h) => {
-                let v = h.judge(env, a_n);
-                (Some(v.a_h), v.decision)
-            }
-            None => (
-                None,
-                TakeoverDecision {
-                    takeover: false,
-                    takeover_start: false,
-                },
-            ),
-        };
-        let a_b = match a_h {
-            Some(a) if decision.takeover => a,
-            _ => a_n,
-        };
+        let (a_h, decision, a_b) = mix_human(human.as_deref_mut(), env, a_n);
         let result = env.step(a_b)?;
         stats.episodic_return += result.reward;
         stats.episodic_cost += result.cost;

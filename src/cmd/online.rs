@@ -24,9 +24,10 @@ pub struct OnlineArgs {
     /// Environment steps to drive (default: the session file's, else 50000).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Output directory: session.mcap, replay/, checkpoint/, config.toml, summary.json.
-    #[arg(short = 'o', long = "out", default_value = "runs/online")]
-    pub out: PathBuf,
+    /// Output directory: session.mcap, replay/, checkpoint/, config.toml, summary.json
+    /// (default: a new `runs/online-<unix seconds>`, so a second run never meets the first).
+    #[arg(short = 'o', long = "out")]
+    pub out: Option<PathBuf>,
     /// TOML session file (every option of the session; see config.toml in a run's output).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -58,6 +59,14 @@ pub struct OnlineSummary {
     pub success_rate: f64,
     pub episodic_return: f64,
     pub episodic_cost: f64,
+}
+
+/// `runs/online-<unix seconds>`.
+fn default_out() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    PathBuf::from(format!("runs/online-{secs}"))
 }
 
 fn read_config(path: Option<&Path>) -> Result<SessionConfig> {
@@ -122,7 +131,10 @@ fn previous(out: &Path) -> Result<Previous> {
 }
 
 pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
-    let out = &args.out;
+    if args.resume && args.out.is_none() {
+        bail!("--resume continues a run: name it with -o/--out");
+    }
+    let out = &args.out.clone().unwrap_or_else(default_out);
     let ckpt_dir = out.join("checkpoint");
     let config = match (&args.config, args.resume) {
         (Some(p), _) => Some(p.clone()),
