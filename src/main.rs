@@ -16,7 +16,8 @@ enum Command {
     /// Run episodes of the native simulator (expert, random or zero driver, optionally with a
     /// simulated human taking over) and print their figures; `sim render` draws a scenario.
     Sim(cmd::sim::SimCommand),
-    /// Benchmarks that print tables (`bench sim`: env steps/s and expert decision times).
+    /// Benchmarks that print tables: `sim` (env steps/s, expert decision), `train` (grad
+    /// steps/s vs matmul), `ingest` (transitions/s, MB/s), `online` (actor latency).
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),

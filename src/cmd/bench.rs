@@ -1,7 +1,8 @@
-//! `hdsac bench sim`: single-thread simulator and expert speed, with a baseline measured in the
-//! same run so the ratios mean something on any machine.
+//! `hdsac bench sim | train | ingest | online`: tables (or `--json`) with a baseline measured in
+//! the same run, so the ratios mean something on a shared machine. `train` compares the H-DSAC
+//! step with a plain matmul, `ingest` with raw zstd + CRC, `online` reports actor latency.
 //!
-//! Measurements, all on the `test` scenarios with their traffic:
+//! `bench sim` measurements, all on the `test` scenarios with their traffic:
 //! - zero-action steps/s: the env stepping with no driver (the ego stands still);
 //! - expert-driven steps/s: the expert decides every step and the env steps;
 //! - sim step alone: the expert's recorded actions replayed without the expert (the env is

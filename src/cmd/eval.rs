@@ -9,12 +9,8 @@ use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::{self, RunReport};
 use hdsac_train::registry;
 
-use super::sim::{Progress, make_env, print_report};
+use super::sim::{Progress, make_env, parse_scenarios, print_report};
 use crate::policy_driver::PolicyDriver;
-
-fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
-    ScenarioSet::parse(s).map_err(|e| e.to_string())
-}
 
 /// Evaluation of a checkpoint on the native simulator.
 #[derive(Debug, Clone, Args)]
@@ -44,7 +40,7 @@ pub struct EvalArgs {
 }
 
 /// The checkpoint directory behind `path`: itself when it holds a manifest, else `path/checkpoint`.
-fn checkpoint_dir(path: &Path) -> PathBuf {
+pub(crate) fn checkpoint_dir(path: &Path) -> PathBuf {
     if path.join("manifest.json").is_file() {
         path.to_path_buf()
     } else {

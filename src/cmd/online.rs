@@ -173,11 +173,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
                     "--init uses the checkpoint's algorithm config; remove [algo] from the session file"
                 );
             }
-            let ckpt = if dir.join("checkpoint").join("manifest.json").exists() {
-                dir.join("checkpoint")
-            } else {
-                dir.clone()
-            };
+            let ckpt = super::eval::checkpoint_dir(dir);
             registry::from_checkpoint(&ckpt)
                 .with_context(|| format!("loading --init {}", ckpt.display()))?
                 .0

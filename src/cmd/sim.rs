@@ -37,7 +37,8 @@ fn parse_noise(s: &str) -> Result<f32, String> {
     }
 }
 
-fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
+/// clap parser of `--scenarios` (shared with `hdsac eval`).
+pub(crate) fn parse_scenarios(s: &str) -> Result<ScenarioSet, String> {
     ScenarioSet::parse(s).map_err(|e| e.to_string())
 }
 

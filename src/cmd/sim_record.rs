@@ -139,9 +139,8 @@ impl StepObserver for SimRecorder {
         let step = r.result.info.episode_length.saturating_sub(1);
         self.steps_total += 1;
         let report = convert::step_report(self.header(Topic::Step, step), r, 0);
-        let out = convert::outcome(&r.result.info);
         self.write(Topic::Step, &report);
-        self.last_outcome = Some(out);
+        self.last_outcome = report.outcome;
         if !(r.result.terminated || r.result.truncated) {
             self.observation(step + 1, &r.result.obs);
         }
