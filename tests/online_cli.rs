@@ -20,6 +20,8 @@ fn a_short_online_session_writes_table_checkpoint_config_and_one_json_object() {
     std::fs::write(
         &session,
         r#"
+curve_every = 50
+
 [env]
 horizon = 100
 
@@ -27,6 +29,7 @@ horizon = 100
 warmup = 40
 updates_per_step = 0.5
 publish_every = 25
+log_every = 10
 
 [algo]
 hidden = [32, 32]
@@ -63,9 +66,24 @@ batch = { human = 16, novice = 16 }
         "replay/meta/info.json",
         "checkpoint/manifest.json",
         "summary.json",
+        "metrics.parquet",
+        "fig5.png",
+        "fig5.svg",
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
+    // Fig. 5's data: the takeover rate per 50 steps adds up to the session's human steps, and
+    // the learner logged proxy values: (200 - 40) * 0.5 = 80 updates, a point per 10.
+    let curve = hdsac::cmd::online_curves::read_curve(&out.join("curve.csv")).unwrap();
+    assert_eq!(
+        curve.iter().map(|p| p.steps).collect::<Vec<_>>(),
+        [50, 100, 150, 200]
+    );
+    assert_eq!(curve.iter().map(|p| p.human_steps).sum::<u64>(), human);
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(metrics.starts_with("step,"), "{metrics}");
+    assert!(metrics.lines().count() >= 1 + 8, "{metrics}");
+    assert!(metrics.contains("q_human"));
     // The written config is complete and reads back as a session file.
     let used = std::fs::read_to_string(out.join("config.toml")).unwrap();
     let back: hdsac_online::SessionConfig = toml::from_str(&used).unwrap();

@@ -90,6 +90,9 @@ pub struct LearnerConfig {
     pub catch_up: bool,
     /// Seed of the minibatch stream.
     pub seed: u64,
+    /// Average the update metrics (proxy values, losses) over this many updates per logged
+    /// point.
+    pub log_every: u64,
 }
 
 impl Default for LearnerConfig {
@@ -102,6 +105,7 @@ impl Default for LearnerConfig {
             novice_capacity: 100_000,
             catch_up: true,
             seed: 0,
+            log_every: 500,
         }
     }
 }
@@ -142,6 +146,9 @@ pub struct SessionConfig {
     pub scenarios: ScenarioSet,
     /// A heartbeat every this many steps (and at every episode start).
     pub heartbeat_every: u64,
+    /// The vehicle's training curve (takeover rate, cost, policy-vs-human gap) gets one point
+    /// per this many steps.
+    pub curve_every: u64,
     pub clock: ClockConfig,
     pub env: EnvConfig,
     pub human: HumanConfig,
@@ -159,6 +166,7 @@ impl Default for SessionConfig {
             steps: 50_000,
             scenarios: ScenarioSet::TRAIN,
             heartbeat_every: 100,
+            curve_every: 500,
             clock: ClockConfig::default(),
             env: EnvConfig::default(),
             human: HumanConfig::default(),

@@ -16,6 +16,7 @@ use hdsac_dataset::{ReplayBuffers, TransitionColumns};
 use hdsac_ingest::{Assembler, AssemblerConfig, AssemblyReport, DecoderRegistry};
 use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
 use hdsac_train::checkpoint::weights_bytes;
+use hdsac_train::metric_log::MetricLog;
 use hdsac_train::{AlgoState, Algorithm, UpdateMetrics, train_offline};
 
 use crate::actor::{POLL, is_policy_tensor};
@@ -35,6 +36,9 @@ pub struct LearnerResult {
     pub live: TransitionColumns,
     pub assembly: AssemblyReport,
     pub report: LearnerReport,
+    /// Window means of the update metrics every `log_every` updates, at the number of
+    /// transitions (environment steps, all sessions) received by then.
+    pub metrics: MetricLog,
 }
 
 impl std::fmt::Debug for LearnerResult {
@@ -91,6 +95,7 @@ struct Learner {
     /// Transitions and updates of earlier sessions (resume).
     transitions_before: u64,
     updates_before: u64,
+    metrics: MetricLog,
 }
 
 impl Learner {
@@ -183,10 +188,15 @@ impl Learner {
         )?;
         self.report.update_seconds += t.elapsed().as_secs_f64();
         if let Some(m) = last {
+            self.metrics.accumulate(&m);
             self.report.last_metrics = m;
         }
         self.updates += 1;
         let this_session = self.updates - self.updates_before;
+        if this_session.is_multiple_of(self.cfg.log_every.max(1)) {
+            self.metrics
+                .close_window(self.transitions_before + self.report.transitions);
+        }
         if self.cfg.publish_every > 0 && this_session.is_multiple_of(self.cfg.publish_every) {
             self.publish()?;
         }
@@ -257,7 +267,10 @@ impl Learner {
         self.report.updates_catch_up =
             self.updates - self.updates_before - self.report.updates_live;
         self.report.updates_total = self.updates;
+        self.metrics
+            .close_window(self.transitions_before + self.report.transitions);
         Ok(LearnerResult {
+            metrics: self.metrics,
             algo: self.algo,
             buffers: self.buffers,
             live: self.live,
@@ -317,6 +330,7 @@ impl LearnerHandle {
             updates_before: resume.updates_before,
             heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
             trained_through: 0,
+            metrics: MetricLog::new(),
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

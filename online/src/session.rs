@@ -114,6 +114,7 @@ pub fn run_session(
             scenarios: cfg.scenarios,
             clock: cfg.clock.clone(),
             heartbeat_every: cfg.heartbeat_every,
+            curve_every: cfg.curve_every,
             env: cfg.env.clone(),
             human: cfg.human.clone(),
             run_id: run_id(),

@@ -33,6 +33,8 @@ pub struct VehicleSettings {
     pub scenarios: ScenarioSet,
     pub clock: ClockConfig,
     pub heartbeat_every: u64,
+    /// One [`CurvePoint`] per this many steps.
+    pub curve_every: u64,
     pub env: EnvConfig,
     pub human: HumanConfig,
     /// Added to the episode index to make episode ids (distinct across sessions).
@@ -86,6 +88,80 @@ impl Pacing {
 /// Heartbeat role of the learner.
 pub const LEARNER_ROLE: &str = "learner";
 
+/// The training curve over one window of steps (the paper's Fig. 5 takeover rate, and
+/// whether the policy is getting closer to the human).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CurvePoint {
+    /// Steps driven by the end of the window (this session).
+    pub steps: u64,
+    /// Steps in the window.
+    pub window: u64,
+    pub human_steps: u64,
+    pub takeovers: u64,
+    pub cost: f64,
+    /// Mean squared distance between the policy's action and the human's (a_n - a_h),
+    /// over the window's steps where the human gave one; `None` without a human.
+    pub action_gap: Option<f64>,
+    pub episodes_ended: u64,
+    pub successes: u64,
+}
+
+impl CurvePoint {
+    #[must_use]
+    pub fn takeover_rate(&self) -> f64 {
+        self.human_steps as f64 / self.window.max(1) as f64
+    }
+}
+
+/// Accumulates the open window of the curve.
+#[derive(Debug, Default)]
+struct CurveWindow {
+    point: CurvePoint,
+    gap_sum: f64,
+    gap_count: u64,
+}
+
+impl CurveWindow {
+    fn step(
+        &mut self,
+        a_n: [f32; 2],
+        a_h: Option<[f32; 2]>,
+        takeover: bool,
+        start: bool,
+        cost: f64,
+    ) {
+        let p = &mut self.point;
+        p.window += 1;
+        p.human_steps += u64::from(takeover);
+        p.takeovers += u64::from(start);
+        p.cost += cost;
+        if let Some(h) = a_h {
+            let d0 = f64::from(a_n[0] - h[0]);
+            let d1 = f64::from(a_n[1] - h[1]);
+            self.gap_sum += d0 * d0 + d1 * d1;
+            self.gap_count += 1;
+        }
+    }
+
+    fn episode_end(&mut self, success: bool) {
+        self.point.episodes_ended += 1;
+        self.point.successes += u64::from(success);
+    }
+
+    /// Closes the window at `steps` (nothing when it is empty).
+    fn close(&mut self, steps: u64, curve: &mut Vec<CurvePoint>) {
+        if self.point.window == 0 {
+            return;
+        }
+        let mut p = std::mem::take(&mut self.point);
+        p.steps = steps;
+        p.action_gap = (self.gap_count > 0).then(|| self.gap_sum / self.gap_count as f64);
+        curve.push(p);
+        self.gap_sum = 0.0;
+        self.gap_count = 0;
+    }
+}
+
 /// What happened on the vehicle side.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct VehicleReport {
@@ -110,6 +186,8 @@ pub struct VehicleReport {
     /// Observation published -> valid action received, per step that got one (ns).
     #[serde(skip)]
     pub action_latency_ns: Vec<u64>,
+    /// One point per `curve_every` steps (and the last, partial window).
+    pub curve: Vec<CurvePoint>,
     pub wall_seconds: f64,
 }
 
@@ -232,6 +310,7 @@ impl VehicleNode {
         let deadline = s.clock.deadline();
         let mut next_tick = Instant::now();
         let mut episode = 0u64;
+        let mut window = CurveWindow::default();
         while self.report.steps < s.steps {
             let seed = s.scenarios.seed_for_episode(episode);
             env.reset(seed)?;
@@ -315,6 +394,16 @@ impl VehicleNode {
                 stats.out_of_road |= result.info.out_of_road;
                 stats.episode_length = result.info.episode_length;
                 stats.route_completion = result.info.route_completion;
+                window.step(
+                    a_n,
+                    a_h,
+                    decision.takeover,
+                    decision.takeover_start,
+                    result.cost,
+                );
+                if s.curve_every > 0 && self.report.steps.is_multiple_of(s.curve_every) {
+                    window.close(self.report.steps, &mut self.report.curve);
+                }
                 on_step(&self.report);
 
                 if result.terminated || result.truncated || stats.episode_length >= cap {
@@ -325,6 +414,7 @@ impl VehicleNode {
                         .next(Topic::Episode, now_ns(), stats.episode_length);
                     self.episode_pub
                         .put(&convert::episode_end(h, &stats, last_outcome))?;
+                    window.episode_end(stats.success);
                     self.report.episodes.push(stats);
                     break;
                 }
@@ -337,6 +427,7 @@ impl VehicleNode {
             }
             episode += 1;
         }
+        window.close(self.report.steps, &mut self.report.curve);
         self.report.wall_seconds = started.elapsed().as_secs_f64();
         Ok(self.report)
     }
@@ -351,6 +442,33 @@ mod tests {
             action: a,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn curve_windows_count_takeovers_and_the_policy_human_gap() {
+        let mut w = CurveWindow::default();
+        let mut curve = Vec::new();
+        w.close(0, &mut curve);
+        assert!(curve.is_empty(), "an empty window is not a point");
+        // gaps: (0.5^2 + 0) and (0 + 1^2): mean 0.625; the third step has no human action
+        w.step([0.5, 0.0], Some([0.0, 0.0]), true, true, 1.0);
+        w.step([0.0, 1.0], Some([0.0, 0.0]), false, false, 0.0);
+        w.step([0.0, 0.0], None, false, false, 0.5);
+        w.episode_end(true);
+        w.close(3, &mut curve);
+        let p = &curve[0];
+        assert_eq!(
+            (p.steps, p.window, p.human_steps, p.takeovers),
+            (3, 3, 1, 1)
+        );
+        assert_eq!((p.episodes_ended, p.successes), (1, 1));
+        assert!((p.cost - 1.5).abs() < 1e-12);
+        assert!((p.action_gap.unwrap() - 0.625).abs() < 1e-9);
+        assert!((p.takeover_rate() - 1.0 / 3.0).abs() < 1e-12);
+        w.step([0.0, 0.0], None, false, false, 0.0);
+        w.close(4, &mut curve);
+        assert_eq!(curve[1].window, 1);
+        assert_eq!(curve[1].action_gap, None, "no human, no gap");
     }
 
     #[test]

@@ -150,6 +150,7 @@ fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNod
                 ..ClockConfig::default()
             },
             heartbeat_every: 0,
+            curve_every: 0,
             env: EnvConfig::default(),
             // Nobody takes over: what the vehicle executes is what the checks let through.
             human: HumanConfig {
@@ -306,6 +307,7 @@ fn a_lockstep_vehicle_drives_on_when_the_learner_is_not_heard() {
                 ..ClockConfig::default()
             },
             heartbeat_every: 0,
+            curve_every: 0,
             env: EnvConfig::default(),
             human: HumanConfig {
                 disabled: true,

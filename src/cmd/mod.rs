@@ -7,6 +7,7 @@ pub mod eval;
 pub mod ingest;
 pub mod inspect;
 pub mod online;
+pub mod online_curves;
 pub mod record;
 pub mod sim;
 pub mod sim_record;

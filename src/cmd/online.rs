@@ -24,7 +24,9 @@ pub struct OnlineArgs {
     /// Environment steps to drive (default: the session file's, else 50000).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Output directory: session.mcap, replay/, checkpoint/, config.toml, summary.json
+    /// Output directory: session.mcap, replay/, checkpoint/, config.toml, summary.json,
+    /// curve.csv (takeover rate per window), metrics.csv/.parquet (proxy values, losses) and
+    /// fig5.png/.svg
     /// (default: a new `runs/online-<unix seconds>`, so a second run never meets the first).
     #[arg(short = 'o', long = "out")]
     pub out: Option<PathBuf>,
@@ -219,6 +221,12 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         .map(|f| format!("online:{}:{}", f.path.display(), f.blake3))
         .collect();
     save_checkpoint(&ckpt_dir, session.learner.algo.as_ref(), None, &provenance)?;
+    super::online_curves::write_session_curves(
+        out,
+        steps_before,
+        &session.vehicle.curve,
+        &session.learner.metrics,
+    )?;
     let wall_seconds = started.elapsed().as_secs_f64();
 
     let eval = if args.eval_episodes > 0 {

@@ -9,7 +9,7 @@ use clap::Args;
 use hdsac_dataset::{ReplayBuffers, TransitionColumns, read_table};
 use hdsac_train::{AlgoKind, Algorithm, registry, save_checkpoint, train_offline};
 
-use crate::metrics::MetricLog;
+use crate::metrics::{MetricLog, MetricLogIo};
 use crate::plot::{Panel, plot_panels};
 use crate::report::{Summary, progress};
 

@@ -862,25 +862,14 @@ impl Algorithm for Bc {
     }
 
     fn update(&mut self, b: &Batch) -> UpdateMetrics {
-        let (n, ad) = (b.len, self.dims.action);
+        let n = b.len;
         let (w, target) = self.weights(b);
         let norm = w.iter().sum::<f32>().max(1.0);
         let wn: Vec<f32> = w.iter().map(|x| x / norm).collect();
         let out = self.pi.forward(&b.obs, n).to_vec();
         let mut d = vec![0.0; out.len()];
         let loss = match self.cfg.loss {
-            BcLoss::Mse => {
-                let mut l = 0.0;
-                for r in 0..n {
-                    for j in 0..ad {
-                        let a = out[r * 2 * ad + j].tanh();
-                        let e = a - target[r * ad + j];
-                        l += wn[r] * e * e;
-                        d[r * 2 * ad + j] = wn[r] * 2.0 * e * (1.0 - a * a);
-                    }
-                }
-                l
-            }
+            BcLoss::Mse => self.head.mean_mse(&out, target, &wn, &mut d),
             BcLoss::Nll => self.head.neg_log_prob(&out, target, &wn, &mut d),
         };
         self.pi.zero_grad();

@@ -98,6 +98,25 @@ impl TanhGaussian {
         }
     }
 
+    /// `sum_r w_r * ||tanh(mean_r) - target_r||^2` (behaviour cloning of the deterministic
+    /// action), adding its gradient w.r.t. the output's mean half to `d_out`.
+    pub fn mean_mse(&self, out: &[f32], target: &[f32], weight: &[f32], d_out: &mut [f32]) -> f32 {
+        let ad = self.act_dim;
+        let mut total = 0.0;
+        for (r, &w) in weight.iter().enumerate() {
+            if w == 0.0 {
+                continue;
+            }
+            for j in 0..ad {
+                let a = out[r * 2 * ad + j].tanh();
+                let e = a - target[r * ad + j];
+                total += w * e * e;
+                d_out[r * 2 * ad + j] += w * 2.0 * e * (1.0 - a * a);
+            }
+        }
+        total
+    }
+
     /// Log-probability of given actions in (-1, 1) (for behaviour cloning by likelihood), and
     /// with `d_out` the gradient of `sum(weight * -logp)` w.r.t. the output.
     pub fn neg_log_prob(
@@ -151,6 +170,11 @@ pub struct CriticLossParams {
     pub b: f32,
     /// `y_hat - mu` is clipped to `+- clip * sigma_bar` (3).
     pub clip: f32,
+    /// DSAC-T's later revision: the per-sample variance ratios `(sb^2 + b)/(sd^2 + b)` (mean)
+    /// and `(sb^2 + b)/(sd^3 + b)` (std) are clamped to `[lo, hi]`, so a few rows whose std
+    /// collapsed cannot take steps hundreds of times larger than the rest. `None`: the
+    /// published H-DSAC form (ratios unbounded).
+    pub ratio_clamp: Option<(f32, f32)>,
 }
 
 /// One term of the DSAC-T critic loss on rows whose network output is `out = [mu, raw]`
@@ -159,7 +183,8 @@ pub struct CriticLossParams {
 ///
 /// `(sb^2 + b) * sum(mask * [-sg(y - mu)/(sd^2 + b) * mu
 ///                           - ((sg(mu) - y_b)^2 - sd^2)/(sd^3 + b) * sigma]) / n`
-/// with `y_b = mu + clip(y_hat - mu, +-clip*sb)`, `sd = sg(sigma)`.
+/// with `y_b = mu + clip(y_hat - mu, +-clip*sb)`, `sd = sg(sigma)`; with `ratio_clamp` the two
+/// ratios `(sb^2 + b)/(sd^2 + b)` and `(sb^2 + b)/(sd^3 + b)` are clamped per row.
 ///
 /// Adds the gradient w.r.t. `(mu, raw)` into `d_out` and returns the term's value.
 pub fn dsac_critic_term(
@@ -170,7 +195,7 @@ pub fn dsac_critic_term(
     n: usize,
     d_out: &mut [f32],
 ) -> f32 {
-    let scale = (p.sigma_bar * p.sigma_bar + p.b) / n as f32;
+    let inv_n = 1.0 / n as f32;
     let bound = p.clip * p.sigma_bar;
     let mut total = 0.0f64;
     for (r, &m) in mask.iter().enumerate() {
@@ -185,11 +210,21 @@ pub fn dsac_critic_term(
         let raw = out[2 * r + 1];
         let sigma = softplus(raw);
         let diff = (y_hat - mu).clamp(-bound, bound);
-        let g_mu = -(y - mu) / (sigma * sigma + p.b);
-        let g_sigma = -(diff * diff - sigma * sigma) / (sigma * sigma * sigma + p.b);
+        let num = p.sigma_bar * p.sigma_bar + p.b;
+        let (mut w_mu, mut w_sigma) = (
+            num / (sigma * sigma + p.b),
+            num / (sigma * sigma * sigma + p.b),
+        );
+        if let Some((lo, hi)) = p.ratio_clamp {
+            w_mu = w_mu.clamp(lo, hi);
+            w_sigma = w_sigma.clamp(lo, hi);
+        }
+        // Per-row gradients of the term w.r.t. mu and sigma (before the 1/n of the mean).
+        let g_mu = -(y - mu) * w_mu;
+        let g_sigma = -(diff * diff - sigma * sigma) * w_sigma;
         total += f64::from(m * (g_mu * mu + g_sigma * sigma));
-        d_out[2 * r] += scale * m * g_mu;
-        d_out[2 * r + 1] += scale * m * g_sigma * sigmoid(raw);
+        d_out[2 * r] += inv_n * m * g_mu;
+        d_out[2 * r + 1] += inv_n * m * g_sigma * sigmoid(raw);
     }
-    (total * f64::from(scale)) as f32
+    (total * f64::from(inv_n)) as f32
 }

@@ -35,6 +35,10 @@ pub struct HdsacConfig {
     pub target_clip_sigmas: f32,
     /// The standard-normal sample of the target distribution is clipped to `+- eps_clip`.
     pub eps_clip: f32,
+    /// The per-sample variance ratios of the critic loss are clamped to `[1/c, c]` (DSAC-T's
+    /// later revision uses 10); `0` is the published H-DSAC form, whose unbounded ratios let
+    /// the critic diverge in live sessions (see docs/ARCHITECTURE.md).
+    pub variance_ratio_clamp: f32,
     pub log_std_min: f32,
     pub log_std_max: f32,
     pub batch: BatchSplit,
@@ -44,6 +48,10 @@ pub struct HdsacConfig {
     pub use_reward: bool,
     /// Mask the TD term with `1 - takeover_start` (H-DSAC) or not (DSAC).
     pub mask_takeover_start: bool,
+    /// Weight of a behaviour-cloning term on the human's actions, added to the policy loss:
+    /// `bc_weight * mean over takeover rows of ||tanh(mean(s)) - a_h||^2` (pvp4real's optional
+    /// BC loss; 0 = the paper's H-DSAC).
+    pub bc_weight: f32,
     pub seed: u64,
 }
 
@@ -64,12 +72,14 @@ impl Default for HdsacConfig {
             variance_b: 0.1,
             target_clip_sigmas: 3.0,
             eps_clip: 3.0,
+            variance_ratio_clamp: 10.0,
             log_std_min: -20.0,
             log_std_max: 0.5,
             batch: BatchSplit::default(),
             proxy_values: true,
             use_reward: false,
             mask_takeover_start: true,
+            bc_weight: 0.0,
             seed: 0,
         }
     }
@@ -361,6 +371,10 @@ impl Hdsac {
             sigma_bar: self.sigma_bar[k],
             b: self.cfg.variance_b,
             clip: self.cfg.target_clip_sigmas,
+            ratio_clamp: (self.cfg.variance_ratio_clamp > 0.0).then(|| {
+                let c = self.cfg.variance_ratio_clamp.max(1.0);
+                (1.0 / c, c)
+            }),
         };
         let d_out = &mut self.w.d_out[..rows * 2];
         d_out.iter_mut().for_each(|g| *g = 0.0);
@@ -466,6 +480,17 @@ impl Hdsac {
             &self.w.d_logp,
             &mut self.w.d_pi,
         );
+        if self.cfg.bc_weight > 0.0 {
+            let rows: f32 = (0..n).map(|r| b.takeover[r] * b.has_human[r]).sum();
+            let w: Vec<f32> = (0..n)
+                .map(|r| b.takeover[r] * b.has_human[r] * self.cfg.bc_weight / rows.max(1.0))
+                .collect();
+            let bc = self
+                .head
+                .mean_mse(&self.w.pi_out, &b.action_human, &w, &mut self.w.d_pi);
+            m.bc_loss = Some(bc / self.cfg.bc_weight);
+            loss += f64::from(bc) * n as f64;
+        }
         self.pi.zero_grad();
         self.pi.backward(&self.w.d_pi, true, None);
         let mean_logp = self.w.logp.iter().sum::<f32>() * inv;

@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod dist;
 pub mod driver;
 pub mod hdsac;
+pub mod metric_log;
 pub mod nn;
 pub mod registry;
 

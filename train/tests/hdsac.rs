@@ -108,6 +108,7 @@ fn one_intervened_sample_moves_only_its_own_target() {
         sigma_bar: 1.0,
         b: 0.1,
         clip: 3.0,
+        ratio_clamp: None,
     };
     let mut d = [0.0; 16];
     let v = dsac_critic_term(&out, Target::Constant(5.0), &mask, p, 8, &mut d);
@@ -238,4 +239,38 @@ fn learns_to_prefer_human_actions() {
     );
     assert!(qh > qn + 1.0, "Q(human) {qh} vs Q(novice) {qn}");
     assert!(mse_pi < 0.25 * mse_rand, "{mse_pi} vs {mse_rand}");
+}
+
+/// The optional BC term (pvp4real's) pulls the deterministic policy to the human's actions
+/// faster than the proxy values alone, and is reported only when it is on.
+#[test]
+fn bc_weight_pulls_the_policy_toward_the_human() {
+    let bufs = toy_buffers(1000, 6, true);
+    let mse_after = |bc_weight: f32| {
+        let mut a = Hdsac::new(
+            D,
+            HdsacConfig {
+                bc_weight,
+                ..small_cfg()
+            },
+        );
+        let mut bc = Vec::new();
+        train_offline(&mut a, &bufs, 300, 3, |_, m| bc.push(m.bc_loss)).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut mse = 0.0;
+        for _ in 0..200 {
+            let obs: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let act = a.act(&obs, true);
+            let ah = expert(&obs);
+            mse += (act[0] - ah[0]).powi(2) + (act[1] - ah[1]).powi(2);
+        }
+        (mse / 200.0, bc)
+    };
+    let (without, bc0) = mse_after(0.0);
+    let (with, bc1) = mse_after(5.0);
+    assert!(bc0.iter().all(Option::is_none));
+    let logged: Vec<f32> = bc1.iter().flatten().copied().collect();
+    assert!(!logged.is_empty(), "policy steps log the BC loss");
+    assert!(logged.last().unwrap() < logged.first().unwrap());
+    assert!(with < 0.5 * without, "with BC {with}, without {without}");
 }

@@ -12,6 +12,7 @@ const P: CriticLossParams = CriticLossParams {
     sigma_bar: 0.7,
     b: 0.1,
     clip: 3.0,
+    ratio_clamp: None,
 };
 
 fn out() -> Vec<f32> {
@@ -222,4 +223,67 @@ fn critic_gradient_matches_central_finite_differences_of_the_surrogate() {
         // The masked row (index 2) gets no gradient at all.
         assert_eq!((d[4], d[5]), (0.0, 0.0), "{name}");
     }
+}
+
+#[test]
+fn mean_action_mse_matches_hand_values_and_central_differences() {
+    // Two rows, act_dim 2: out = [m0, m1, ls0, ls1] per row. Hand value of row 0:
+    // (tanh(0.5) - 0.2)^2 + (tanh(-1) + 0.5)^2 = 0.262117^2 + (-0.261594)^2 = 0.137137;
+    // row 1 has weight 0 and must not count.
+    let out = [0.5f32, -1.0, 0.3, -0.2, 2.0, 2.0, 0.0, 0.0];
+    let target = [0.2f32, -0.5, -1.0, -1.0];
+    let weight = [0.5f32, 0.0];
+    let mut d = [0.25f32; 8];
+    let loss = HEAD.mean_mse(&out, &target, &weight, &mut d);
+    close(loss, 0.5 * 0.137_137, 1e-5);
+    // accumulates into d: the std half and the zero-weight row keep their 0.25
+    assert_eq!([d[2], d[3], d[4], d[5], d[6], d[7]], [0.25; 6]);
+    let f = |o: &[f64]| {
+        (0..2)
+            .map(|j| (o[j].tanh() - f64::from(target[j])).powi(2))
+            .sum::<f64>()
+            * 0.5
+    };
+    for j in 0..2 {
+        let h = 1e-4;
+        let mut p: Vec<f64> = out.iter().map(|&x| f64::from(x)).collect();
+        let mut m = p.clone();
+        p[j] += h;
+        m[j] -= h;
+        close(d[j] - 0.25, (f(&p) - f(&m)) / (2.0 * h), 1e-3);
+    }
+}
+
+/// With sb = 3 (so sb^2 + b = 9.1), a row whose std collapsed (raw -8: sd = 3.35e-4) has the
+/// mean ratio 9.1 / (sd^2 + 0.1) = 91; the clamp caps it at 10. A wide row (raw 3:
+/// sd = softplus(3) = 3.0486) has 9.1 / 9.394 = 0.969, inside the clamp. Target 1, mu 0, n 2:
+/// d_mu = -(1 - 0) * ratio / 2.
+#[test]
+fn ratio_clamp_bounds_the_per_row_weights() {
+    let out = [0.0f32, -8.0, 0.0, 3.0];
+    let p = CriticLossParams {
+        ratio_clamp: Some((0.1, 10.0)),
+        sigma_bar: 3.0,
+        ..P
+    };
+    // sb = 3: num = 9.1; row 0 ratio 9.1/0.1 = 91 -> 10; row 1 ratio 9.1/9.394 = 0.9687.
+    let mut d = vec![0.0; 4];
+    dsac_critic_term(&out, Target::Constant(1.0), &[1.0, 1.0], p, 2, &mut d);
+    close(d[0], -10.0 / 2.0, 1e-5);
+    let sd1 = (3.0f64).exp().ln_1p();
+    close(d[2], -(9.1 / (sd1 * sd1 + 0.1)) / 2.0, 1e-4);
+    // without the clamp row 0 takes the full 91
+    let mut d = vec![0.0; 4];
+    dsac_critic_term(
+        &out,
+        Target::Constant(1.0),
+        &[1.0, 1.0],
+        CriticLossParams {
+            ratio_clamp: None,
+            ..p
+        },
+        2,
+        &mut d,
+    );
+    close(d[0], -91.0 / 2.0, 1e-3);
 }
