@@ -37,12 +37,25 @@ pub struct SessionResult {
     pub wall_seconds: f64,
 }
 
-/// A fresh H-DSAC for the simulator with the session's `[algo]` overrides.
+/// What a live session from scratch changes in H-DSAC's defaults (the paper's simulation
+/// values assume 30k offline warm-start steps): the temperature's learning rate of the
+/// authors' real-vehicle setup, 5e-3, where training starts live. With the simulation value
+/// 3e-4 alpha stays above 0.7 for 12k steps and the sampled actions, too wide for the human,
+/// keep the takeover rate near 0.8 (docs/ARCHITECTURE.md has the measurements).
+pub const LIVE_ALGO_DEFAULTS: [(&str, f64); 1] = [("lr_alpha", 5e-3)];
+
+/// A fresh H-DSAC for the simulator: [`LIVE_ALGO_DEFAULTS`], then the session's `[algo]`
+/// overrides.
 ///
 /// # Errors
 /// Unknown override keys or values of the wrong type.
 pub fn build_algorithm(cfg: &SessionConfig) -> Result<Box<dyn Algorithm + Send>, OnlineError> {
-    let overrides = serde_json::Value::Object(cfg.algo.clone());
+    let mut merged: serde_json::Map<String, serde_json::Value> = LIVE_ALGO_DEFAULTS
+        .iter()
+        .map(|&(k, v)| (k.to_owned(), serde_json::json!(v)))
+        .collect();
+    merged.extend(cfg.algo.clone());
+    let overrides = serde_json::Value::Object(merged);
     let config = registry::resolve_config(AlgoKind::Hdsac, Some(&overrides))?;
     Ok(registry::build(AlgoKind::Hdsac, SIM_DIMS, &config)?)
 }
