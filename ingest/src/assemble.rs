@@ -8,6 +8,13 @@
 //! is this report's. Step reports of each vehicle are put back in `header.sequence` order
 //! within a bounded window; a missing sequence number ends the chain and is reported, never
 //! bridged with a guessed observation.
+//!
+//! A vehicle that restarts (a new process) numbers its messages from 0 again: a step report
+//! with sequence 0 of an episode not seen before, from a vehicle already heard, starts a new
+//! stream of that vehicle (what was held for reordering is released first, the open chain is
+//! dropped, the restart is counted). An episode's End event closes its chain too, so a lost
+//! vehicle's episode closed by the session (`reason = "vehicle_lost"`) never joins anything
+//! that comes later.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -56,6 +63,12 @@ pub struct EpisodeStat {
     pub success: Option<bool>,
     pub crashed: Option<bool>,
     pub out_of_road: Option<bool>,
+    /// From the End event: the episode was cut rather than ended by a terminal state.
+    pub truncated: Option<bool>,
+    /// From the End event, when it says why the episode was cut (`stopped`, `vehicle_lost`,
+    /// `session_end`).
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub end_reason: String,
     pub first_stamp_ns: i64,
     pub last_stamp_ns: i64,
 }
@@ -80,6 +93,8 @@ pub struct AssemblyReport {
     pub missing_obs: u64,
     /// Episodes, keyed "vehicle/episode".
     pub episodes: BTreeMap<String, EpisodeStat>,
+    /// Vehicles heard starting again at sequence 0 (a restarted process).
+    pub restarts: u64,
 }
 
 impl AssemblyReport {
@@ -298,6 +313,24 @@ impl Assembler {
         let Some(h) = &r.header else { return };
         let seq = h.sequence;
         let id = h.vehicle_id.clone();
+        let fresh_episode = !self
+            .report
+            .episodes
+            .contains_key(&format!("{id}/{}", h.episode_id));
+        let restarted = seq == 0
+            && fresh_episode
+            && self
+                .vehicles
+                .get(&id)
+                .is_some_and(|s| s.next_sequence.is_some_and(|n| n > 0));
+        if restarted {
+            while self.release(&id, true) {}
+            if let Some(s) = self.vehicles.get_mut(&id) {
+                s.next_sequence = None;
+                s.chain = None;
+            }
+            self.report.restarts += 1;
+        }
         let state = self.vehicles.entry(id.clone()).or_default();
         let late = state.next_sequence.is_some_and(|next| seq < next);
         if late || state.pending.contains_key(&seq) {
@@ -443,6 +476,17 @@ impl Assembler {
         }
         let Some(h) = &e.header else { return };
         if e.kind == v1::episode_event::Kind::End as i32 {
+            // Nothing may join an episode after its end.
+            if let Some(state) = self.vehicles.get_mut(&h.vehicle_id) {
+                if state
+                    .chain
+                    .as_ref()
+                    .is_some_and(|c| c.episode_id == h.episode_id)
+                {
+                    state.chain = None;
+                }
+                state.observations.retain(|&(ep, _), _| ep != h.episode_id);
+            }
             let key = format!("{}/{}", h.vehicle_id, h.episode_id);
             let stat = self
                 .report
@@ -460,6 +504,8 @@ impl Assembler {
                 stat.crashed = Some(o.crash_vehicle || o.crash_object);
                 stat.out_of_road = Some(o.out_of_road);
             }
+            stat.truncated = Some(e.truncated);
+            stat.end_reason.clone_from(&e.reason);
         }
     }
 }
@@ -665,6 +711,42 @@ mod tests {
         assert!(c.next_obs.iter().all(|x| x.is_finite()));
         // Steps 0 and 2 survive; 1 and 3 are lost, and 2 has no observation.
         assert_eq!(c.len(), 1);
+    }
+
+    #[test]
+    fn a_restarted_vehicle_starts_a_new_stream_and_a_lost_episode_stays_closed() {
+        // Episode 1 of "car" is cut after 5 of 8 steps (the process died), the session closes
+        // it, and the restarted process numbers its messages from 0 again in episode 2.
+        let mut msgs = episode("car", 1, 8, 0);
+        msgs.truncate(6);
+        msgs.push(StreamMessage::Episode(v1::EpisodeEvent {
+            header: header("car", 1, 1, 5),
+            kind: v1::episode_event::Kind::End as i32,
+            truncated: true,
+            reason: "vehicle_lost".into(),
+            ..Default::default()
+        }));
+        msgs.extend(episode("car", 2, 4, 0));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        assert_eq!(c.len(), 9, "5 of the lost episode + 4 of the new one");
+        let r = a.report();
+        assert_eq!((r.restarts, r.gap_count, r.late_or_duplicate), (1, 0, 0));
+        assert_eq!(r.episodes["car/1"].transitions, 5);
+        assert_eq!(r.episodes["car/1"].truncated, Some(true));
+        assert_eq!(r.episodes["car/1"].end_reason, "vehicle_lost");
+        assert_eq!(r.episodes["car/2"].transitions, 4);
+        // No row of episode 2 took an observation of episode 1.
+        for i in 0..c.len() {
+            let row = c.row(i).unwrap();
+            assert_eq!(row.obs, obs_value(row.step).as_slice());
+        }
+        // A repeated first report of an episode already seen is a duplicate, not a restart.
+        let mut msgs = episode("car", 1, 4, 0);
+        msgs.push(report("car", 0, 1, 0, false));
+        let mut a = assembler();
+        assert_eq!(feed(&mut a, msgs).len(), 4);
+        assert_eq!((a.report().restarts, a.report().late_or_duplicate), (0, 1));
     }
 
     #[test]

@@ -136,7 +136,7 @@ pub fn synthetic_messages(cfg: SynthConfig) -> impl Iterator<Item = SynthMessage
                                 action_dim: cfg.action_dim as u32,
                                 obs_layout: "synthetic".into(),
                             }),
-                            trained_through: 0,
+                            ..Default::default()
                         };
                         out.push(message(Topic::Heartbeat.mcap_topic(id), t, &hb));
                     }
