@@ -1,12 +1,14 @@
 //! The actor node: answers each observation with the policy's action and swaps in new weights
 //! when a PolicyUpdate arrives. It shares nothing with the learner but the wire, so a slow or
-//! crashed learner only means older weights.
+//! crashed learner only means older weights. It announces itself with a Heartbeat (role
+//! `actor`, the descriptor of the vectors it takes and gives) at start and every
+//! `heartbeat_ms`; a vehicle waiting for an actor starts driving on the first one.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_train::Algorithm;
@@ -14,8 +16,30 @@ use hdsac_train::algo::NamedTensor;
 use hdsac_train::checkpoint::weights_from_bytes;
 use prost::Message;
 
+use crate::convert::ROLE_ACTOR;
 use crate::error::OnlineError;
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
+
+/// How an actor runs.
+#[derive(Clone, Debug)]
+pub struct ActorSettings {
+    /// Act with the policy's mean instead of sampling.
+    pub deterministic: bool,
+    /// Period of its heartbeats (the first goes out at start).
+    pub heartbeat_ms: u64,
+    /// Observation layout it announces (the vehicle's).
+    pub obs_layout: String,
+}
+
+impl Default for ActorSettings {
+    fn default() -> Self {
+        Self {
+            deterministic: false,
+            heartbeat_ms: 250,
+            obs_layout: crate::convert::SIM_OBS_LAYOUT.into(),
+        }
+    }
+}
 
 /// How often a waiting node looks at its stop flag.
 pub(crate) const POLL: Duration = Duration::from_millis(20);
@@ -64,9 +88,11 @@ fn merge(state: &mut hdsac_train::AlgoState, update: Vec<NamedTensor>) -> Result
 
 struct Actor {
     algo: Box<dyn Algorithm + Send>,
-    deterministic: bool,
+    settings: ActorSettings,
     vehicle: VehicleId,
     act_pub: ProtoPublisher<v1::ActionCommand>,
+    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    heartbeats: u64,
     obs_rx: Receiver<Received>,
     policy_rx: Receiver<Received>,
     sequence: u64,
@@ -106,7 +132,7 @@ impl Actor {
         };
         self.action.resize(dims.action, 0.0);
         self.algo
-            .act_into(&obs.values, self.deterministic, &mut self.action);
+            .act_into(&obs.values, self.settings.deterministic, &mut self.action);
         let h = obs.header.unwrap_or_default();
         let cmd = v1::ActionCommand {
             header: Some(v1::Header {
@@ -126,8 +152,36 @@ impl Actor {
         Ok(())
     }
 
+    fn heartbeat(&mut self) -> Result<(), OnlineError> {
+        let dims = self.algo.dims();
+        let hb = v1::Heartbeat {
+            header: Some(v1::Header {
+                vehicle_id: self.vehicle.to_string(),
+                sequence: self.heartbeats,
+                stamp_ns: now_ns(),
+                episode_id: 0,
+                step: 0,
+            }),
+            role: ROLE_ACTOR.into(),
+            descriptor: Some(v1::StreamDescriptor {
+                obs_dim: u32::try_from(dims.obs).unwrap_or(u32::MAX),
+                action_dim: u32::try_from(dims.action).unwrap_or(u32::MAX),
+                obs_layout: self.settings.obs_layout.clone(),
+            }),
+            ..Default::default()
+        };
+        self.heartbeats += 1;
+        self.heartbeat_pub.put(&hb)
+    }
+
     fn run(mut self, stop: &AtomicBool) -> Result<ActorReport, OnlineError> {
+        let period = Duration::from_millis(self.settings.heartbeat_ms.max(1));
+        let mut last_beat: Option<Instant> = None;
         while !stop.load(Ordering::Relaxed) {
+            if last_beat.is_none_or(|t| t.elapsed() >= period) {
+                self.heartbeat()?;
+                last_beat = Some(Instant::now());
+            }
             // Newest weights before the next answer.
             while let Ok(p) = self.policy_rx.try_recv() {
                 self.apply_update(&p);
@@ -166,15 +220,17 @@ impl ActorHandle {
         session: &zenoh::Session,
         vehicle: &VehicleId,
         algo: Box<dyn Algorithm + Send>,
-        deterministic: bool,
+        settings: ActorSettings,
     ) -> Result<Self, OnlineError> {
         let (obs_sub, obs_rx) = subscribe(session, Topic::Obs.key_expr(vehicle))?;
         let (policy_sub, policy_rx) = subscribe(session, Topic::Policy.key_expr(vehicle))?;
         let actor = Actor {
             algo,
-            deterministic,
+            settings,
             vehicle: vehicle.clone(),
             act_pub: ProtoPublisher::new(session, Topic::Act.key_expr(vehicle))?,
+            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
+            heartbeats: 0,
             obs_rx,
             policy_rx,
             sequence: 0,

@@ -132,12 +132,48 @@ impl Default for NetConfig {
     }
 }
 
+/// Where the session's vehicles come from, and how it watches them.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FleetConfig {
+    /// Start this many `hdsac sim serve` worker processes (vehicle ids `w1..wN`), all feeding
+    /// the one learner; 0 with no `vehicles`: the embedded vehicle in this process.
+    pub workers: u32,
+    /// Ids of vehicles already running elsewhere (reached through `net.connect`); the session
+    /// drives them instead of starting any.
+    pub vehicles: Vec<String>,
+    /// Period of the liveness heartbeats of vehicles and actors.
+    pub heartbeat_ms: u64,
+    /// A vehicle not heard (no message at all) for this long is lost.
+    pub lost_after_ms: u64,
+    /// Longest wait for a vehicle's first heartbeat (its descriptor), at the start and after
+    /// a worker is restarted.
+    pub handshake_timeout_ms: u64,
+    /// Restarts of one lost worker before the session gives up on it (and goes on without).
+    pub max_restarts: u32,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            workers: 0,
+            vehicles: Vec::new(),
+            heartbeat_ms: 250,
+            lost_after_ms: 2000,
+            handshake_timeout_ms: 60_000,
+            max_restarts: 3,
+        }
+    }
+}
+
 /// Everything a session needs.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SessionConfig {
+    /// Id of the embedded vehicle (workers are `w1..wN`, outside vehicles are named in
+    /// `fleet.vehicles`).
     pub vehicle_id: String,
-    /// Environment steps to drive.
+    /// Environment steps to drive, over all vehicles together.
     pub steps: u64,
     pub scenarios: ScenarioSet,
     /// A heartbeat every this many steps (and at every episode start).
@@ -148,6 +184,7 @@ pub struct SessionConfig {
     pub actor: ActorConfig,
     pub learner: LearnerConfig,
     pub net: NetConfig,
+    pub fleet: FleetConfig,
     /// Overrides of the H-DSAC config (e.g. `hidden = [64, 64]`); unknown keys are refused.
     pub algo: serde_json::Map<String, serde_json::Value>,
 }
@@ -165,6 +202,7 @@ impl Default for SessionConfig {
             actor: ActorConfig::default(),
             learner: LearnerConfig::default(),
             net: NetConfig::default(),
+            fleet: FleetConfig::default(),
             algo: serde_json::Map::new(),
         }
     }

@@ -7,8 +7,30 @@ use hdsac_sim::{OBS_DIM, Observation, StepInfo};
 
 /// Action size of the simulator (`[steering, throttle_brake]`).
 pub const ACTION_DIM: usize = 2;
-/// Observation layout name in heartbeats.
-pub const SIM_OBS_LAYOUT: &str = "hdsac-sim";
+/// Observation layout the native simulator announces: MetaDrive's 259-value
+/// `LidarStateObservation`, which the simulator reproduces index for index.
+pub const SIM_OBS_LAYOUT: &str = "metadrive-259";
+/// Heartbeat roles.
+pub const ROLE_VEHICLE: &str = "vehicle";
+pub const ROLE_ACTOR: &str = "actor";
+pub const ROLE_LEARNER: &str = "learner";
+/// `EpisodeEvent.reason` of an episode the vehicle cut because it was told to stop or reached
+/// its step budget.
+pub const REASON_STOPPED: &str = "stopped";
+/// `EpisodeEvent.reason` of an episode the session closed for a vehicle it stopped hearing.
+pub const REASON_VEHICLE_LOST: &str = "vehicle_lost";
+/// `EpisodeEvent.reason` of an episode of an outside vehicle still open when the session ended.
+pub const REASON_SESSION_END: &str = "session_end";
+
+/// What the native simulator streams.
+#[must_use]
+pub fn sim_descriptor() -> v1::StreamDescriptor {
+    v1::StreamDescriptor {
+        obs_dim: OBS_DIM as u32,
+        action_dim: ACTION_DIM as u32,
+        obs_layout: SIM_OBS_LAYOUT.into(),
+    }
+}
 
 /// Headers of one vehicle: a sequence counter per topic, the current episode id.
 #[derive(Clone, Debug)]
@@ -92,17 +114,27 @@ pub fn step_report(
     }
 }
 
+/// A vehicle's counters as its heartbeats carry them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct VehicleCounters {
+    pub steps: u64,
+    pub stale_actions: u64,
+    pub invalid_actions: u64,
+    pub watchdog_stops: u64,
+}
+
+/// The native simulator's heartbeat: its descriptor and counters.
 #[must_use]
-pub fn vehicle_heartbeat(header: Option<v1::Header>) -> v1::Heartbeat {
+pub fn vehicle_heartbeat(header: Option<v1::Header>, c: VehicleCounters) -> v1::Heartbeat {
     v1::Heartbeat {
         header,
-        role: "vehicle".into(),
-        descriptor: Some(v1::StreamDescriptor {
-            obs_dim: OBS_DIM as u32,
-            action_dim: ACTION_DIM as u32,
-            obs_layout: SIM_OBS_LAYOUT.into(),
-        }),
+        role: ROLE_VEHICLE.into(),
+        descriptor: Some(sim_descriptor()),
         trained_through: 0,
+        steps: c.steps,
+        stale_actions: c.stale_actions,
+        invalid_actions: c.invalid_actions,
+        watchdog_stops: c.watchdog_stops,
     }
 }
 
@@ -137,6 +169,8 @@ pub fn episode_end(
         steps: stats.episode_length,
         total_reward: stats.episodic_return as f32,
         total_cost: stats.episodic_cost as f32,
+        truncated: stats.truncated,
+        reason: String::new(),
     }
 }
 

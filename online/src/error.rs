@@ -31,6 +31,20 @@ pub enum OnlineError {
     Panicked(&'static str),
     #[error("invalid session config: {0}")]
     Config(String),
+    /// The vehicles did not announce themselves, or announced what the session cannot drive.
+    #[error("vehicle handshake: {0}")]
+    Handshake(String),
+    /// The algorithm (a checkpoint, a resumed run) and the vehicles disagree on sizes.
+    #[error(
+        "{origin} has obs {} action {}, but the vehicles announce obs {} action {} (layout {layout:?});          no action was sent",
+        algo.obs, algo.action, vehicle.obs, vehicle.action
+    )]
+    DimsMismatch {
+        origin: String,
+        algo: hdsac_dataset::Dims,
+        vehicle: hdsac_dataset::Dims,
+        layout: String,
+    },
 }
 
 impl OnlineError {

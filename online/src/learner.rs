@@ -5,7 +5,15 @@
 //! It runs on its own thread and never answers the vehicle, so it cannot block driving: when
 //! updates are slower than the vehicle, it lags (the lag is reported) and, with `catch_up`,
 //! takes the owed updates after the drive.
+//!
+//! Several vehicles feed one learner: their streams go through one assembler (it keeps them
+//! apart by vehicle and episode) into one pair of buffers, and every update counts against all
+//! of them. Pacing: of the transitions received, the first `trained` are covered by the
+//! updates done and `lag` are not; each vehicle is told `trained_through = (its step reports
+//! since it started) - lag`, so a lockstep vehicle waits while the whole fleet is more than its
+//! slack ahead of the learner. With one vehicle this is exactly its trained prefix.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -20,9 +28,9 @@ use hdsac_train::{AlgoState, Algorithm, UpdateMetrics, train_offline};
 
 use crate::actor::{POLL, is_policy_tensor};
 use crate::config::LearnerConfig;
+use crate::convert::ROLE_LEARNER;
 use crate::error::OnlineError;
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe_into};
-use crate::vehicle::LEARNER_ROLE;
 
 /// After a stop, messages still arriving within this time are taken in.
 pub(crate) const QUIET: Duration = Duration::from_millis(100);
@@ -74,11 +82,22 @@ pub struct LearnerReport {
     pub last_metrics: UpdateMetrics,
 }
 
+/// The learner's side of one vehicle: where its weights and progress go, how far it got.
+struct Fed {
+    vehicle: VehicleId,
+    policy_pub: ProtoPublisher<v1::PolicyUpdate>,
+    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    /// Step reports of the vehicle since it (re)started.
+    reported: u64,
+    /// Last `trained_through` sent.
+    sent: Option<u64>,
+}
+
 struct Learner {
     algo: Box<dyn Algorithm + Send>,
     cfg: LearnerConfig,
-    vehicle: VehicleId,
-    policy_pub: ProtoPublisher<v1::PolicyUpdate>,
+    fed: Vec<Fed>,
+    index: HashMap<VehicleId, usize>,
     rx: Receiver<Received>,
     registry: DecoderRegistry,
     assembler: Assembler,
@@ -86,8 +105,6 @@ struct Learner {
     live: TransitionColumns,
     report: LearnerReport,
     updates: u64,
-    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
-    trained_through: u64,
     /// Transitions and updates of earlier sessions (resume).
     transitions_before: u64,
     updates_before: u64,
@@ -95,7 +112,7 @@ struct Learner {
 
 impl Learner {
     fn push(&mut self, r: &Received) {
-        let Some((_, topic)) = Topic::parse(&r.key) else {
+        let Some((vehicle, topic)) = Topic::parse(&r.key) else {
             return;
         };
         let Some(decoder) = self
@@ -105,7 +122,17 @@ impl Learner {
             return;
         };
         match decoder.decode(&r.payload) {
-            Ok(m) => self.assembler.push(m),
+            Ok(m) => {
+                if let hdsac_ingest::decode::StreamMessage::Step(s) = &m
+                    && let Some(&i) = self.index.get(&vehicle)
+                    && let Some(f) = self.fed.get_mut(i)
+                {
+                    // Sequence 0 again: the vehicle restarted and counts its steps anew.
+                    let seq = s.header.as_ref().map_or(0, |h| h.sequence);
+                    f.reported = if seq == 0 { 1 } else { f.reported + 1 };
+                }
+                self.assembler.push(m);
+            }
             Err(_) => self.report.malformed += 1,
         }
     }
@@ -132,43 +159,47 @@ impl Learner {
         ((n - warm) as f64 * self.cfg.updates_per_step).floor() as u64
     }
 
-    /// Transitions whose owed updates are all done (see `Heartbeat.trained_through`).
-    fn trained_through(&self) -> u64 {
+    /// Transitions received whose owed updates are not all done yet.
+    fn lag(&self) -> u64 {
         let (n, warm, utd) = (
             self.transitions_before + self.report.transitions,
             self.cfg.warmup as u64,
             self.cfg.updates_per_step,
         );
-        let all = if n < warm.max(1) || utd <= 0.0 {
+        let trained = if n < warm.max(1) || utd <= 0.0 {
             n
         } else {
             n.min(warm + (self.updates as f64 / utd).floor() as u64)
         };
-        // In this session's steps, which is what the vehicle counts.
-        all.saturating_sub(self.transitions_before)
+        n - trained
     }
 
-    /// Tells the vehicle how far training has got, when that changed.
+    /// Tells each vehicle how far training has got, when that changed for it (see
+    /// `Heartbeat.trained_through` and the module docs).
     fn progress(&mut self) -> Result<(), OnlineError> {
-        let t = self.trained_through();
-        if t == self.trained_through {
-            return Ok(());
+        let lag = self.lag();
+        for f in &mut self.fed {
+            let t = f.reported.saturating_sub(lag);
+            if f.sent == Some(t) {
+                continue;
+            }
+            f.sent = Some(t);
+            let hb = v1::Heartbeat {
+                header: Some(v1::Header {
+                    vehicle_id: f.vehicle.to_string(),
+                    sequence: self.report.heartbeats,
+                    stamp_ns: now_ns(),
+                    episode_id: 0,
+                    step: 0,
+                }),
+                role: ROLE_LEARNER.into(),
+                trained_through: t,
+                ..Default::default()
+            };
+            self.report.heartbeats += 1;
+            f.heartbeat_pub.put(&hb)?;
         }
-        self.trained_through = t;
-        let hb = v1::Heartbeat {
-            header: Some(v1::Header {
-                vehicle_id: self.vehicle.to_string(),
-                sequence: self.report.heartbeats,
-                stamp_ns: now_ns(),
-                episode_id: 0,
-                step: 0,
-            }),
-            role: LEARNER_ROLE.into(),
-            descriptor: None,
-            trained_through: t,
-        };
-        self.report.heartbeats += 1;
-        self.heartbeat_pub.put(&hb)
+        Ok(())
     }
 
     fn update_once(&mut self) -> Result<(), OnlineError> {
@@ -206,18 +237,23 @@ impl Learner {
         let bytes = weights_bytes(&policy, None)?;
         let sequence = self.report.policy_versions_published;
         self.report.policy_versions_published += 1;
-        let msg = v1::PolicyUpdate {
-            header: Some(v1::Header {
-                vehicle_id: self.vehicle.to_string(),
+        let mut msg = v1::PolicyUpdate {
+            header: None,
+            version: self.report.policy_versions_published,
+            safetensors: bytes,
+        };
+        // The same weights to every vehicle's actor, each on its own key.
+        for f in &self.fed {
+            msg.header = Some(v1::Header {
+                vehicle_id: f.vehicle.to_string(),
                 sequence,
                 stamp_ns: now_ns(),
                 episode_id: 0,
                 step: 0,
-            }),
-            version: self.report.policy_versions_published,
-            safetensors: bytes,
-        };
-        self.policy_pub.put(&msg)
+            });
+            f.policy_pub.put(&msg)?;
+        }
+        Ok(())
     }
 
     fn run(mut self, stop: &AtomicBool) -> Result<LearnerResult, OnlineError> {
@@ -276,7 +312,7 @@ pub struct LearnerHandle {
 }
 
 impl LearnerHandle {
-    /// Starts the learner of `vehicle`; `source` fills the rows' source column (the
+    /// Starts the learner of `vehicles`; `source` fills the rows' source column (the
     /// recording's file name, so the live rows equal those ingest makes of the recording).
     /// Its subscriptions exist when this returns.
     ///
@@ -284,18 +320,34 @@ impl LearnerHandle {
     /// [`OnlineError::Zenoh`] when a declaration fails.
     pub fn spawn(
         session: &zenoh::Session,
-        vehicle: &VehicleId,
+        vehicles: &[VehicleId],
         algo: Box<dyn Algorithm + Send>,
         cfg: LearnerConfig,
         source: &str,
         resume: Option<Resume>,
     ) -> Result<Self, OnlineError> {
-        // One channel for every topic the assembler reads, so it sees them in publish order.
+        // One channel for every topic the assembler reads, so it sees each vehicle's
+        // messages in publish order.
         let (tx, rx) = std::sync::mpsc::channel();
-        let subs = [Topic::Obs, Topic::Step, Topic::Episode, Topic::Heartbeat]
-            .into_iter()
-            .map(|t| subscribe_into(session, t.key_expr(vehicle), tx.clone()))
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut subs = Vec::new();
+        let mut fed = Vec::new();
+        for v in vehicles {
+            for t in [Topic::Obs, Topic::Step, Topic::Episode, Topic::Heartbeat] {
+                subs.push(subscribe_into(session, t.key_expr(v), tx.clone())?);
+            }
+            fed.push(Fed {
+                vehicle: v.clone(),
+                policy_pub: ProtoPublisher::new(session, Topic::Policy.key_expr(v))?,
+                heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
+                reported: 0,
+                sent: None,
+            });
+        }
+        let index = vehicles
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (v.clone(), i))
+            .collect();
         let dims = algo.dims();
         let resume = resume.unwrap_or_default();
         let mut buffers = ReplayBuffers::new(dims, cfg.human_capacity, cfg.novice_capacity);
@@ -304,8 +356,8 @@ impl LearnerHandle {
         }
         let learner = Learner {
             cfg: cfg.clone(),
-            vehicle: vehicle.clone(),
-            policy_pub: ProtoPublisher::new(session, Topic::Policy.key_expr(vehicle))?,
+            fed,
+            index,
             rx,
             registry: DecoderRegistry::hdsac(),
             assembler: Assembler::new(AssemblerConfig::default(), source),
@@ -315,8 +367,6 @@ impl LearnerHandle {
             updates: resume.updates_before,
             transitions_before: resume.previous.len() as u64,
             updates_before: resume.updates_before,
-            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(vehicle))?,
-            trained_through: 0,
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

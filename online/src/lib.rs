@@ -8,12 +8,16 @@
 //! - [`learner`]: step reports -> the ingest [`hdsac_ingest::Assembler`] -> replay buffers ->
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
-//! - [`session`]: all of them on one zenoh session.
+//! - [`fleet`]: the session's watch over its vehicles: descriptor handshake, liveness, worker
+//!   processes and their restarts.
+//! - [`session`]: all of them on one zenoh network, the vehicles embedded, as worker
+//!   processes, or elsewhere.
 
 pub mod actor;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod fleet;
 pub mod learner;
 pub mod net;
 pub mod recorder;
@@ -22,4 +26,4 @@ pub mod vehicle;
 
 pub use config::{ClockMode, SessionConfig};
 pub use error::OnlineError;
-pub use session::{SessionResult, run_session};
+pub use session::{SessionAlgo, SessionResult, run_session};

@@ -12,9 +12,14 @@ use zenoh::qos::CongestionControl;
 use crate::config::NetConfig;
 use crate::error::OnlineError;
 
-/// Zenoh config: peer mode, listening and connecting only where `net` says, no multicast or
-/// gossip scouting (a session on loopback must not discover or be discovered by anything
-/// else on the network).
+/// Zenoh config: listening and connecting only where `net` says, no multicast or gossip
+/// scouting (a session on loopback must not discover or be discovered by anything else on the
+/// network).
+///
+/// Mode: a session that only connects (no listen endpoint) is a zenoh *client* of what it
+/// connects to, so a router (`zenohd`) routes everything between its clients (zenoh routers
+/// do not forward between peers, which are expected to mesh directly, and gossip is off
+/// here); a session that listens is a *peer* (clients cannot accept connections).
 ///
 /// # Errors
 /// [`OnlineError::Zenoh`] when an endpoint is not valid JSON5 for zenoh.
@@ -25,7 +30,12 @@ pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, OnlineError> {
             .map_err(|e| OnlineError::zenoh(format!("config {key} = {value}"), e))
     };
     let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-    set(&mut c, "mode", "\"peer\"".into())?;
+    let mode = if net.listen.is_empty() && !net.connect.is_empty() {
+        "\"client\""
+    } else {
+        "\"peer\""
+    };
+    set(&mut c, "mode", mode.into())?;
     set(&mut c, "listen/endpoints", list(&net.listen))?;
     set(&mut c, "connect/endpoints", list(&net.connect))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
@@ -66,6 +76,12 @@ pub fn open(net: &NetConfig) -> Result<zenoh::Session, OnlineError> {
     zenoh::open(zenoh_config(net)?)
         .wait()
         .map_err(|e| OnlineError::zenoh("open session", e))
+}
+
+/// Closes a session, flushing what it still has to send.
+pub fn close(session: zenoh::Session) {
+    // Closing only fails on a session already closed; nothing is lost then.
+    let _ = session.close().wait();
 }
 
 /// A publisher of one protobuf message type on one key (encoding `application/protobuf` with

@@ -1,19 +1,34 @@
-//! A whole live session in one process: recorder, learner, actor and vehicle on one zenoh
-//! session (peer mode, loopback, no scouting), talking only through `hdsac/v1/...` keys.
+//! A whole live session: recorder, learner, one actor per vehicle, and the vehicles, all
+//! talking only through `hdsac/v1/...` keys on one zenoh network.
+//!
+//! Where the vehicles come from (`[fleet]` of the session file):
+//! - embedded (the default): the native simulator's vehicle node on a thread of this process,
+//!   one zenoh session in peer mode on loopback, nothing else to run;
+//! - workers (`fleet.workers = N`): N `hdsac sim serve` processes `w1..wN` the session starts
+//!   (through a [`WorkerLauncher`]), each owing its share of `steps`, restarted when lost;
+//! - outside vehicles (`fleet.vehicles`): already running elsewhere (a MetaDrive bridge, a
+//!   UGV), reached through `net.connect`; the session ends when they reported `steps` steps.
+//!
+//! In every case the session first waits for each vehicle's heartbeat with its
+//! [`hdsac_schemas::v1::StreamDescriptor`], builds (or checks) the algorithm for the announced
+//! sizes, and only then starts the actors: a checkpoint of other sizes is an error before any
+//! action is sent.
 
 use std::path::Path;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use hdsac_dataset::Dims;
-use hdsac_schemas::VehicleId;
+use hdsac_schemas::{VehicleId, v1};
 use hdsac_sim::OBS_DIM;
 use hdsac_train::{AlgoKind, Algorithm, registry};
 use zenoh::Wait;
 
-use crate::actor::{ActorHandle, ActorReport};
+use crate::actor::{ActorHandle, ActorReport, ActorSettings};
 use crate::config::SessionConfig;
 use crate::convert::ACTION_DIM;
 use crate::error::OnlineError;
+use crate::fleet::{Fleet, FleetReport, WorkerLauncher, descriptor_dims};
 use crate::learner::{LearnerHandle, LearnerResult, Resume};
 use crate::net;
 use crate::recorder::{RecorderHandle, RecorderReport};
@@ -25,29 +40,67 @@ pub const SIM_DIMS: Dims = Dims {
     action: ACTION_DIM,
 };
 
+/// What the vehicles announced and the session runs with.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Announced {
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub obs_layout: String,
+}
+
 /// Everything a finished session produced.
 #[derive(Debug)]
 pub struct SessionResult {
+    /// The embedded vehicle's own report, or for vehicles elsewhere the figures of their step
+    /// reports, episode events and heartbeats (no latencies: those are measured on the vehicle).
     pub vehicle: VehicleReport,
+    pub fleet: FleetReport,
+    /// All actors together (`policy_version`: the newest any of them used).
     pub actor: ActorReport,
     pub learner: LearnerResult,
     pub recorder: RecorderReport,
+    pub announced: Announced,
     /// Where the zenoh session listened.
     pub locators: Vec<String>,
     pub wall_seconds: f64,
 }
 
-/// A fresh H-DSAC for the simulator with the session's `[algo]` overrides.
+/// The algorithm of a session.
+pub enum SessionAlgo {
+    /// A fresh H-DSAC with the session's `[algo]` overrides, sized by what the vehicles
+    /// announce.
+    Fresh,
+    /// An algorithm already built (a checkpoint); `origin` names it in errors. Its sizes must
+    /// be those the vehicles announce.
+    Loaded {
+        algo: Box<dyn Algorithm + Send>,
+        origin: String,
+    },
+}
+
+impl std::fmt::Debug for SessionAlgo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Fresh => f.write_str("Fresh"),
+            Self::Loaded { origin, .. } => write!(f, "Loaded({origin})"),
+        }
+    }
+}
+
+/// A fresh H-DSAC of `dims` with the session's `[algo]` overrides.
 ///
 /// # Errors
 /// Unknown override keys or values of the wrong type.
-pub fn build_algorithm(cfg: &SessionConfig) -> Result<Box<dyn Algorithm + Send>, OnlineError> {
+pub fn build_algorithm(
+    cfg: &SessionConfig,
+    dims: Dims,
+) -> Result<Box<dyn Algorithm + Send>, OnlineError> {
     let overrides = serde_json::Value::Object(cfg.algo.clone());
     let config = registry::resolve_config(AlgoKind::Hdsac, Some(&overrides))?;
-    Ok(registry::build(AlgoKind::Hdsac, SIM_DIMS, &config)?)
+    Ok(registry::build(AlgoKind::Hdsac, dims, &config)?)
 }
 
-/// A second instance with the same config and weights (the actor's own copy).
+/// A second instance with the same config and weights (an actor's own copy).
 ///
 /// # Errors
 /// When the algorithm's name or state does not rebuild.
@@ -63,75 +116,336 @@ pub fn clone_algorithm(
 
 /// Episode ids of this session start here (milliseconds since the epoch times 1000), so
 /// sessions recorded into one table do not collide.
-fn run_id() -> u64 {
+#[must_use]
+pub fn run_id() -> u64 {
     u64::try_from(net::now_ns() / 1_000_000).unwrap_or(0) * 1_000
 }
 
-/// Runs a session: drives `cfg.steps` steps, recording to `recording`, learning with `algo`
-/// (after the transitions and updates of `resume`, when continuing a session).
-/// `on_step` sees the vehicle's figures after every step (progress bars).
+/// `steps` split over `n` workers (the first ones take the remainder).
+#[must_use]
+pub fn quotas(steps: u64, n: u32) -> Vec<u64> {
+    let n64 = u64::from(n.max(1));
+    (0..n64)
+        .map(|i| steps / n64 + u64::from(i < steps % n64))
+        .collect()
+}
+
+enum Mode {
+    Embedded,
+    Workers,
+    External,
+}
+
+/// The endpoints workers connect to: the session's routers when it has any, else the
+/// session itself (its listen endpoints, a wildcard host made loopback).
+fn worker_endpoints(net: &crate::config::NetConfig) -> Vec<String> {
+    if !net.connect.is_empty() {
+        return net.connect.clone();
+    }
+    net.listen
+        .iter()
+        .map(|e| {
+            e.replace("/0.0.0.0:", "/127.0.0.1:")
+                .replace("/[::]:", "/[::1]:")
+        })
+        .collect()
+}
+
+/// Runs a session: drives `cfg.steps` steps (over all vehicles), recording to `recording`,
+/// learning with `algo` (after the transitions and updates of `resume`, when continuing a
+/// session). `on_step` sees the vehicles' figures as they go (progress bars). `launcher`
+/// builds the worker processes' command (needed with `fleet.workers`).
 ///
 /// # Errors
-/// Config, zenoh, simulator, recording or learner failures. Every node is stopped and the
-/// recording closed before an error is returned.
+/// Config, handshake, size, zenoh, simulator, recording or learner failures. Every node and
+/// worker is stopped and the recording closed before an error is returned.
 pub fn run_session(
     cfg: &SessionConfig,
     recording: &Path,
-    algo: Box<dyn Algorithm + Send>,
+    algo: SessionAlgo,
     resume: Option<Resume>,
-    on_step: &mut dyn FnMut(&VehicleReport),
+    on_step: &mut (dyn FnMut(&VehicleReport) + Send),
+    launcher: Option<&WorkerLauncher<'_>>,
 ) -> Result<SessionResult, OnlineError> {
     let started = Instant::now();
-    let vehicle = VehicleId::new(cfg.vehicle_id.as_str())?;
-    if algo.dims() != SIM_DIMS {
-        return Err(OnlineError::Config(format!(
-            "the algorithm has dims {:?}, the simulator {SIM_DIMS:?}",
-            algo.dims()
-        )));
+    let f = &cfg.fleet;
+    let mode = match (f.workers, f.vehicles.is_empty()) {
+        (0, true) => Mode::Embedded,
+        (_, true) => Mode::Workers,
+        (0, false) => Mode::External,
+        (_, false) => {
+            return Err(OnlineError::Config(
+                "fleet.workers and fleet.vehicles exclude each other".into(),
+            ));
+        }
+    };
+    let (ids, mode_name) = match mode {
+        Mode::Embedded => (vec![VehicleId::new(cfg.vehicle_id.as_str())?], "embedded"),
+        Mode::Workers => (
+            (1..=f.workers)
+                .map(|k| VehicleId::new(format!("w{k}")))
+                .collect::<Result<Vec<_>, _>>()?,
+            "workers",
+        ),
+        Mode::External => (
+            f.vehicles
+                .iter()
+                .map(|v| VehicleId::new(v.as_str()))
+                .collect::<Result<Vec<_>, _>>()?,
+            "external",
+        ),
+    };
+    if matches!(mode, Mode::Workers) && launcher.is_none() {
+        return Err(OnlineError::Config(
+            "fleet.workers needs a way to start them (a worker launcher)".into(),
+        ));
     }
     let source = recording
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let net = net::with_free_ports(&cfg.net);
     let session = net::open(&net)?;
-    let locators = net.listen;
+    let locators = net.listen.clone();
     let recorder = RecorderHandle::spawn(&session, recording)?;
-    let actor_algo = clone_algorithm(algo.as_ref())?;
-    let learner = LearnerHandle::spawn(
-        &session,
-        &vehicle,
-        algo,
-        cfg.learner.clone(),
-        &source,
-        resume,
-    )?;
-    let actor = ActorHandle::spawn(&session, &vehicle, actor_algo, cfg.actor.deterministic)?;
-    let driven = VehicleNode::new(
-        &session,
-        VehicleSettings {
-            vehicle,
-            steps: cfg.steps,
-            scenarios: cfg.scenarios,
-            clock: cfg.clock.clone(),
-            heartbeat_every: cfg.heartbeat_every,
-            env: cfg.env.clone(),
-            human: cfg.human.clone(),
-            run_id: run_id(),
-        },
-    )
-    .and_then(|node| node.run(on_step));
+    let quotas = matches!(mode, Mode::Workers).then(|| quotas(cfg.steps, f.workers));
+    let mut fleet = Fleet::new(&session, f, mode_name, &ids, quotas, worker_endpoints(&net))?;
+    let stop_vehicle = AtomicBool::new(false);
+    let embedded = matches!(mode, Mode::Embedded).then(|| VehicleSettings {
+        vehicle: ids[0].clone(),
+        steps: cfg.steps,
+        scenarios: cfg.scenarios,
+        clock: cfg.clock.clone(),
+        heartbeat_every: cfg.heartbeat_every,
+        env: cfg.env.clone(),
+        human: cfg.human.clone(),
+        run_id: run_id(),
+        first_episode: 0,
+        heartbeat_ms: f.heartbeat_ms,
+        wait_for_actor: true,
+    });
+    let mut progress = Some(on_step);
+    let driven = std::thread::scope(|scope| {
+        let mut thread = match (embedded, progress.take()) {
+            (Some(settings), Some(cb)) => {
+                let (session, stop) = (&session, &stop_vehicle);
+                Some(scope.spawn(move || VehicleNode::new(session, settings)?.run_until(stop, cb)))
+            }
+            (settings, cb) => {
+                progress = cb;
+                drop(settings);
+                None
+            }
+        };
+        let result = drive(
+            cfg,
+            &session,
+            &mut fleet,
+            &ids,
+            algo,
+            resume,
+            &source,
+            launcher,
+            &mut thread,
+            progress.as_deref_mut(),
+        );
+        if result.is_err() {
+            stop_vehicle.store(true, Ordering::Relaxed);
+        }
+        fleet.shutdown(Duration::from_secs(5));
+        let own = thread.map(|t| t.join().map_err(|_| OnlineError::Panicked("vehicle")));
+        (result, own)
+    });
+    let (result, own) = driven;
     // Stop in this order whatever happened: the recorder last, so it has everything.
-    let actor = actor.stop();
+    let (nodes, announced) = match result {
+        Ok(x) => (Some(x.0), Some(x.1)),
+        Err(e) => {
+            let _ = recorder.stop();
+            let _ = session.close().wait();
+            return Err(e);
+        }
+    };
+    let Some(Nodes { actors, learner }) = nodes else {
+        return Err(OnlineError::Panicked("session"));
+    };
+    let mut actor = ActorReport::default();
+    let mut actor_error = None;
+    for a in actors {
+        match a.stop() {
+            Ok(r) => {
+                actor.answered += r.answered;
+                actor.superseded += r.superseded;
+                actor.bad_observations += r.bad_observations;
+                actor.policy_updates += r.policy_updates;
+                actor.bad_updates += r.bad_updates;
+                actor.policy_version = actor.policy_version.max(r.policy_version);
+            }
+            Err(e) => actor_error = Some(e),
+        }
+    }
     let learner = learner.stop();
     let recorder = recorder.stop();
     // Closing only fails on a session already closed; nothing is lost then.
     let _ = session.close().wait();
+    let vehicle = match own {
+        Some(r) => r??,
+        None => fleet.aggregate(),
+    };
+    if let Some(e) = actor_error {
+        return Err(e);
+    }
     Ok(SessionResult {
-        vehicle: driven?,
-        actor: actor?,
+        vehicle,
+        fleet: fleet.summary(),
+        actor,
         learner: learner?,
         recorder: recorder?,
+        announced: announced.unwrap_or(Announced {
+            obs_dim: 0,
+            action_dim: 0,
+            obs_layout: String::new(),
+        }),
         locators,
         wall_seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+struct Nodes {
+    actors: Vec<ActorHandle>,
+    learner: LearnerHandle,
+}
+
+type VehicleThread<'s> = std::thread::ScopedJoinHandle<'s, Result<VehicleReport, OnlineError>>;
+
+/// Checks that `dims` are the announced sizes.
+fn check_dims(origin: &str, dims: Dims, d: &v1::StreamDescriptor) -> Result<(), OnlineError> {
+    let announced = descriptor_dims(d);
+    if dims == announced {
+        return Ok(());
+    }
+    Err(OnlineError::DimsMismatch {
+        origin: origin.to_owned(),
+        algo: dims,
+        vehicle: announced,
+        layout: d.obs_layout.clone(),
+    })
+}
+
+/// Handshake, algorithm, learner and actors, then the drive until the vehicles are done.
+#[allow(clippy::too_many_arguments)]
+fn drive<'p>(
+    cfg: &SessionConfig,
+    session: &zenoh::Session,
+    fleet: &mut Fleet,
+    ids: &[VehicleId],
+    algo: SessionAlgo,
+    resume: Option<Resume>,
+    source: &str,
+    launcher: Option<&WorkerLauncher<'_>>,
+    thread: &mut Option<VehicleThread<'_>>,
+    progress: Option<&mut (dyn FnMut(&VehicleReport) + Send + 'p)>,
+) -> Result<(Nodes, Announced), OnlineError> {
+    if let Some(l) = launcher
+        && cfg.fleet.workers > 0
+    {
+        fleet.spawn_all(l)?;
+    }
+    let descriptor = fleet.handshake(&mut |fl: &mut Fleet| {
+        if thread
+            .as_ref()
+            .is_some_and(std::thread::ScopedJoinHandle::is_finished)
+            && let Some(t) = thread.take()
+        {
+            return match t.join() {
+                Ok(Err(e)) => Err(e),
+                Ok(Ok(_)) => Err(OnlineError::Handshake(
+                    "the vehicle ended before announcing itself".into(),
+                )),
+                Err(_) => Err(OnlineError::Panicked("vehicle")),
+            };
+        }
+        fl.check_workers_started()
+    })?;
+    let dims = descriptor_dims(&descriptor);
+    let algo = match algo {
+        SessionAlgo::Fresh => build_algorithm(cfg, dims)?,
+        SessionAlgo::Loaded { algo, origin } => {
+            check_dims(&origin, algo.dims(), &descriptor)?;
+            algo
+        }
+    };
+    if let Some(r) = &resume
+        && !r.previous.is_empty()
+    {
+        check_dims("the resumed run's table", r.previous.dims(), &descriptor)?;
+    }
+    let announced = Announced {
+        obs_dim: dims.obs,
+        action_dim: dims.action,
+        obs_layout: descriptor.obs_layout.clone(),
+    };
+    let actor_settings = ActorSettings {
+        deterministic: cfg.actor.deterministic,
+        heartbeat_ms: cfg.fleet.heartbeat_ms,
+        obs_layout: descriptor.obs_layout.clone(),
+    };
+    let mut actors = Vec::with_capacity(ids.len());
+    for id in ids {
+        actors.push((id, clone_algorithm(algo.as_ref())?));
+    }
+    let learner = LearnerHandle::spawn(session, ids, algo, cfg.learner.clone(), source, resume)?;
+    let actors = actors
+        .into_iter()
+        .map(|(id, a)| ActorHandle::spawn(session, id, a, actor_settings.clone()))
+        .collect::<Result<Vec<_>, _>>();
+    let actors = match actors {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = learner.stop();
+            return Err(e);
+        }
+    };
+    let nodes = Nodes { actors, learner };
+    let outcome = watch(cfg, fleet, dims, launcher, thread, progress);
+    match outcome {
+        Ok(()) => Ok((nodes, announced)),
+        Err(e) => {
+            for a in nodes.actors {
+                let _ = a.stop();
+            }
+            let _ = nodes.learner.stop();
+            Err(e)
+        }
+    }
+}
+
+/// Until the vehicles are done: the embedded thread ends, or the fleet says so.
+fn watch<'p>(
+    cfg: &SessionConfig,
+    fleet: &mut Fleet,
+    dims: Dims,
+    launcher: Option<&WorkerLauncher<'_>>,
+    thread: &mut Option<VehicleThread<'_>>,
+    mut progress: Option<&mut (dyn FnMut(&VehicleReport) + Send + 'p)>,
+) -> Result<(), OnlineError> {
+    if let Some(t) = thread.as_ref() {
+        while !t.is_finished() {
+            fleet.wait(Duration::from_millis(20));
+        }
+        return Ok(());
+    }
+    let mut seen = 0;
+    loop {
+        fleet.wait(Duration::from_millis(20));
+        if fleet.supervise(dims, launcher, cfg.steps)? {
+            return Ok(());
+        }
+        if fleet.steps() != seen {
+            seen = fleet.steps();
+            // The figures of vehicles elsewhere, as the wire tells them.
+            if let Some(cb) = progress.as_mut() {
+                cb(&fleet.aggregate());
+            }
+        }
+    }
 }

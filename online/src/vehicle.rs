@@ -8,9 +8,19 @@
 //!   and counted;
 //! - no valid action within the deadline: the watchdog brakes (`[0, -1]`) for this step and
 //!   says so in the StepReport (`watchdog_stop`); it keeps braking until actions come back.
+//!
+//! From the moment the node exists it announces itself: a Heartbeat (role `vehicle`, its
+//! [`v1::StreamDescriptor`] and counters) every `heartbeat_ms` from a thread of its own, so a
+//! session sees it alive even while it waits. With `wait_for_actor` it publishes its first
+//! Observation only once an actor's heartbeat was heard on its key. Told to stop (or at its
+//! step budget), it reports the step it executed last as truncated and closes the episode
+//! with an End event (`reason = "stopped"`).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_sim::rollout::{DEFAULT_STEP_CAP, EpisodeStats, SimulatedHuman, StepRecord, mix_human};
@@ -18,7 +28,7 @@ use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use prost::Message;
 
 use crate::config::{ClockConfig, ClockMode, HumanConfig};
-use crate::convert::{self, Headers};
+use crate::convert::{self, Headers, ROLE_ACTOR, ROLE_LEARNER, VehicleCounters};
 use crate::error::OnlineError;
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
 
@@ -35,56 +45,191 @@ pub struct VehicleSettings {
     pub heartbeat_every: u64,
     pub env: EnvConfig,
     pub human: HumanConfig,
-    /// Added to the episode index to make episode ids (distinct across sessions).
+    /// Added to the episode index to make episode ids (distinct across sessions and
+    /// restarts: episode ids of a vehicle never repeat).
     pub run_id: u64,
+    /// Scenario index of the first episode (workers of one session start at different
+    /// places in the scenario cycle).
+    pub first_episode: u64,
+    /// Period of the liveness heartbeats (0: only the per-episode and per-`heartbeat_every`
+    /// ones).
+    pub heartbeat_ms: u64,
+    /// Publish the first Observation only after an actor's heartbeat was heard.
+    pub wait_for_actor: bool,
 }
 
-/// Lockstep pacing on the learner's `trained_through` heartbeats.
+/// How often waits look at the stop flag.
+const STOP_POLL: Duration = Duration::from_millis(20);
+
+/// What the vehicle hears on its heartbeat key: the learner's progress (lockstep pacing) and
+/// whether an actor is there.
 #[derive(Debug)]
-struct Pacing {
+struct Control {
     rx: mpsc::Receiver<Received>,
     _sub: zenoh::pubsub::Subscriber<()>,
-    slack: u64,
-    timeout: std::time::Duration,
+    /// Lockstep pacing: slack in steps, `None` without pacing.
+    slack: Option<u64>,
+    timeout: Duration,
     trained_through: u64,
     /// The learner was not heard within the timeout: drive on until it is.
     suspended: bool,
+    actor_heard: bool,
 }
 
-impl Pacing {
+impl Control {
     fn take(&mut self, r: &Received) {
-        if let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice())
-            && hb.role == LEARNER_ROLE
-        {
+        let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice()) else {
+            return;
+        };
+        if hb.role == ROLE_LEARNER {
             self.trained_through = self.trained_through.max(hb.trained_through);
             self.suspended = false;
+        } else if hb.role == ROLE_ACTOR {
+            self.actor_heard = true;
+        }
+    }
+
+    fn drain(&mut self) {
+        while let Ok(r) = self.rx.try_recv() {
+            self.take(&r);
         }
     }
 
     /// Waits until the learner is within `slack` of `steps`; returns whether it timed out.
-    fn wait(&mut self, steps: u64) -> bool {
-        while let Ok(r) = self.rx.try_recv() {
-            self.take(&r);
-        }
+    fn wait(&mut self, steps: u64, stop: &AtomicBool) -> bool {
+        self.drain();
+        let Some(slack) = self.slack else {
+            return false;
+        };
         let until = Instant::now() + self.timeout;
-        while !self.suspended && steps > self.trained_through + self.slack {
-            match self
-                .rx
-                .recv_timeout(until.saturating_duration_since(Instant::now()))
-            {
-                Ok(r) => self.take(&r),
-                Err(_) => {
-                    self.suspended = true;
-                    return true;
-                }
+        while !self.suspended && steps > self.trained_through + slack {
+            if stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                self.suspended = true;
+                return true;
+            }
+            if let Ok(r) = self.rx.recv_timeout(left.min(STOP_POLL)) {
+                self.take(&r);
             }
         }
         false
     }
+
+    /// Waits for an actor's heartbeat; `false` when told to stop first.
+    fn wait_actor(&mut self, stop: &AtomicBool) -> bool {
+        loop {
+            self.drain();
+            if self.actor_heard {
+                return true;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            if let Ok(r) = self.rx.recv_timeout(STOP_POLL) {
+                self.take(&r);
+            }
+        }
+    }
 }
 
-/// Heartbeat role of the learner.
-pub const LEARNER_ROLE: &str = "learner";
+/// What every heartbeat of the vehicle says, shared by the loop and the liveness thread.
+#[derive(Debug)]
+struct Beat {
+    publisher: ProtoPublisher<v1::Heartbeat>,
+    vehicle: VehicleId,
+    state: Mutex<BeatState>,
+}
+
+#[derive(Debug, Default)]
+struct BeatState {
+    sequence: u64,
+    episode_id: u64,
+    step: u32,
+    counters: VehicleCounters,
+}
+
+impl Beat {
+    fn update(&self, f: impl FnOnce(&mut BeatState)) {
+        // A poisoned lock means a heartbeat thread panicked mid-update; the counters are
+        // plain numbers, still usable.
+        let mut st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&mut st);
+    }
+
+    fn send(&self) -> Result<(), OnlineError> {
+        let mut st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let header = v1::Header {
+            vehicle_id: self.vehicle.to_string(),
+            sequence: st.sequence,
+            stamp_ns: now_ns(),
+            episode_id: st.episode_id,
+            step: st.step,
+        };
+        st.sequence += 1;
+        let msg = convert::vehicle_heartbeat(Some(header), st.counters);
+        // Published under the lock so heartbeat sequences go out in order.
+        self.publisher.put(&msg)
+    }
+}
+
+/// The liveness thread: a heartbeat every period until dropped.
+#[derive(Debug)]
+struct Liveness {
+    stop: Option<mpsc::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Liveness {
+    fn start(beat: &Arc<Beat>, period: Duration) -> Result<Self, OnlineError> {
+        if period.is_zero() {
+            return Ok(Self {
+                stop: None,
+                thread: None,
+            });
+        }
+        let (tx, rx) = mpsc::channel::<()>();
+        let beat = Arc::clone(beat);
+        let thread = std::thread::Builder::new()
+            .name("hdsac-vehicle-heartbeat".into())
+            .spawn(move || {
+                loop {
+                    // A failed put means the session is closing; the next try says so again.
+                    let _ = beat.send();
+                    match rx.recv_timeout(period) {
+                        Err(RecvTimeoutError::Timeout) => {}
+                        Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+            })
+            .map_err(|source| OnlineError::Io {
+                path: "vehicle heartbeat thread".into(),
+                source,
+            })?;
+        Ok(Self {
+            stop: Some(tx),
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for Liveness {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(t) = self.thread.take() {
+            // The thread only sleeps and publishes; a panic there has nothing left to clean.
+            let _ = t.join();
+        }
+    }
+}
 
 /// What happened on the vehicle side.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -142,47 +287,56 @@ pub struct VehicleNode {
     obs_pub: ProtoPublisher<v1::Observation>,
     step_pub: ProtoPublisher<v1::StepReport>,
     episode_pub: ProtoPublisher<v1::EpisodeEvent>,
-    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    beat: Arc<Beat>,
     _act_sub: zenoh::pubsub::Subscriber<()>,
     act_rx: mpsc::Receiver<Received>,
-    pacing: Option<Pacing>,
+    control: Control,
     headers: Headers,
     report: VehicleReport,
+    // Last: dropped (joined) after everything it could still use.
+    _liveness: Liveness,
 }
 
 impl VehicleNode {
-    /// Declares the node's publishers and its action subscriber.
+    /// Declares the node's publishers and subscribers and starts its liveness heartbeats.
     ///
     /// # Errors
     /// [`OnlineError::Zenoh`] when a declaration fails.
     pub fn new(session: &zenoh::Session, settings: VehicleSettings) -> Result<Self, OnlineError> {
         let v = &settings.vehicle;
         let (act_sub, act_rx) = subscribe(session, Topic::Act.key_expr(v))?;
-        let pacing = match (settings.clock.mode, settings.clock.learner_slack_steps) {
-            (ClockMode::Lockstep, Some(slack)) => {
-                let (sub, rx) = subscribe(session, Topic::Heartbeat.key_expr(v))?;
-                Some(Pacing {
-                    rx,
-                    _sub: sub,
-                    slack,
-                    timeout: std::time::Duration::from_millis(settings.clock.learner_timeout_ms),
-                    trained_through: 0,
-                    suspended: false,
-                })
-            }
-            _ => None,
+        let (control_sub, control_rx) = subscribe(session, Topic::Heartbeat.key_expr(v))?;
+        let slack = match settings.clock.mode {
+            ClockMode::Lockstep => settings.clock.learner_slack_steps,
+            ClockMode::Realtime => None,
         };
+        let control = Control {
+            rx: control_rx,
+            _sub: control_sub,
+            slack,
+            timeout: Duration::from_millis(settings.clock.learner_timeout_ms),
+            trained_through: 0,
+            suspended: false,
+            actor_heard: false,
+        };
+        let beat = Arc::new(Beat {
+            publisher: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
+            vehicle: v.clone(),
+            state: Mutex::new(BeatState::default()),
+        });
+        let liveness = Liveness::start(&beat, Duration::from_millis(settings.heartbeat_ms))?;
         Ok(Self {
-            pacing,
+            control,
             obs_pub: ProtoPublisher::new(session, Topic::Obs.key_expr(v))?,
             step_pub: ProtoPublisher::new(session, Topic::Step.key_expr(v))?,
             episode_pub: ProtoPublisher::new(session, Topic::Episode.key_expr(v))?,
-            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
+            beat,
             _act_sub: act_sub,
             act_rx,
             headers: Headers::new(v.clone()),
             report: VehicleReport::default(),
             settings,
+            _liveness: liveness,
         })
     }
 
@@ -210,9 +364,26 @@ impl VehicleNode {
         }
     }
 
+    /// Where the heartbeats stand: the episode, step and counters they report.
+    fn mark(&self, step: u32) {
+        let r = &self.report;
+        let counters = VehicleCounters {
+            steps: r.steps,
+            stale_actions: r.stale_actions,
+            invalid_actions: r.invalid_actions,
+            watchdog_stops: r.watchdog_stops,
+        };
+        let episode_id = self.headers.episode_id;
+        self.beat.update(|st| {
+            st.episode_id = episode_id;
+            st.step = step;
+            st.counters = counters;
+        });
+    }
+
     fn heartbeat(&mut self, step: u32) -> Result<(), OnlineError> {
-        let h = self.headers.next(Topic::Heartbeat, now_ns(), step);
-        self.heartbeat_pub.put(&convert::vehicle_heartbeat(h))
+        self.mark(step);
+        self.beat.send()
     }
 
     /// Drives `settings.steps` steps over the scenarios, calling `on_step` after each.
@@ -220,19 +391,35 @@ impl VehicleNode {
     /// # Errors
     /// Simulator or zenoh failures.
     pub fn run(
-        mut self,
+        self,
         on_step: &mut dyn FnMut(&VehicleReport),
     ) -> Result<VehicleReport, OnlineError> {
-        let started = Instant::now();
+        self.run_until(&AtomicBool::new(false), on_step)
+    }
+
+    /// [`VehicleNode::run`] until `stop` is set: the step under way is reported as truncated
+    /// and its episode closed (`reason = "stopped"`), and the report returned.
+    ///
+    /// # Errors
+    /// Simulator or zenoh failures.
+    pub fn run_until(
+        mut self,
+        stop: &AtomicBool,
+        on_step: &mut dyn FnMut(&VehicleReport),
+    ) -> Result<VehicleReport, OnlineError> {
         let s = self.settings.clone();
         let mut env = Env::generated(s.env.clone())?;
+        if s.wait_for_actor && !self.control.wait_actor(stop) {
+            return Ok(self.report);
+        }
+        let started = Instant::now();
         let mut human = (!s.human.disabled)
             .then(|| SimulatedHuman::new(s.human.expert.clone(), s.human.takeover.clone()));
         let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
         let deadline = s.clock.deadline();
         let mut next_tick = Instant::now();
-        let mut episode = 0u64;
-        while self.report.steps < s.steps {
+        let mut episode = s.first_episode;
+        while self.report.steps < s.steps && !stop.load(Ordering::Relaxed) {
             let seed = s.scenarios.seed_for_episode(episode);
             env.reset(seed)?;
             if let Some(h) = human.as_mut() {
@@ -256,9 +443,10 @@ impl VehicleNode {
                     // A late step moves the tick instead of bunching the next ones up.
                     next_tick = (next_tick + s.clock.period()).max(Instant::now());
                 }
-                if let Some(p) = self.pacing.as_mut() {
+                {
                     let t = Instant::now();
-                    self.report.learner_timeouts += u64::from(p.wait(self.report.steps));
+                    let timed_out = self.control.wait(self.report.steps, stop);
+                    self.report.learner_timeouts += u64::from(timed_out);
                     self.report.learner_wait_seconds += t.elapsed().as_secs_f64();
                 }
                 let step = env.info().episode_length;
@@ -296,6 +484,12 @@ impl VehicleNode {
                 let header = self.headers.next(Topic::Step, now_ns(), step);
                 let mut report = convert::step_report(header, &record, policy_version);
                 report.watchdog_stop = watchdog;
+                // The last step of the drive (budget reached or told to stop) cuts the
+                // episode: say so in the report itself, so the transition is marked.
+                let cut = !report.terminated
+                    && (self.report.steps.saturating_add(1) >= s.steps
+                        || stop.load(Ordering::Relaxed));
+                report.truncated |= cut;
                 let last_outcome = report.outcome;
                 self.step_pub.put(&report)?;
 
@@ -315,20 +509,24 @@ impl VehicleNode {
                 stats.out_of_road |= result.info.out_of_road;
                 stats.episode_length = result.info.episode_length;
                 stats.route_completion = result.info.route_completion;
+                self.mark(stats.episode_length);
                 on_step(&self.report);
 
-                if result.terminated || result.truncated || stats.episode_length >= cap {
+                let ended = result.terminated || result.truncated || stats.episode_length >= cap;
+                if ended || cut {
                     stats.success = result.info.arrive_dest;
                     stats.truncated = !result.terminated;
                     let h = self
                         .headers
                         .next(Topic::Episode, now_ns(), stats.episode_length);
-                    self.episode_pub
-                        .put(&convert::episode_end(h, &stats, last_outcome))?;
-                    self.report.episodes.push(stats);
-                    break;
-                }
-                if self.report.steps >= s.steps {
+                    let mut end = convert::episode_end(h, &stats, last_outcome);
+                    if cut && !ended {
+                        end.reason = convert::REASON_STOPPED.into();
+                    } else {
+                        // Finished episodes only; a cut one says nothing about the policy.
+                        self.report.episodes.push(stats);
+                    }
+                    self.episode_pub.put(&end)?;
                     break;
                 }
                 if s.heartbeat_every > 0 && self.report.steps.is_multiple_of(s.heartbeat_every) {

@@ -11,9 +11,8 @@ use std::time::Duration;
 use hdsac_dataset::read_table;
 use hdsac_online::config::{ClockConfig, HumanConfig, NetConfig};
 use hdsac_online::net::{ProtoPublisher, Received, open, subscribe};
-use hdsac_online::session::build_algorithm;
 use hdsac_online::vehicle::{BRAKE, VehicleNode, VehicleReport, VehicleSettings};
-use hdsac_online::{SessionConfig, run_session};
+use hdsac_online::{SessionAlgo, SessionConfig, run_session};
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_sim::{EnvConfig, ScenarioSet};
 use prost::Message;
@@ -45,9 +44,16 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
     cfg.clock.mode = hdsac_online::ClockMode::Realtime;
     cfg.clock.hz = 200.0;
     let recording = dir.path().join("session.mcap");
-    let algo = build_algorithm(&cfg).unwrap();
     let mut seen = 0;
-    let r = run_session(&cfg, &recording, algo, None, &mut |v| seen = v.steps).unwrap();
+    let r = run_session(
+        &cfg,
+        &recording,
+        SessionAlgo::Fresh,
+        None,
+        &mut |v| seen = v.steps,
+        None,
+    )
+    .unwrap();
     assert_eq!(seen, 300);
     assert_eq!(r.vehicle.steps, 300);
     assert!(r.vehicle.wall_seconds > 1.4, "{}", r.vehicle.wall_seconds);
@@ -82,8 +88,15 @@ fn a_short_session_runs_and_ingest_of_its_recording_equals_the_live_buffer() {
 fn a_lockstep_session_runs_as_fast_as_the_learner_allows() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_session(300);
-    let algo = build_algorithm(&cfg).unwrap();
-    let r = run_session(&cfg, &dir.path().join("s.mcap"), algo, None, &mut |_| {}).unwrap();
+    let r = run_session(
+        &cfg,
+        &dir.path().join("s.mcap"),
+        SessionAlgo::Fresh,
+        None,
+        &mut |_| {},
+        None,
+    )
+    .unwrap();
     let l = &r.learner.report;
     assert_eq!(l.updates_live + l.updates_catch_up, 125, "{l:?}");
     // Paced on the learner's heartbeats: at most the slack (10 steps at 0.5) is left owed.
@@ -157,6 +170,9 @@ fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNod
                 ..HumanConfig::default()
             },
             run_id: 0,
+            first_episode: 0,
+            heartbeat_ms: 0,
+            wait_for_actor: false,
         },
     )
     .unwrap()
@@ -312,6 +328,9 @@ fn a_lockstep_vehicle_drives_on_when_the_learner_is_not_heard() {
                 ..HumanConfig::default()
             },
             run_id: 0,
+            first_episode: 0,
+            heartbeat_ms: 0,
+            wait_for_actor: false,
         },
     )
     .unwrap();
@@ -323,4 +342,172 @@ fn a_lockstep_vehicle_drives_on_when_the_learner_is_not_heard() {
     assert_eq!(report.learner_timeouts, 1, "{report:?}");
     assert!(report.learner_wait_seconds < 0.5, "{report:?}");
     assert_eq!(report.watchdog_stops, 0);
+}
+
+#[test]
+fn an_actor_stopped_mid_episode_brakes_the_vehicle_and_a_new_actor_drives_it_on() {
+    use hdsac_online::actor::{ActorHandle, ActorSettings};
+    use hdsac_online::session::{SIM_DIMS, build_algorithm};
+    let session = open(&NetConfig::default()).unwrap();
+    let id = VehicleId::new("ar").unwrap();
+    let (_s1, steps_rx) = subscribe(&session, Topic::Step.key_expr(&id)).unwrap();
+    let (_s2, obs_rx) = subscribe(&session, Topic::Obs.key_expr(&id)).unwrap();
+    let (_s3, act_rx) = subscribe(&session, Topic::Act.key_expr(&id)).unwrap();
+    let cfg = tiny_session(0);
+    let actor = |cfg: &SessionConfig| {
+        let settings = ActorSettings {
+            deterministic: true,
+            heartbeat_ms: 50,
+            ..ActorSettings::default()
+        };
+        ActorHandle::spawn(
+            &session,
+            &id,
+            build_algorithm(cfg, SIM_DIMS).unwrap(),
+            settings,
+        )
+        .unwrap()
+    };
+    let node = VehicleNode::new(
+        &session,
+        VehicleSettings {
+            vehicle: id.clone(),
+            steps: 160,
+            scenarios: ScenarioSet::TEST,
+            clock: ClockConfig {
+                action_deadline_ms: Some(60),
+                learner_slack_steps: None,
+                ..ClockConfig::default()
+            },
+            heartbeat_every: 0,
+            env: EnvConfig::default(),
+            human: HumanConfig {
+                disabled: true,
+                ..HumanConfig::default()
+            },
+            run_id: 0,
+            first_episode: 0,
+            heartbeat_ms: 50,
+            // Drives only once an actor announced itself.
+            wait_for_actor: true,
+        },
+    )
+    .unwrap();
+    let (count_tx, count_rx) = mpsc::channel();
+    let driver = std::thread::spawn(move || {
+        node.run(&mut |r| {
+            let _ = count_tx.send((r.steps, r.watchdog_stops));
+        })
+        .unwrap()
+    });
+    let wait_for = |f: &dyn Fn(u64, u64) -> bool| loop {
+        let (steps, stops) = count_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+        if f(steps, stops) {
+            return steps;
+        }
+    };
+    let first = actor(&cfg);
+    wait_for(&|steps, _| steps >= 40);
+    let stopped_at = first.stop().unwrap().answered;
+    // The vehicle brakes on its own; a few watchdog steps later a new actor takes over.
+    wait_for(&|_, stops| stops >= 4);
+    let second = actor(&cfg);
+    let report = driver.join().unwrap();
+    second.stop().unwrap();
+    assert_eq!(report.steps, 160);
+    let steps = reports(&steps_rx);
+    assert_eq!(steps.len(), 160);
+    let braked: Vec<usize> = (0..160).filter(|&i| steps[i].watchdog_stop).collect();
+    assert!(braked.len() >= 4, "{braked:?}");
+    // One block of braked steps, between the two actors, within one episode.
+    let (b0, b1) = (braked[0], braked[braked.len() - 1]);
+    assert_eq!(braked.len(), b1 - b0 + 1, "{braked:?}");
+    assert!(b0 >= 40 && b1 < 159, "{braked:?}");
+    let episode = |i: usize| steps[i].header.as_ref().unwrap().episode_id;
+    assert_eq!(
+        episode(b0 - 1),
+        episode(b0),
+        "the actor was stopped mid-episode"
+    );
+    for s in &steps[b0..=b1] {
+        assert_eq!(
+            (s.a_n.clone(), s.a_b.clone()),
+            (BRAKE.to_vec(), BRAKE.to_vec())
+        );
+    }
+    assert!(stopped_at >= 40);
+    // Every executed policy action answered the very observation of its step: nothing stale.
+    let obs_seq: std::collections::HashMap<(u64, u32), u64> = obs_rx
+        .try_iter()
+        .map(|r| {
+            let h = v1::Observation::decode(r.payload.as_slice())
+                .unwrap()
+                .header
+                .unwrap();
+            ((h.episode_id, h.step), h.sequence)
+        })
+        .collect();
+    let answers: std::collections::HashMap<u64, Vec<f32>> = act_rx
+        .try_iter()
+        .map(|r| {
+            let c = v1::ActionCommand::decode(r.payload.as_slice()).unwrap();
+            (c.answers_sequence, c.action)
+        })
+        .collect();
+    for (i, s) in steps.iter().enumerate().filter(|(_, s)| !s.watchdog_stop) {
+        let h = s.header.as_ref().unwrap();
+        let seq = obs_seq[&(h.episode_id, h.step)];
+        assert_eq!(s.a_n, answers[&seq], "step {i} executed another action");
+    }
+}
+
+#[test]
+fn a_checkpoint_of_other_sizes_is_refused_before_any_action_is_sent() {
+    use hdsac_dataset::Dims;
+    use hdsac_online::session::build_algorithm;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_session(50);
+    let other = Dims {
+        obs: 100,
+        action: 2,
+    };
+    let recording = dir.path().join("s.mcap");
+    let err = run_session(
+        &cfg,
+        &recording,
+        SessionAlgo::Loaded {
+            algo: build_algorithm(&cfg, other).unwrap(),
+            origin: "the test checkpoint".into(),
+        },
+        None,
+        &mut |_| {},
+        None,
+    )
+    .unwrap_err();
+    let text = err.to_string();
+    assert!(
+        matches!(err, hdsac_online::OnlineError::DimsMismatch { .. }),
+        "{text}"
+    );
+    assert!(
+        text.contains("obs 100") && text.contains("obs 259"),
+        "{text}"
+    );
+    assert!(text.contains("metadrive-259"), "{text}");
+    // The vehicle announced itself, and nothing was ever sent to it.
+    let bytes = std::fs::read(&recording).unwrap();
+    let mut topics = Vec::new();
+    hdsac_ingest::scan(&bytes, &hdsac_ingest::ReadLimits::default(), |m| {
+        topics.push(m.channel.topic.clone());
+    });
+    assert!(
+        topics.iter().any(|t| t.ends_with("/heartbeat")),
+        "{topics:?}"
+    );
+    assert!(
+        !topics
+            .iter()
+            .any(|t| t.ends_with("/act") || t.ends_with("/obs")),
+        "{topics:?}"
+    );
 }
