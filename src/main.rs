@@ -17,7 +17,8 @@ enum Command {
     /// simulated human taking over) and print their figures; `sim render` draws a scenario.
     Sim(cmd::sim::SimCommand),
     /// Benchmarks that print tables: `sim` (env steps/s, expert decision), `train` (grad
-    /// steps/s vs matmul), `ingest` (transitions/s, MB/s), `online` (actor latency).
+    /// steps/s vs matmul), `ingest` (transitions/s, MB/s), `online` (actor latency), `fleet`
+    /// (whole-system env steps/s with 1, 2, 4 workers).
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
@@ -27,8 +28,9 @@ enum Command {
     Ingest(cmd::ingest::IngestArgs),
     /// Show what a recording (.mcap) or replay table (directory) holds.
     Inspect(cmd::inspect::InspectArgs),
-    /// A live H-DSAC session over zenoh with the simulated human, then its replay table,
-    /// checkpoint and an evaluation on `test`.
+    /// A live H-DSAC session over zenoh with the simulated human (embedded vehicle, --workers
+    /// processes, or --vehicles elsewhere), then its replay table, checkpoint and an
+    /// evaluation on `test`.
     Online(cmd::online::OnlineArgs),
     /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
     Record(cmd::record::RecordArgs),

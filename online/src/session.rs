@@ -200,6 +200,8 @@ pub fn run_session(
             "fleet.workers needs a way to start them (a worker launcher)".into(),
         ));
     }
+    // Only workers are started (and restarted) by the session.
+    let launcher = launcher.filter(|_| matches!(mode, Mode::Workers));
     let source = recording
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());

@@ -1,6 +1,7 @@
-//! `hdsac bench sim | train | ingest | online`: tables (or `--json`) with a baseline measured in
-//! the same run, so the ratios mean something on a shared machine. `train` compares the H-DSAC
-//! step with a plain matmul, `ingest` with raw zstd + CRC, `online` reports actor latency.
+//! `hdsac bench sim | train | ingest | online | fleet`: tables (or `--json`) with a baseline
+//! measured in the same run, so the ratios mean something on a shared machine. `train` compares
+//! the H-DSAC step with a plain matmul, `ingest` with raw zstd + CRC, `online` reports actor
+//! latency, `fleet` the whole system's env steps/s with 1, 2, 4 workers against 1 worker.
 //!
 //! `bench sim` measurements, all on the `test` scenarios with their traffic:
 //! - zero-action steps/s: the env stepping with no driver (the ego stands still);
@@ -34,6 +35,9 @@ pub enum BenchTarget {
     Ingest(super::bench_ingest::BenchIngestArgs),
     /// Actor latency (observation -> action, p50/p99) of a lockstep session while it trains.
     Online(crate::cmd::online::BenchOnlineArgs),
+    /// Environment steps/s of the whole system (workers, actors, learner training, recorder)
+    /// with 1, 2, 4 `sim serve` workers, with ratios against the first count.
+    Fleet(super::bench_fleet::BenchFleetArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -96,6 +100,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             super::bench_ingest::print(&b, args.json)
         }
         BenchTarget::Online(args) => crate::cmd::online::bench(args),
+        BenchTarget::Fleet(args) => super::bench_fleet::run(args),
     }
 }
 

@@ -2,12 +2,14 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod bench_fleet;
 pub mod bench_ingest;
 pub mod eval;
 pub mod ingest;
 pub mod inspect;
 pub mod online;
 pub mod record;
+pub mod serve;
 pub mod sim;
 pub mod sim_record;
 pub mod train;

@@ -1,6 +1,9 @@
-//! `hdsac online`: a live H-DSAC session (vehicle, simulated human, actor, learner, recorder on
-//! one zenoh session), then its replay table, checkpoint, used config, and an evaluation of the
+//! `hdsac online`: a live H-DSAC session (vehicles, simulated human, actors, learner, recorder on
+//! one zenoh network), then its replay table, checkpoint, used config, and an evaluation of the
 //! deterministic policy on the `test` scenarios.
+//!
+//! The vehicles: the embedded native simulator (default), `--workers N` `hdsac sim serve`
+//! processes of this same binary, or `--vehicles a,b` already running elsewhere (`--connect`).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -8,12 +11,14 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hdsac_dataset::read_table;
+use hdsac_online::fleet::WorkerSpec;
 use hdsac_online::learner::Resume;
-use hdsac_online::session::{SessionResult, build_algorithm};
-use hdsac_online::{SessionConfig, run_session};
+use hdsac_online::session::SessionResult;
+use hdsac_online::{SessionAlgo, SessionConfig, run_session};
 use hdsac_sim::rollout::{NoObserver, RunSummary, run};
 use hdsac_sim::{Env, ScenarioSet};
-use hdsac_train::{Algorithm, registry, save_checkpoint};
+use hdsac_train::AlgoKind;
+use hdsac_train::{registry, save_checkpoint};
 
 use crate::policy_driver::PolicyDriver;
 use crate::report::{Summary, progress};
@@ -43,6 +48,27 @@ pub struct OnlineArgs {
     /// the total to reach; the session file defaults to the run's config.toml.
     #[arg(long, conflicts_with = "init")]
     pub resume: bool,
+    /// Start N `hdsac sim serve` worker processes (vehicle ids w1..wN, this same binary) that
+    /// all feed the one learner, each driving its share of --steps; a worker that dies is
+    /// detected (heartbeats), its episode closed as truncated, and it is started again.
+    /// Their output goes to `<out>/workers/<id>.log`.
+    #[arg(long, conflicts_with = "vehicles")]
+    pub workers: Option<u32>,
+    /// Drive vehicles already running elsewhere (e.g. `hdsac sim serve` or the MetaDrive
+    /// bridge on other hosts) instead of the embedded one: their ids, comma-separated. Needs
+    /// --connect (or --listen for them to connect here). The session ends when they reported
+    /// --steps steps together.
+    #[arg(long, value_delimiter = ',')]
+    pub vehicles: Vec<String>,
+    /// Zenoh endpoints to connect to (a router such as `tcp/10.0.0.5:7447`, or a vehicle that
+    /// listens); repeat for several. Workers connect to the same endpoints, so a router joins
+    /// them all.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoints the session listens on (default `tcp/127.0.0.1:<free port>`, loopback only;
+    /// none when --connect is given).
+    #[arg(long)]
+    pub listen: Vec<String>,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -69,7 +95,11 @@ fn default_out() -> PathBuf {
     PathBuf::from(format!("runs/online-{secs}"))
 }
 
-fn read_config(path: Option<&Path>) -> Result<SessionConfig> {
+/// Reads a session file (the defaults without one).
+///
+/// # Errors
+/// Unreadable file or invalid TOML / unknown keys.
+pub(crate) fn read_config(path: Option<&Path>) -> Result<SessionConfig> {
     let Some(p) = path else {
         return Ok(SessionConfig::default());
     };
@@ -79,15 +109,74 @@ fn read_config(path: Option<&Path>) -> Result<SessionConfig> {
 
 /// The config as used: resolved deadline, the algorithm's full config (TOML has no null, so
 /// unset options are left out and mean their default).
-fn used_config(cfg: &SessionConfig, algo: &dyn Algorithm) -> SessionConfig {
+fn used_config(cfg: &SessionConfig, algo_config: serde_json::Value) -> SessionConfig {
     let mut used = cfg.clone();
     used.clock.action_deadline_ms =
         Some(u64::try_from(cfg.clock.deadline().as_millis()).unwrap_or(u64::MAX));
-    if let serde_json::Value::Object(mut m) = algo.state().config {
+    if let serde_json::Value::Object(mut m) = algo_config {
         m.retain(|_, v| !v.is_null());
         used.algo = m;
     }
     used
+}
+
+/// Puts the fleet flags into the session config.
+fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
+    if let Some(n) = args.workers {
+        cfg.fleet.workers = n;
+        cfg.fleet.vehicles.clear();
+    }
+    if !args.vehicles.is_empty() {
+        cfg.fleet.vehicles.clone_from(&args.vehicles);
+        cfg.fleet.workers = 0;
+    }
+    if !args.connect.is_empty() {
+        cfg.net.connect.clone_from(&args.connect);
+        // Joined through what it connects to: it needs no port of its own.
+        cfg.net.listen.clear();
+    }
+    if !args.listen.is_empty() {
+        cfg.net.listen.clone_from(&args.listen);
+    }
+    if !cfg.fleet.vehicles.is_empty() && cfg.net.connect.is_empty() && args.listen.is_empty() {
+        bail!(
+            "--vehicles drives vehicles elsewhere: say where with --connect ENDPOINT (or --listen)"
+        );
+    }
+    Ok(())
+}
+
+/// The command line of one worker: `hdsac sim serve` of this binary, reading the session's
+/// `config.toml`, logging to `<out>/workers/<id>.log`.
+pub fn worker_command(exe: &Path, out: &Path, spec: &WorkerSpec) -> std::process::Command {
+    let mut c = std::process::Command::new(exe);
+    c.args(["sim", "serve", "--vehicle-id", spec.vehicle.as_str()])
+        .arg("--config")
+        .arg(out.join("config.toml"))
+        .args(["--steps", &spec.steps.to_string()])
+        .args(["--first-episode", &spec.first_episode.to_string()])
+        .args(["--stop-with-parent", &std::process::id().to_string()]);
+    for e in &spec.connect {
+        c.args(["--connect", e]);
+    }
+    let log = std::fs::create_dir_all(out.join("workers")).and_then(|()| {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(out.join("workers").join(format!("{}.log", spec.vehicle)))
+    });
+    match log.and_then(|f| f.try_clone().map(|g| (f, g))) {
+        Ok((f, g)) => {
+            c.stdout(f).stderr(g);
+        }
+        // No log file: the worker's output is dropped rather than mixed into ours.
+        Err(_) => {
+            c.stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null());
+        }
+    }
+    c.stdin(std::process::Stdio::null());
+    c
 }
 
 #[derive(Debug)]
@@ -145,6 +234,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     if let Some(n) = args.steps {
         cfg.steps = n;
     }
+    apply_fleet_args(&mut cfg, args)?;
     let prev = if args.resume {
         Some(previous(out)?)
     } else {
@@ -161,12 +251,14 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         bail!("the run already has {steps_before} steps; --steps is the total to reach");
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // Built or loaded now, checked against what the vehicles announce before the first action.
     let algo = match &args.init {
-        _ if args.resume => {
-            registry::from_checkpoint(&ckpt_dir)
+        _ if args.resume => SessionAlgo::Loaded {
+            algo: registry::from_checkpoint(&ckpt_dir)
                 .with_context(|| format!("resuming from {}", ckpt_dir.display()))?
-                .0
-        }
+                .0,
+            origin: format!("the checkpoint {}", ckpt_dir.display()),
+        },
         Some(dir) => {
             if !cfg.algo.is_empty() {
                 bail!(
@@ -174,15 +266,25 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
                 );
             }
             let ckpt = super::eval::checkpoint_dir(dir);
-            registry::from_checkpoint(&ckpt)
-                .with_context(|| format!("loading --init {}", ckpt.display()))?
-                .0
+            SessionAlgo::Loaded {
+                algo: registry::from_checkpoint(&ckpt)
+                    .with_context(|| format!("loading --init {}", ckpt.display()))?
+                    .0,
+                origin: format!("the checkpoint {}", ckpt.display()),
+            }
         }
-        None => build_algorithm(&cfg)?,
+        None => SessionAlgo::Fresh,
+    };
+    let algo_config = match &algo {
+        SessionAlgo::Loaded { algo, .. } => algo.state().config,
+        SessionAlgo::Fresh => registry::resolve_config(
+            AlgoKind::Hdsac,
+            Some(&serde_json::Value::Object(cfg.algo.clone())),
+        )?,
     };
     hdsac_train::checkpoint::write_atomic(
         &out.join("config.toml"),
-        toml::to_string_pretty(&used_config(&cfg, algo.as_ref()))?.as_bytes(),
+        toml::to_string_pretty(&used_config(&cfg, algo_config))?.as_bytes(),
     )?;
 
     let started = Instant::now();
@@ -204,7 +306,16 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         }
     };
     let resume = prev.as_ref().map(|p| p.resume.clone());
-    let mut session = run_session(&this, &recording, algo, resume, &mut on_step)?;
+    let exe = std::env::current_exe().context("finding this program to start workers")?;
+    let launcher = |spec: &WorkerSpec| worker_command(&exe, out, spec);
+    let mut session = run_session(
+        &this,
+        &recording,
+        algo,
+        resume,
+        &mut on_step,
+        Some(&launcher),
+    )?;
     bar.finish_and_clear();
 
     let ingest = hdsac_ingest::ingest_files(
@@ -264,6 +375,8 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         "actor_latency_p50_us": v.latency_quantile_us(0.5),
         "actor_latency_p99_us": v.latency_quantile_us(0.99),
         "locators": session.locators,
+        "fleet": session.fleet,
+        "announced": session.announced,
     });
     hdsac_train::checkpoint::write_atomic(
         &out.join("summary.json"),
@@ -286,6 +399,44 @@ pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
     let v = &r.session.vehicle;
     let l = &r.session.learner.report;
     let mut s = Summary::new("online");
+    let f = &r.session.fleet;
+    let a = &r.session.announced;
+    s.row(
+        "vehicles",
+        format!(
+            "{} ({}), obs {} action {} {}",
+            f.vehicles.len(),
+            f.mode,
+            a.obs_dim,
+            a.action_dim,
+            a.obs_layout
+        ),
+    );
+    if f.mode != "embedded" {
+        let restarts: u32 = f.vehicles.iter().map(|v| v.restarts).sum();
+        s.row(
+            "vehicles lost / restarted",
+            format!("{} / {restarts}", f.losses()),
+        );
+        for v in f
+            .vehicles
+            .iter()
+            .filter(|v| !v.losses.is_empty() || v.given_up.is_some())
+        {
+            let what: Vec<String> = v
+                .losses
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{} at step {} ({:.1} s)",
+                        l.reason, l.at_steps, l.at_seconds
+                    )
+                })
+                .chain(v.given_up.iter().map(|g| format!("given up: {g}")))
+                .collect();
+            s.row(format!("  {}", v.vehicle_id), what.join("; "));
+        }
+    }
     s.row("total steps", s0.total_steps)
         .row("human steps", s0.human_steps)
         .float("takeover rate", s0.takeover_rate)
@@ -349,11 +500,15 @@ pub fn bench(args: &BenchOnlineArgs) -> Result<()> {
     let mut cfg = read_config(args.config.as_deref())?;
     cfg.steps = args.steps;
     let dir = tempfile::tempdir()?;
-    let algo = build_algorithm(&cfg)?;
     let bar = progress(cfg.steps, "bench", args.json);
-    let r = run_session(&cfg, &dir.path().join("bench.mcap"), algo, None, &mut |v| {
-        bar.set_position(v.steps);
-    })?;
+    let r = run_session(
+        &cfg,
+        &dir.path().join("bench.mcap"),
+        SessionAlgo::Fresh,
+        None,
+        &mut |v| bar.set_position(v.steps),
+        None,
+    )?;
     bar.finish_and_clear();
     let v = &r.vehicle;
     let b = OnlineBench {

@@ -1,5 +1,5 @@
-//! `hdsac sim`: run episodes of the native simulator and print their figures, or draw a
-//! scenario (`hdsac sim render`).
+//! `hdsac sim`: run episodes of the native simulator and print their figures, draw a scenario
+//! (`hdsac sim render`), or serve it as a vehicle on a zenoh network (`hdsac sim serve`).
 
 use super::DriverChoice;
 use crate::render::{ActorRole, RenderActor, RenderScene, render_scene};
@@ -26,6 +26,10 @@ pub enum SimAction {
     /// Draw a scenario's map (roads, lane lines, route, obstacles, traffic, ego) to a PNG or SVG,
     /// optionally after driving some steps.
     Render(RenderArgs),
+    /// Run the native simulator (with the simulated human) as a vehicle process that speaks
+    /// only hdsac/v1 over zenoh (docs/PROTOCOL.md): it announces itself, waits for an actor,
+    /// then drives until --steps or Ctrl-C/SIGTERM, which end the current episode properly.
+    Serve(super::serve::ServeArgs),
 }
 
 fn parse_noise(s: &str) -> Result<f32, String> {
@@ -115,6 +119,7 @@ pub struct RenderArgs {
 pub fn run(cmd: &SimCommand) -> anyhow::Result<()> {
     match &cmd.action {
         Some(SimAction::Render(args)) => render(args),
+        Some(SimAction::Serve(args)) => super::serve::run(args),
         None => run_episodes(&cmd.run),
     }
 }

@@ -119,7 +119,11 @@ impl SimRecorder {
     }
 
     fn heartbeat(&mut self, step: u32) {
-        let msg = convert::vehicle_heartbeat(self.header(Topic::Heartbeat, step));
+        let counters = convert::VehicleCounters {
+            steps: self.steps_total,
+            ..convert::VehicleCounters::default()
+        };
+        let msg = convert::vehicle_heartbeat(self.header(Topic::Heartbeat, step), counters);
         self.write(Topic::Heartbeat, &msg);
     }
 }

@@ -1,0 +1,130 @@
+//! `hdsac sim serve`: the native simulator's vehicle node (`hdsac_online::vehicle`) as its own
+//! process, talking only hdsac/v1 over zenoh. `hdsac online --workers N` starts N of these;
+//! several machines can run them against one learner through a zenoh router.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use hdsac_online::config::NetConfig;
+use hdsac_online::session::run_id;
+use hdsac_online::vehicle::{VehicleNode, VehicleSettings};
+use hdsac_online::{fleet, net};
+use hdsac_schemas::VehicleId;
+
+use crate::report::Summary;
+
+/// Options of `hdsac sim serve`.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Vehicle id: the `<vehicle>` segment of its keys `hdsac/v1/<vehicle>/...`
+    /// ([A-Za-z0-9_-], at most 64 bytes). Every vehicle of one network needs its own.
+    #[arg(long)]
+    pub vehicle_id: String,
+    /// Zenoh endpoints of the learner's session or of a router to connect to (e.g.
+    /// `tcp/10.0.0.5:7447`); repeat for several.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on so that a session can connect here instead (e.g.
+    /// `tcp/0.0.0.0:7448`).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// TOML session file: its [env], [human], [clock], `scenarios`, `heartbeat_every` and
+    /// [fleet] heartbeat_ms are used (the rest belongs to the learning side).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Steps to drive, then close the episode and exit (default: until Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Scenario index of the first episode: workers of one session start at different
+    /// places of the scenario cycle.
+    #[arg(long, default_value_t = 0)]
+    pub first_episode: u64,
+    /// Drive at once instead of waiting for an actor's heartbeat before the first step (the
+    /// watchdog brakes until actions come).
+    #[arg(long)]
+    pub no_wait_for_actor: bool,
+    /// Stop (as on SIGTERM) when the process with this id, which started this one, dies
+    /// (Linux; `hdsac online --workers` passes its own id so no worker outlives it).
+    #[arg(long, value_name = "PID")]
+    pub stop_with_parent: Option<u32>,
+    /// Print the vehicle's report as one JSON object at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `hdsac sim serve`.
+///
+/// # Errors
+/// A bad vehicle id, config or endpoint, a simulator or zenoh failure.
+pub fn run(args: &ServeArgs) -> Result<()> {
+    if args.connect.is_empty() && args.listen.is_empty() {
+        bail!("nobody to drive for: give --connect ENDPOINT and/or --listen ENDPOINT");
+    }
+    let vehicle = VehicleId::new(args.vehicle_id.as_str())
+        .with_context(|| format!("--vehicle-id {:?}", args.vehicle_id))?;
+    let cfg = super::online::read_config(args.config.as_deref())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    // Ctrl-C and SIGTERM (the `termination` feature) both stop after the current step.
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C/SIGTERM handler")?;
+    if let Some(parent) = args.stop_with_parent
+        && !fleet::stop_with_parent(parent)
+    {
+        bail!("the parent process {parent} is gone (or its death cannot be watched)");
+    }
+    let session = net::open(&NetConfig {
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+    })
+    .context("opening the zenoh session")?;
+    let settings = VehicleSettings {
+        vehicle: vehicle.clone(),
+        steps: args.steps.unwrap_or(u64::MAX),
+        scenarios: cfg.scenarios,
+        clock: cfg.clock.clone(),
+        heartbeat_every: cfg.heartbeat_every,
+        env: cfg.env.clone(),
+        human: cfg.human.clone(),
+        run_id: run_id(),
+        first_episode: args.first_episode,
+        heartbeat_ms: cfg.fleet.heartbeat_ms,
+        wait_for_actor: !args.no_wait_for_actor,
+    };
+    eprintln!(
+        "vehicle {vehicle} (pid {}): announcing on {}, {}",
+        std::process::id(),
+        args.connect
+            .iter()
+            .chain(&args.listen)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", "),
+        args.steps
+            .map_or("until Ctrl-C/SIGTERM".to_owned(), |n| format!("{n} steps"))
+    );
+    let report = VehicleNode::new(&session, settings)
+        .context("starting the vehicle node")?
+        .run_until(&stop, &mut |_| {})
+        .context("driving")?;
+    net::close(session);
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    let mut s = Summary::new(format!("sim serve {vehicle}"));
+    s.row("steps", report.steps)
+        .row("episodes finished", report.episodes.len())
+        .row("human steps", report.human_steps)
+        .row(
+            "stale / invalid actions",
+            format!("{} / {}", report.stale_actions, report.invalid_actions),
+        )
+        .row("watchdog stops", report.watchdog_stops)
+        .float("wall seconds", report.wall_seconds);
+    eprintln!("{}", s.render());
+    Ok(())
+}
