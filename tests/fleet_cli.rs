@@ -3,6 +3,9 @@
 //! and restarted), vehicles already running elsewhere, and two workers through a `zenohd`
 //! router.
 
+// The helpers below run inside tests: a failure there is a test failure.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

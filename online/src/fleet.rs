@@ -455,19 +455,19 @@ impl Fleet {
                 t.phase = Phase::Done;
                 continue;
             }
-            if t.phase == Phase::Waiting {
-                if let Some(d) = t.descriptor.clone() {
-                    if descriptor_dims(&d) == session_dims {
-                        t.phase = Phase::Alive;
-                    } else {
-                        let why = format!(
-                            "announced obs {} action {} after a restart, the session runs obs \
-                             {} action {}",
-                            d.obs_dim, d.action_dim, session_dims.obs, session_dims.action
-                        );
-                        self.give_up(i, why);
-                        continue;
-                    }
+            if t.phase == Phase::Waiting
+                && let Some(d) = t.descriptor.clone()
+            {
+                if descriptor_dims(&d) == session_dims {
+                    t.phase = Phase::Alive;
+                } else {
+                    let why = format!(
+                        "announced obs {} action {} after a restart, the session runs obs {} \
+                         action {}",
+                        d.obs_dim, d.action_dim, session_dims.obs, session_dims.action
+                    );
+                    self.give_up(i, why);
+                    continue;
                 }
             }
             let Some(t) = self.vehicles.get(i) else {

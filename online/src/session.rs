@@ -248,7 +248,7 @@ pub fn run_session(
             &source,
             launcher,
             &mut thread,
-            progress.as_deref_mut(),
+            progress,
         );
         if result.is_err() {
             stop_vehicle.store(true, Ordering::Relaxed);
