@@ -82,7 +82,8 @@ batch = { human = 16, novice = 16 }
     assert_eq!(curve.iter().map(|p| p.human_steps).sum::<u64>(), human);
     let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     assert!(metrics.starts_with("step,"), "{metrics}");
-    assert!(metrics.lines().count() >= 1 + 8, "{metrics}");
+    // a header and 8 points
+    assert!(metrics.lines().count() > 8, "{metrics}");
     assert!(metrics.contains("q_human"));
     // The written config is complete and reads back as a session file.
     let used = std::fs::read_to_string(out.join("config.toml")).unwrap();

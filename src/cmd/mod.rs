@@ -2,6 +2,7 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod bench_fleet;
 pub mod bench_ingest;
 pub mod eval;
 pub mod ingest;
@@ -9,6 +10,7 @@ pub mod inspect;
 pub mod online;
 pub mod online_curves;
 pub mod record;
+pub mod serve;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
