@@ -1,0 +1,685 @@
+"""The MetaDrive bridge: the real MetaDrive behind hdsac/v1, as `online/src/vehicle.rs` drives the
+native simulator.
+
+Per step: publish the Observation, wait for the ActionCommand answering it, let the human judge
+the action, execute `a_b`, publish the StepReport (and EpisodeEvents; Heartbeats come from a
+timer thread, also while the bridge waits). The bridge is the authority on what was executed:
+- an action answering any other observation (stale) is never executed, only counted;
+- an undecodable action, or one with NaN, infinities, a wrong length or a component outside
+  [-1, 1], is refused and counted;
+- no valid action within the deadline: the watchdog brakes (`[0, -1]`) for this step and says so
+  in the StepReport (`watchdog_stop`); it keeps braking until actions come back;
+- an observation that is not finite or has the wrong length is never published: the episode ends
+  there (END event) and the bridge goes on with the next one.
+Stopping (SIGTERM, SIGINT, the step or episode budget) finishes the step in flight, reports it
+with `truncated` set and closes the episode with its END event.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import signal
+import socket
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Dict, List, Optional
+
+from . import protocol as P
+from .human import HumanInputState, SimulatedHuman, TakeoverConfig, takeover_cost
+
+log = logging.getLogger("hdsac_metadrive")
+
+
+# ---------------------------------------------------------------------------------------------
+# Settings and report
+
+
+@dataclass
+class BridgeSettings:
+    vehicle_id: str = "metadrive-0"
+    listen: List[str] = field(default_factory=list)
+    connect: List[str] = field(default_factory=list)
+    #: Env steps to drive (None: until stopped or `episodes` ran).
+    steps: Optional[int] = None
+    episodes: Optional[int] = None
+    #: Scenario seeds first..first+count-1, cycled in order (episode k -> first + k % count).
+    first_seed: int = 100
+    num_scenarios: int = 20
+    traffic_density: Optional[float] = 0.05
+    accident_prob: Optional[float] = None
+    horizon: int = 1000
+    #: Extra SafeMetaDriveEnv config (TOML [env] table).
+    env: Dict = field(default_factory=dict)
+    clock: str = "lockstep"  # or "realtime"
+    hz: float = 10.0
+    #: Watchdog deadline; None: 1000 ms in lockstep, 200 ms in real time (as vehicle.rs).
+    action_deadline_ms: Optional[int] = None
+    #: Lockstep pacing on the learner's trained_through heartbeat; None: never wait.
+    learner_slack_steps: Optional[int] = 10
+    learner_timeout_ms: int = 5000
+    #: Vehicle heartbeat period (also while waiting); <= 0 disables the timer.
+    heartbeat_period_ms: int = 200
+    #: "expert" (the shipped expert, density rule), "input" (HumanInput messages), "none".
+    human: str = "expert"
+    free_level: float = 0.95
+    reaction_delay_steps: int = 0
+    min_hold_steps: int = 1
+    #: a_h of the simulated human: the expert's mean ("mean") or a draw ("sample").
+    expert_action: str = "mean"
+    #: PVP's takeover cost 1 - cos(a_n, a_h), subtracted from the reward: "off", "start"
+    #: (on takeover starts only) or "all" (every takeover step).
+    takeover_cost: str = "off"
+    human_timeout_ms: int = 500
+    #: Episode ids are run_id + episode index (None: ms since the epoch * 1000, as sessions do).
+    run_id: Optional[int] = None
+    #: Before the first episode wait this long for a subscriber of the obs key (0: do not wait).
+    wait_for_peer_s: float = 30.0
+    seed: int = 0
+    log_every_s: float = 10.0
+
+    def deadline_s(self) -> float:
+        ms = self.action_deadline_ms
+        if ms is None:
+            ms = 1000 if self.clock == "lockstep" else 200
+        return ms / 1000.0
+
+    def validate(self) -> None:
+        P.validate_vehicle_id(self.vehicle_id)
+        if self.clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be lockstep or realtime, got {self.clock!r}")
+        if self.human not in ("expert", "input", "none"):
+            raise ValueError(f"human must be expert, input or none, got {self.human!r}")
+        if self.expert_action not in ("mean", "sample"):
+            raise ValueError(f"expert_action must be mean or sample, got {self.expert_action!r}")
+        if self.takeover_cost not in ("off", "start", "all"):
+            raise ValueError(f"takeover_cost must be off, start or all, got {self.takeover_cost!r}")
+        if not self.listen and not self.connect:
+            raise ValueError("no network: give --listen ENDPOINT and/or --connect ENDPOINT")
+        if self.hz <= 0 or self.horizon <= 0 or self.num_scenarios <= 0:
+            raise ValueError("hz, horizon and num_scenarios must be > 0")
+        for name in ("steps", "episodes", "learner_slack_steps", "action_deadline_ms"):
+            v = getattr(self, name)
+            if v is not None and v < 0:
+                raise ValueError(f"{name} must be >= 0")
+        TakeoverConfig(self.free_level, self.reaction_delay_steps, self.min_hold_steps)
+
+    def seed_for_episode(self, episode: int) -> int:
+        return self.first_seed + episode % self.num_scenarios
+
+
+@dataclass
+class EpisodeStats:
+    """One finished episode (the fields of the native `EpisodeStats`, plus its id and why it
+    ended: "terminated", "horizon", "stop" or "bad_observation")."""
+
+    episode_id: int
+    seed: int
+    success: bool = False
+    episodic_return: float = 0.0
+    episodic_cost: float = 0.0
+    route_completion: float = 0.0
+    episode_length: int = 0
+    takeover_steps: int = 0
+    takeovers: int = 0
+    crash_vehicle_steps: int = 0
+    crash_object_steps: int = 0
+    out_of_road: bool = False
+    truncated: bool = False
+    ended_by: str = ""
+
+
+@dataclass
+class BridgeReport:
+    """What happened on the vehicle side (VehicleReport of vehicle.rs, plus bridge counters)."""
+
+    steps: int = 0
+    episodes: List[EpisodeStats] = field(default_factory=list)
+    human_steps: int = 0
+    takeovers: int = 0
+    total_cost: float = 0.0
+    total_reward: float = 0.0
+    total_takeover_cost: float = 0.0
+    stale_actions: int = 0
+    invalid_actions: int = 0
+    watchdog_stops: int = 0
+    learner_wait_seconds: float = 0.0
+    learner_timeouts: int = 0
+    bad_observations: int = 0
+    bad_human_inputs: int = 0
+    bad_heartbeats: int = 0
+    human_inputs: int = 0
+    heartbeats: int = 0
+    max_heartbeat_gap_s: float = 0.0
+    published: Dict[str, int] = field(default_factory=dict)
+    latency_p50_us: Optional[float] = None
+    latency_p99_us: Optional[float] = None
+    wall_seconds: float = 0.0
+    steps_per_second: float = 0.0
+    stopped_by: str = ""
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+
+def quantile(sorted_values: List[float], q: float) -> Optional[float]:
+    if not sorted_values:
+        return None
+    i = round((len(sorted_values) - 1) * min(1.0, max(0.0, q)))
+    return sorted_values[i]
+
+
+# ---------------------------------------------------------------------------------------------
+# Zenoh
+
+
+def with_free_ports(endpoints: List[str]) -> List[str]:
+    """Every `tcp/HOST:0` given a free port, so the endpoint can be printed for peers."""
+    out = []
+    for e in endpoints:
+        if e.startswith("tcp/") and e.endswith(":0"):
+            host = e[len("tcp/") : -len(":0")]
+            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+                s.bind((host.strip("[]"), 0))
+                e = f"tcp/{host}:{s.getsockname()[1]}"
+        out.append(e)
+    return out
+
+
+def zenoh_config(listen: List[str], connect: List[str]):
+    """Peer mode, listening and connecting only where told, no multicast or gossip scouting
+    (`online/src/net.rs`: a loopback session must not discover or be discovered)."""
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    return c
+
+
+class Publisher:
+    """One protobuf message type on one key: encoding application/protobuf with the message
+    name as schema, express, blocking congestion control (as `ProtoPublisher`)."""
+
+    def __init__(self, session, key: str, full_name: str, counts: Dict[str, int], topic: str):
+        import zenoh
+
+        self._pub = session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(full_name),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
+        )
+        self._counts = counts
+        self._topic = topic
+        counts.setdefault(topic, 0)
+
+    def put(self, msg) -> None:
+        self._pub.put(msg.SerializeToString())
+        self._counts[self._topic] += 1
+
+    @property
+    def matched(self) -> bool:
+        return bool(self._pub.matching_status)
+
+
+class Pacing:
+    """Lockstep pacing on the learner's `trained_through` heartbeats (vehicle.rs `Pacing`)."""
+
+    def __init__(self, slack: int, timeout_s: float):
+        self.slack = slack
+        self.timeout_s = timeout_s
+        self.trained_through = 0
+        self.suspended = False
+        self._cv = threading.Condition()
+
+    def take(self, trained_through: int) -> None:
+        with self._cv:
+            self.trained_through = max(self.trained_through, trained_through)
+            self.suspended = False
+            self._cv.notify_all()
+
+    def wait(self, steps: int, stop: Optional[threading.Event] = None) -> bool:
+        """Waits until the learner is within `slack` of `steps`; returns whether it timed out
+        (then drives on without pacing until the learner is heard again)."""
+        until = time.monotonic() + self.timeout_s
+        with self._cv:
+            while not self.suspended and steps > self.trained_through + self.slack:
+                if stop is not None and stop.is_set():
+                    return False
+                left = until - time.monotonic()
+                if left <= 0:
+                    self.suspended = True
+                    return True
+                self._cv.wait(min(left, 0.1))
+        return False
+
+
+# ---------------------------------------------------------------------------------------------
+# The bridge
+
+
+class Bridge:
+    def __init__(self, settings: BridgeSettings, msgs: P.Messages, env=None, human=None):
+        settings.validate()
+        self.s = settings
+        self.msgs = msgs
+        self.report = BridgeReport()
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.headers = P.Headers(msgs, settings.vehicle_id)
+        self._env = env
+        self._human = human
+        self._hb_lock = threading.Lock()
+        self._act_q: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
+        self._latencies: List[float] = []
+        self._obs_dim = 0
+        self._step_now = 0
+        self._last_hb = None
+        self._session = None
+        self._threads: List[threading.Thread] = []
+        self.human_input: Optional[HumanInputState] = None
+        self.pacing: Optional[Pacing] = None
+
+    # -- signals --------------------------------------------------------------------------
+
+    def request_stop(self, reason: str) -> None:
+        if not self.stop.is_set():
+            self.stop_reason = reason
+            self.stop.set()
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, _frame):
+            name = signal.Signals(signum).name
+            if self.stop.is_set():
+                log.warning("%s again: exiting without closing the episode", name)
+                raise SystemExit(130)
+            log.info("%s: finishing the step in flight, closing the episode", name)
+            self.request_stop(name)
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    # -- zenoh ----------------------------------------------------------------------------
+
+    def open(self) -> None:
+        import zenoh
+
+        s = self.s
+        s.listen = with_free_ports(s.listen)
+        try:
+            self._session = zenoh.open(zenoh_config(s.listen, s.connect))
+        except Exception as e:
+            raise RuntimeError(
+                f"zenoh session (listen {s.listen}, connect {s.connect}) failed to open: {e}"
+            ) from e
+        vid, m, counts = s.vehicle_id, self.msgs, self.report.published
+        sess = self._session
+
+        def pub(topic, cls):
+            name = cls.DESCRIPTOR.full_name
+            return Publisher(sess, P.key(vid, topic), name, counts, topic)
+
+        self._obs_pub = pub("obs", m.Observation)
+        self._step_pub = pub("step", m.StepReport)
+        self._episode_pub = pub("episode", m.EpisodeEvent)
+        self._heartbeat_pub = pub("heartbeat", m.Heartbeat)
+        q = self._act_q
+        self._subs = [
+            sess.declare_subscriber(
+                P.key(vid, "act"), lambda sample: q.put(sample.payload.to_bytes())
+            )
+        ]
+        if s.clock == "lockstep" and s.learner_slack_steps is not None:
+            self.pacing = Pacing(s.learner_slack_steps, s.learner_timeout_ms / 1000.0)
+            self._subs.append(sess.declare_subscriber(P.key(vid, "heartbeat"), self._on_heartbeat))
+        if s.human == "input":
+            self.human_input = HumanInputState(s.human_timeout_ms / 1000.0)
+            self._subs.append(sess.declare_subscriber(P.key(vid, "human"), self._on_human))
+        log.info(
+            "zenoh peer: listening on %s, connecting to %s; keys %s",
+            s.listen or "-",
+            s.connect or "-",
+            f"{P.KEY_PREFIX}/{vid}/*",
+        )
+
+    def _on_heartbeat(self, sample) -> None:
+        hb = P.decode(self.msgs.Heartbeat, sample.payload.to_bytes())
+        if hb is None:
+            self.report.bad_heartbeats += 1
+            return
+        if hb.role == P.LEARNER_ROLE and self.pacing is not None:
+            self.pacing.take(hb.trained_through)
+
+    def _on_human(self, sample) -> None:
+        msg = P.decode(self.msgs.HumanInput, sample.payload.to_bytes())
+        if self.human_input is not None:
+            self.human_input.take(msg)
+
+    def heartbeat(self) -> None:
+        with self._hb_lock:
+            h = self.headers.next("heartbeat", self._step_now)
+            self._heartbeat_pub.put(P.vehicle_heartbeat(self.msgs, h, self._obs_dim))
+            now = time.monotonic()
+            if self._last_hb is not None:
+                gap = now - self._last_hb
+                self.report.max_heartbeat_gap_s = max(self.report.max_heartbeat_gap_s, gap)
+            self._last_hb = now
+            self.report.heartbeats += 1
+
+    def _heartbeat_loop(self, done: threading.Event) -> None:
+        period = self.s.heartbeat_period_ms / 1000.0
+        while not done.wait(period):
+            try:
+                self.heartbeat()
+            except Exception as e:  # the session is closing
+                log.debug("heartbeat failed: %s", e)
+                return
+
+    # -- the loop -------------------------------------------------------------------------
+
+    def wait_action(self, obs_seq: int, until: float):
+        """A valid action answering observation `obs_seq` before `until` (monotonic), with its
+        policy version; None when the deadline passes. Counts what it refuses on the way."""
+        msgs, r = self.msgs, self.report
+        while True:
+            left = until - time.monotonic()
+            if left <= 0:
+                return None
+            try:
+                payload = self._act_q.get(timeout=left)
+            except queue.Empty:
+                return None
+            cmd = P.decode(msgs.ActionCommand, payload)
+            if cmd is None:
+                r.invalid_actions += 1
+                continue
+            if cmd.answers_sequence != obs_seq:
+                r.stale_actions += 1
+                continue
+            a = P.check_action(cmd.action)
+            if a is None:
+                r.invalid_actions += 1
+                continue
+            return a, cmd.policy_version
+
+    def _budget_reached(self) -> bool:
+        s, r = self.s, self.report
+        return (s.steps is not None and r.steps >= s.steps) or (
+            s.episodes is not None and len(r.episodes) >= s.episodes
+        )
+
+    def _wait_for_peer(self) -> None:
+        if self.s.wait_for_peer_s <= 0:
+            return
+        until = time.monotonic() + self.s.wait_for_peer_s
+        while not self._obs_pub.matched:
+            if self.stop.is_set() or time.monotonic() > until:
+                log.warning(
+                    "nobody subscribes to %s after %.0f s: driving anyway (the watchdog brakes "
+                    "while no actor answers)",
+                    P.key(self.s.vehicle_id, "obs"),
+                    self.s.wait_for_peer_s,
+                )
+                return
+            time.sleep(0.02)
+        # Let the peer's remaining declarations (its act publisher) arrive.
+        time.sleep(0.2)
+        log.info("a subscriber of the observations is there: starting")
+
+    def _make_env(self):
+        from .env import env_config, make_env
+
+        s = self.s
+        cfg = env_config(
+            start_seed=s.first_seed,
+            num_scenarios=s.num_scenarios,
+            traffic_density=s.traffic_density,
+            horizon=s.horizon,
+            accident_prob=s.accident_prob,
+            extra=s.env,
+        )
+        return make_env(cfg)
+
+    def _make_human(self):
+        s = self.s
+        if s.human != "expert":
+            return None
+        import numpy as np
+
+        cfg = TakeoverConfig(s.free_level, s.reaction_delay_steps, s.min_hold_steps)
+        return SimulatedHuman(
+            cfg, sample=s.expert_action == "sample", rng=np.random.default_rng(s.seed)
+        )
+
+    def run(self) -> BridgeReport:
+        """Drives until stopped or the budget is spent; always closes the session."""
+        import numpy as np
+
+        s, r, msgs = self.s, self.report, self.msgs
+        started = time.monotonic()
+        if self._session is None:
+            self.open()
+        env = self._env if self._env is not None else self._make_env()
+        human = self._human if self._human is not None else self._make_human()
+        self._obs_dim = int(env.observation_space.shape[0])
+        run_id = s.run_id if s.run_id is not None else (time.time_ns() // 1_000_000) * 1000
+        np.random.seed(s.seed)  # the shipped expert and MetaDrive's own draws use it
+        hb_done = threading.Event()
+        if s.heartbeat_period_ms > 0:
+            t = threading.Thread(target=self._heartbeat_loop, args=(hb_done,), daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.heartbeat()
+        deadline = s.deadline_s()
+        period = 1.0 / s.hz
+        next_tick = time.monotonic()
+        last_log = time.monotonic()
+        try:
+            self._wait_for_peer()
+            episode = 0
+            while not self.stop.is_set() and not self._budget_reached():
+                seed = s.seed_for_episode(episode)
+                self.headers.episode_id = run_id + episode
+                obs, _info = env.reset(seed=seed)
+                if human is not None:
+                    human.reset()
+                if self.human_input is not None:
+                    self.human_input.reset()
+                self._step_now = 0
+                self.heartbeat()
+                start = P.episode_start(msgs, self.headers.next("episode", 0), seed)
+                self._episode_pub.put(start)
+                stats = EpisodeStats(episode_id=self.headers.episode_id, seed=seed)
+                problem = P.obs_problem(obs.tolist(), self._obs_dim)
+                last = None
+                while problem is None:
+                    if s.clock == "realtime":
+                        now = time.monotonic()
+                        if next_tick > now:
+                            time.sleep(next_tick - now)
+                        next_tick = max(next_tick + period, time.monotonic())
+                    if self.pacing is not None:
+                        t0 = time.monotonic()
+                        r.learner_timeouts += int(self.pacing.wait(r.steps, self.stop))
+                        r.learner_wait_seconds += time.monotonic() - t0
+                    step = stats.episode_length
+                    self._step_now = step
+                    header = self.headers.next("obs", step)
+                    obs_seq = header.sequence
+                    published = time.monotonic()
+                    self._obs_pub.put(msgs.Observation(header=header, values=obs.tolist(), dims=self._obs_dim))
+                    answer = self.wait_action(obs_seq, published + deadline)
+                    if answer is None:
+                        a_n, policy_version, watchdog = P.BRAKE, 0, True
+                    else:
+                        self._latencies.append((time.monotonic() - published) * 1e6)
+                        (a_n, policy_version), watchdog = answer, False
+                    # The human judges only a policy action; a watchdog stop is the vehicle's own.
+                    a_h, takeover, takeover_start = None, False, False
+                    if not watchdog:
+                        if human is not None:
+                            v = human.judge(env.agent, a_n)
+                        elif self.human_input is not None:
+                            v = self.human_input.judge()
+                        else:
+                            v = None
+                        if v is not None:
+                            a_h = v.a_h
+                            takeover, takeover_start = v.decision.takeover, v.decision.takeover_start
+                    a_b = a_h if (takeover and a_h is not None) else a_n
+                    obs, reward, terminated, truncated, info = env.step(np.asarray(a_b, dtype=np.float32))
+                    if not _finite(obs) or len(obs) != self._obs_dim:
+                        # Executed, but its next observation cannot be reported: the episode
+                        # ends at the last good report.
+                        problem = P.obs_problem(obs.tolist(), self._obs_dim)
+                        break
+                    reward, cost = float(reward), float(info.get("cost", 0.0))
+                    if s.takeover_cost != "off" and a_h is not None:
+                        charged = takeover_start if s.takeover_cost == "start" else takeover
+                        if charged:
+                            c = takeover_cost(a_n, a_h)
+                            reward -= c
+                            r.total_takeover_cost += c
+                    stats.episode_length += 1
+                    horizon_hit = bool(truncated) or stats.episode_length >= s.horizon
+                    r.steps += 1
+                    cut = self.stop.is_set() or self._budget_reached()
+                    truncated = horizon_hit or (cut and not terminated)
+                    out = P.StepOutcome.from_info(info)
+                    rep = P.step_report(
+                        msgs,
+                        self.headers.next("step", step),
+                        next_obs=obs.tolist(),
+                        a_n=a_n,
+                        a_h=a_h,
+                        a_b=a_b,
+                        takeover=takeover,
+                        takeover_start=takeover_start,
+                        reward=reward,
+                        cost=cost,
+                        terminated=bool(terminated),
+                        truncated=truncated,
+                        step_outcome=out,
+                        policy_version=policy_version,
+                        watchdog_stop=watchdog,
+                    )
+                    self._step_pub.put(rep)
+                    last = out
+                    r.human_steps += int(takeover)
+                    r.takeovers += int(takeover_start)
+                    r.watchdog_stops += int(watchdog)
+                    r.total_cost += cost
+                    r.total_reward += reward
+                    stats.episodic_return += reward
+                    stats.episodic_cost += cost
+                    stats.takeover_steps += int(takeover)
+                    stats.takeovers += int(takeover_start)
+                    stats.crash_vehicle_steps += int(out.crash_vehicle)
+                    stats.crash_object_steps += int(out.crash_object)
+                    stats.out_of_road |= out.out_of_road
+                    stats.route_completion = out.route_completion
+                    if time.monotonic() - last_log > s.log_every_s:
+                        last_log = time.monotonic()
+                        self._log_progress(started)
+                    if terminated or truncated:
+                        stats.success = out.success
+                        stats.truncated = not terminated
+                        stats.ended_by = (
+                            "terminated" if terminated else ("horizon" if horizon_hit else "stop")
+                        )
+                        break
+                if problem is not None:
+                    r.bad_observations += 1
+                    stats.truncated = True
+                    stats.ended_by = "bad_observation"
+                    log.error(
+                        "episode %d (seed %d) step %d: %s; not published, episode ended",
+                        stats.episode_id,
+                        seed,
+                        stats.episode_length,
+                        problem,
+                    )
+                end = P.episode_end(
+                    msgs,
+                    self.headers.next("episode", stats.episode_length),
+                    seed=seed,
+                    steps=stats.episode_length,
+                    total_reward=stats.episodic_return,
+                    total_cost=stats.episodic_cost,
+                    last=last,
+                )
+                self._episode_pub.put(end)
+                r.episodes.append(stats)
+                log.info(
+                    "episode %d seed %d: %s after %d steps, return %.1f, cost %.0f, "
+                    "takeover steps %d, route %.2f",
+                    stats.episode_id,
+                    seed,
+                    "success" if stats.success else stats.ended_by,
+                    stats.episode_length,
+                    stats.episodic_return,
+                    stats.episodic_cost,
+                    stats.takeover_steps,
+                    stats.route_completion,
+                )
+                episode += 1
+        finally:
+            hb_done.set()
+            for t in self._threads:
+                t.join(timeout=2.0)
+            r.stopped_by = self.stop_reason or ("budget" if self._budget_reached() else "error")
+            r.wall_seconds = time.monotonic() - started
+            r.steps_per_second = r.steps / r.wall_seconds if r.wall_seconds > 0 else 0.0
+            lat = sorted(self._latencies)
+            r.latency_p50_us = quantile(lat, 0.5)
+            r.latency_p99_us = quantile(lat, 0.99)
+            if self.human_input is not None:
+                r.bad_human_inputs = self.human_input.invalid
+                r.human_inputs = self.human_input.received
+            self.close(env)
+        return r
+
+    def _log_progress(self, started: float) -> None:
+        r = self.report
+        dt = time.monotonic() - started
+        log.info(
+            "%d steps, %d episodes, %.0f steps/s, takeover rate %.3f, watchdog stops %d, "
+            "stale %d, invalid %d",
+            r.steps,
+            len(r.episodes),
+            r.steps / dt if dt > 0 else 0.0,
+            r.human_steps / r.steps if r.steps else 0.0,
+            r.watchdog_stops,
+            r.stale_actions,
+            r.invalid_actions,
+        )
+
+    def close(self, env=None) -> None:
+        if env is not None and self._env is None:
+            try:
+                env.close()
+            except Exception as e:
+                log.debug("env.close: %s", e)
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception as e:
+                log.debug("session.close: %s", e)
+            self._session = None
+
+
+def _finite(obs) -> bool:
+    """All values finite (numpy arrays fast, sequences in Python)."""
+    try:
+        import numpy as np
+
+        return bool(np.isfinite(obs).all())
+    except (TypeError, ImportError):
+        return all(math.isfinite(float(x)) for x in obs)
