@@ -32,6 +32,9 @@ enum Command {
     Online(cmd::online::OnlineArgs),
     /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
     Record(cmd::record::RecordArgs),
+    /// Print hdsac.v1's zenoh keys and messages, or write its protobuf descriptor set
+    /// (`--descriptor-set FILE`) for programs in other languages.
+    Schemas(cmd::schemas::SchemasArgs),
     /// Print the crate version.
     Version,
 }
@@ -55,6 +58,7 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Record(args) => cmd::record::run(&args),
+        Command::Schemas(args) => cmd::schemas::run(&args),
         Command::Online(args) => {
             let r = cmd::online::run_online(&args)?;
             cmd::online::print(&r, args.json)

@@ -8,6 +8,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod online;
 pub mod record;
+pub mod schemas;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
