@@ -51,6 +51,8 @@ class Actor:
         self.counts = dict(observations=0, answered=0, stale_sent=0, invalid_sent=0, skipped=0,
                            step_reports=0, learner_heartbeats=0, bad_observations=0)
         self.seq = 0
+        #: While set, observations are counted and left unanswered (a stalled actor).
+        self.paused = False
         self.lock = threading.Lock()
         enc = zenoh.Encoding.APPLICATION_PROTOBUF
         self.act_pub = session.declare_publisher(
@@ -101,7 +103,7 @@ class Actor:
             c["observations"] += 1
             n = c["observations"]
             h = obs.header
-            if self.skip_every and n % self.skip_every == 0:
+            if self.paused or (self.skip_every and n % self.skip_every == 0):
                 c["skipped"] += 1
                 return
             if self.stale_every and n % self.stale_every == 0:

@@ -41,6 +41,9 @@ log = logging.getLogger("hdsac_metadrive")
 @dataclass
 class BridgeSettings:
     vehicle_id: str = "metadrive-0"
+    #: "peer" (the embedded default) or "client" (through a zenoh router such as zenohd: routers
+    #: forward for clients, not between peers).
+    zenoh_mode: str = "peer"
     listen: List[str] = field(default_factory=list)
     connect: List[str] = field(default_factory=list)
     #: Env steps to drive (None: until stopped or `episodes` ran).
@@ -89,6 +92,10 @@ class BridgeSettings:
 
     def validate(self) -> None:
         P.validate_vehicle_id(self.vehicle_id)
+        if self.zenoh_mode not in ("peer", "client"):
+            raise ValueError(f"zenoh mode must be peer or client, got {self.zenoh_mode!r}")
+        if self.zenoh_mode == "client" and (self.listen or not self.connect):
+            raise ValueError("a zenoh client does not listen: give --connect ROUTER only")
         if self.clock not in ("lockstep", "realtime"):
             raise ValueError(f"clock must be lockstep or realtime, got {self.clock!r}")
         if self.human not in ("expert", "input", "none"):
@@ -158,6 +165,9 @@ class BridgeReport:
     latency_p50_us: Optional[float] = None
     latency_p99_us: Optional[float] = None
     wall_seconds: float = 0.0
+    #: From the first episode's reset to the end of the last step (no start-up, no peer wait).
+    drive_seconds: float = 0.0
+    #: steps / drive_seconds.
     steps_per_second: float = 0.0
     stopped_by: str = ""
 
@@ -189,13 +199,13 @@ def with_free_ports(endpoints: List[str]) -> List[str]:
     return out
 
 
-def zenoh_config(listen: List[str], connect: List[str]):
-    """Peer mode, listening and connecting only where told, no multicast or gossip scouting
-    (`online/src/net.rs`: a loopback session must not discover or be discovered)."""
+def zenoh_config(listen: List[str], connect: List[str], mode: str = "peer"):
+    """Peer mode (or client), listening and connecting only where told, no multicast or gossip
+    scouting (`online/src/net.rs`: a loopback session must not discover or be discovered)."""
     import zenoh
 
     c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -226,7 +236,9 @@ class Publisher:
 
     @property
     def matched(self) -> bool:
-        return bool(self._pub.matching_status)
+        # zenoh 1.10 returns a MatchingStatus (always truthy), older ones a bool
+        ms = self._pub.matching_status
+        return bool(getattr(ms, "matching", ms))
 
 
 class Pacing:
@@ -314,7 +326,7 @@ class Bridge:
         s = self.s
         s.listen = with_free_ports(s.listen)
         try:
-            self._session = zenoh.open(zenoh_config(s.listen, s.connect))
+            self._session = zenoh.open(zenoh_config(s.listen, s.connect, s.zenoh_mode))
         except Exception as e:
             raise RuntimeError(
                 f"zenoh session (listen {s.listen}, connect {s.connect}) failed to open: {e}"
@@ -343,7 +355,8 @@ class Bridge:
             self.human_input = HumanInputState(s.human_timeout_ms / 1000.0)
             self._subs.append(sess.declare_subscriber(P.key(vid, "human"), self._on_human))
         log.info(
-            "zenoh peer: listening on %s, connecting to %s; keys %s",
+            "zenoh %s: listening on %s, connecting to %s; keys %s",
+            s.zenoh_mode,
             s.listen or "-",
             s.connect or "-",
             f"{P.KEY_PREFIX}/{vid}/*",
@@ -481,8 +494,10 @@ class Bridge:
         period = 1.0 / s.hz
         next_tick = time.monotonic()
         last_log = time.monotonic()
+        drive_start = None
         try:
             self._wait_for_peer()
+            drive_start = time.monotonic()
             episode = 0
             while not self.stop.is_set() and not self._budget_reached():
                 seed = s.seed_for_episode(episode)
@@ -636,7 +651,9 @@ class Bridge:
                 t.join(timeout=2.0)
             r.stopped_by = self.stop_reason or ("budget" if self._budget_reached() else "error")
             r.wall_seconds = time.monotonic() - started
-            r.steps_per_second = r.steps / r.wall_seconds if r.wall_seconds > 0 else 0.0
+            if drive_start is not None:
+                r.drive_seconds = time.monotonic() - drive_start
+            r.steps_per_second = r.steps / r.drive_seconds if r.drive_seconds > 0 else 0.0
             lat = sorted(self._latencies)
             r.latency_p50_us = quantile(lat, 0.5)
             r.latency_p99_us = quantile(lat, 0.99)

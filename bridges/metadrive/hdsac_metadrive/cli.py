@@ -55,6 +55,13 @@ def parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("network")
     g.add_argument("--vehicle-id", default=None, help=f"key segment (default {d.vehicle_id})")
     g.add_argument(
+        "--zenoh-mode",
+        choices=["peer", "client"],
+        default=None,
+        help="peer (default; link directly to the session's peers) or client (through a zenoh "
+        "router such as zenohd, which forwards for clients but not between peers)",
+    )
+    g.add_argument(
         "--listen",
         action="append",
         default=None,

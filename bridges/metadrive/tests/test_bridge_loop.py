@@ -251,7 +251,8 @@ def test_pacing_waits_for_the_learner_and_gives_up_after_the_timeout():
 
 def test_settings_are_validated():
     for kw in [dict(vehicle_id="a/b"), dict(clock="fast"), dict(human="robot"), dict(listen=[], connect=[]),
-               dict(free_level=2.0), dict(steps=-1), dict(takeover_cost="x")]:
+               dict(free_level=2.0), dict(steps=-1), dict(takeover_cost="x"),
+               dict(zenoh_mode="router"), dict(zenoh_mode="client")]:
         base = dict(listen=["tcp/127.0.0.1:0"])
         base.update(kw)
         with pytest.raises(ValueError):
@@ -259,3 +260,26 @@ def test_settings_are_validated():
     assert BridgeSettings(clock="realtime").deadline_s() == 0.2
     assert BridgeSettings().deadline_s() == 1.0
     assert BridgeSettings(first_seed=1000, num_scenarios=3).seed_for_episode(4) == 1001
+
+
+def test_through_a_router_in_client_mode(msgs):
+    """Beyond one machine: a router (zenohd's role) between the bridge and the actor; routers
+    forward for clients (not between peers), so both are clients."""
+    import socket
+
+    import zenoh
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    router = zenoh.open(zenoh_config([ep], [], "router"))
+    try:
+        actor_session = zenoh.open(zenoh_config([], [ep], "client"))
+        actor = Actor(msgs, actor_session, "metadrive-0", action="0.1,0.1")
+        s = BridgeSettings(zenoh_mode="client", connect=[ep], steps=6, human="none",
+                           learner_slack_steps=None, wait_for_peer_s=5.0)
+        r = Bridge(s, msgs, env=FakeEnv(length=4)).run()
+        assert (r.steps, r.watchdog_stops, actor.counts["answered"]) == (6, 0, 6)
+        actor_session.close()
+    finally:
+        router.close()

@@ -1,0 +1,183 @@
+"""Bridge overhead: steps/s of the bridge in lockstep with an instant actor (no learner pacing)
+against a raw `env.step` loop in Python with the same action source, the same scenarios, on the
+same machine, in one command. Rounds alternate (raw, bridge, raw, bridge, ...) so both see the
+same machine load; the best round of each is compared.
+
+The actor draws its actions from the same seeded generator as the raw loop, so both drive the
+same trajectories: the total reward of the two must agree (a check that the bridge executes
+exactly the actions it was sent).
+
+    python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --action random
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import List, Optional
+
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def action_source(spec: str, seed: int):
+    """The actor's action generator (`actor.py --action`), for the raw loop."""
+    rng = random.Random(seed)
+    if spec == "zero":
+        return lambda: [0.0, 0.0]
+    if spec == "random":
+        return lambda: [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)]
+    const = [float(x) for x in spec.split(",")]
+    return lambda: list(const)
+
+
+def raw_loop(args) -> dict:
+    """`env.step` in a plain loop: the baseline (and, with --human expert, the same expert
+    judging every step as the bridge's simulated human)."""
+    import numpy as np
+
+    from .cli import parse_scenarios
+    from .env import env_config, make_env
+    from .human import SimulatedHuman, TakeoverConfig
+
+    first, count = parse_scenarios(args.scenarios)
+    env = make_env(env_config(start_seed=first, num_scenarios=count, traffic_density=args.traffic_density,
+                              horizon=args.horizon))
+    human = SimulatedHuman(TakeoverConfig()) if args.human == "expert" else None
+    np.random.seed(0)
+    act = action_source(args.action, args.seed)
+    steps = episodes = 0
+    total_reward = 0.0
+    t0 = time.monotonic()
+    while steps < args.steps:
+        env.reset(seed=first + episodes % count)
+        if human is not None:
+            human.reset()
+        ep_steps = 0
+        while True:
+            # the actor sends float32 on the wire: round the same way
+            a = [float(np.float32(x)) for x in act()]
+            a_b = a
+            if human is not None:
+                v = human.judge(env.agent, a)
+                if v.decision.takeover:
+                    a_b = v.a_h
+            _, r, term, trunc, _ = env.step(np.asarray(a_b, dtype=np.float32))
+            steps += 1
+            ep_steps += 1
+            total_reward += float(r)
+            if term or trunc or ep_steps >= args.horizon or steps >= args.steps:
+                break
+        episodes += 1
+    dt = time.monotonic() - t0
+    env.close()
+    return dict(steps=steps, seconds=dt, steps_per_second=steps / dt, total_reward=total_reward,
+                episodes=episodes)
+
+
+def bridge_round(args, py: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        ready, arep, brep = (os.path.join(tmp, f) for f in ("ready.json", "actor.json", "bridge.json"))
+        common = [f"--vehicle-id={args.vehicle_id}"]
+        if args.descriptor_set:
+            common.append(f"--descriptor-set={args.descriptor_set}")
+        if args.hdsac:
+            common.append(f"--hdsac={args.hdsac}")
+        actor = subprocess.Popen(
+            [py, os.path.join(HERE, "actor.py"), "--listen", "tcp/127.0.0.1:0", "--ready-file", ready,
+             "--action", args.action, "--seed", str(args.seed), "--report", arep, *common],
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            until = time.monotonic() + 60
+            while not os.path.exists(ready):
+                if actor.poll() is not None or time.monotonic() > until:
+                    raise RuntimeError("the actor did not start")
+                time.sleep(0.05)
+            time.sleep(0.1)
+            with open(ready) as f:
+                ep = json.load(f)["listen"][0]
+            cmd = [py, os.path.join(HERE, "hdsac_metadrive_bridge.py"), "--connect", ep,
+                   "--steps", str(args.steps), "--no-learner-pacing", "--report", brep,
+                   "--scenarios", args.scenarios, "--horizon", str(args.horizon),
+                   "--traffic-density", str(args.traffic_density), "--human", args.human,
+                   "--log-level", "WARNING", *common]
+            subprocess.run(cmd, check=True, timeout=args.steps / 20 + 120)
+        finally:
+            actor.send_signal(signal.SIGTERM)
+            actor.wait(timeout=30)
+        with open(brep) as f:
+            rep = json.load(f)
+    return dict(steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
+                total_reward=rep["total_reward"], episodes=len(rep["episodes"]),
+                watchdog_stops=rep["watchdog_stops"], latency_p50_us=rep["latency_p50_us"],
+                latency_p99_us=rep["latency_p99_us"], max_heartbeat_gap_s=rep["max_heartbeat_gap_s"])
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="bench.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--steps", type=int, default=3000, help="env steps per round")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--action", default="random", help="zero, random or 'STEER,THROTTLE'")
+    p.add_argument("--human", choices=["none", "expert"], default="none",
+                   help="expert: the shipped expert judges every step, in both loops")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenarios", default="train")
+    p.add_argument("--horizon", type=int, default=1000)
+    p.add_argument("--traffic-density", type=float, default=0.05)
+    p.add_argument("--vehicle-id", default="bench-0")
+    p.add_argument("--descriptor-set", metavar="FILE")
+    p.add_argument("--hdsac", metavar="BIN")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--raw-only", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.raw_only:
+        print(json.dumps(raw_loop(args)))
+        return 0
+    py = sys.executable
+    raws, bridges = [], []
+    for i in range(args.rounds):
+        out = subprocess.run([py, os.path.join(HERE, "bench.py"), "--raw-only", *(argv or sys.argv[1:])],
+                             check=True, capture_output=True, text=True)
+        raws.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        bridges.append(bridge_round(args, py))
+        print(f"round {i + 1}: raw {raws[-1]['steps_per_second']:.0f} steps/s, "
+              f"bridge {bridges[-1]['steps_per_second']:.0f} steps/s", file=sys.stderr)
+    raw = max(raws, key=lambda r: r["steps_per_second"])
+    br = max(bridges, key=lambda r: r["steps_per_second"])
+    slower = 1.0 - br["steps_per_second"] / raw["steps_per_second"]
+    same = all(abs(b["total_reward"] - r["total_reward"]) < 1e-3 * max(1.0, abs(r["total_reward"]))
+               for b, r in zip(bridges, raws))
+    result = dict(action=args.action, human=args.human, steps=args.steps, rounds=args.rounds,
+                  raw_steps_per_second=raw["steps_per_second"],
+                  bridge_steps_per_second=br["steps_per_second"], bridge_slower=slower,
+                  goal_at_most=0.15, same_trajectories=same,
+                  bridge_latency_p50_us=br["latency_p50_us"], bridge_latency_p99_us=br["latency_p99_us"],
+                  bridge_watchdog_stops=br["watchdog_stops"],
+                  bridge_max_heartbeat_gap_s=max(b["max_heartbeat_gap_s"] for b in bridges),
+                  raw_rounds=[round(r["steps_per_second"], 1) for r in raws],
+                  bridge_rounds=[round(b["steps_per_second"], 1) for b in bridges])
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"MetaDrive bridge overhead ({args.action} actions, human {args.human}, "
+              f"{args.steps} steps x {args.rounds} rounds, best round)")
+        print(f"  raw env.step loop      {raw['steps_per_second']:8.1f} steps/s")
+        print(f"  bridge + instant actor {br['steps_per_second']:8.1f} steps/s   "
+              f"({100 * slower:+.1f}% slower; goal <= 15%)")
+        print(f"  action latency p50/p99 {br['latency_p50_us']:.0f} / {br['latency_p99_us']:.0f} us, "
+              f"watchdog stops {br['watchdog_stops']}, max heartbeat gap "
+              f"{result['bridge_max_heartbeat_gap_s']:.3f} s")
+        print(f"  same trajectories (total reward raw = bridge): {same}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
