@@ -170,6 +170,25 @@ class BridgeReport:
     #: steps / drive_seconds.
     steps_per_second: float = 0.0
     stopped_by: str = ""
+    #: The keys of `hdsac sim --json` (RunSummary) over the episodes that ended by themselves
+    #: (terminated or horizon; not those cut by a stop or a bad observation).
+    summary: Dict[str, float] = field(default_factory=dict)
+
+    def summarize(self) -> None:
+        done = [e for e in self.episodes if e.ended_by in ("terminated", "horizon")]
+        n = len(done)
+        steps = sum(e.episode_length for e in done)
+        mean = lambda f: sum(f(e) for e in done) / n if n else 0.0  # noqa: E731
+        self.summary = dict(
+            episodes=n,
+            success_rate=mean(lambda e: float(e.success)),
+            episodic_return=mean(lambda e: e.episodic_return),
+            episodic_cost=mean(lambda e: e.episodic_cost),
+            route_completion=mean(lambda e: e.route_completion),
+            episode_length=mean(lambda e: e.episode_length),
+            steps_per_second=self.steps_per_second,
+            takeover_rate=sum(e.takeover_steps for e in done) / steps if steps else 0.0,
+        )
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1)
@@ -654,6 +673,7 @@ class Bridge:
             if drive_start is not None:
                 r.drive_seconds = time.monotonic() - drive_start
             r.steps_per_second = r.steps / r.drive_seconds if r.drive_seconds > 0 else 0.0
+            r.summarize()
             lat = sorted(self._latencies)
             r.latency_p50_us = quantile(lat, 0.5)
             r.latency_p99_us = quantile(lat, 0.99)

@@ -128,6 +128,9 @@ def test_steps_sequences_and_episodes_follow_vehicle_rs(msgs):
     assert hbs and all(h.role == "vehicle" and h.descriptor.obs_dim == OBS_DIM for h in hbs)
     assert [h.header.sequence for h in hbs] == list(range(len(hbs)))
     assert r.published == dict(obs=12, step=12, episode=6, heartbeat=r.heartbeats)
+    # the evaluation figures leave the episode cut by the budget out
+    assert r.summary["episodes"] == 2 and r.summary["success_rate"] == 1.0
+    assert r.summary["episode_length"] == 5.0 and r.summary["episodic_cost"] == 3.0
 
 
 def test_watchdog_brakes_and_bad_actions_are_never_executed(msgs):
