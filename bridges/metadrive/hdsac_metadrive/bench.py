@@ -55,8 +55,11 @@ def raw_loop(args) -> dict:
     steps = episodes = 0
     total_reward = 0.0
     t0 = time.monotonic()
+    env_s = 0.0
     while steps < args.steps:
+        t_env = time.monotonic()
         env.reset(seed=first + episodes % count)
+        env_s += time.monotonic() - t_env
         if human is not None:
             human.reset()
         ep_steps = 0
@@ -68,7 +71,9 @@ def raw_loop(args) -> dict:
                 v = human.judge(env.agent, a)
                 if v.decision.takeover:
                     a_b = v.a_h
+            t_env = time.monotonic()
             _, r, term, trunc, _ = env.step(np.asarray(a_b, dtype=np.float32))
+            env_s += time.monotonic() - t_env
             steps += 1
             ep_steps += 1
             total_reward += float(r)
@@ -78,7 +83,7 @@ def raw_loop(args) -> dict:
     dt = time.monotonic() - t0
     env.close()
     return dict(steps=steps, seconds=dt, steps_per_second=steps / dt, total_reward=total_reward,
-                episodes=episodes)
+                episodes=episodes, env_seconds=env_s)
 
 
 def bridge_round(args, py: str) -> dict:
@@ -115,6 +120,7 @@ def bridge_round(args, py: str) -> dict:
         with open(brep) as f:
             rep = json.load(f)
     return dict(steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
+                env_seconds=rep["env_seconds"],
                 total_reward=rep["total_reward"], episodes=len(rep["episodes"]),
                 watchdog_stops=rep["watchdog_stops"], latency_p50_us=rep["latency_p50_us"],
                 latency_p99_us=rep["latency_p99_us"], max_heartbeat_gap_s=rep["max_heartbeat_gap_s"])
@@ -153,6 +159,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     raw = max(raws, key=lambda r: r["steps_per_second"])
     br = max(bridges, key=lambda r: r["steps_per_second"])
     slower = 1.0 - br["steps_per_second"] / raw["steps_per_second"]
+    # Per step, outside MetaDrive: robust to machine load, which mostly stretches both loops.
+    per_step = lambda r: 1e6 * (r["seconds"] - r["env_seconds"]) / r["steps"]  # noqa: E731
+    raw_other_us = min(per_step(r) for r in raws)
+    bridge_other_us = min(per_step(b) for b in bridges)
+    env_us = min(1e6 * r["env_seconds"] / r["steps"] for r in raws + bridges)
     same = all(abs(b["total_reward"] - r["total_reward"]) < 1e-3 * max(1.0, abs(r["total_reward"]))
                for b, r in zip(bridges, raws))
     result = dict(action=args.action, human=args.human, steps=args.steps, rounds=args.rounds,
@@ -161,6 +172,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                   goal_at_most=0.15, same_trajectories=same,
                   bridge_latency_p50_us=br["latency_p50_us"], bridge_latency_p99_us=br["latency_p99_us"],
                   bridge_watchdog_stops=br["watchdog_stops"],
+                  env_us_per_step=env_us, raw_loop_other_us_per_step=raw_other_us,
+                  bridge_other_us_per_step=bridge_other_us,
+                  bridge_overhead_vs_env=(bridge_other_us - raw_other_us) / env_us,
                   bridge_max_heartbeat_gap_s=max(b["max_heartbeat_gap_s"] for b in bridges),
                   raw_rounds=[round(r["steps_per_second"], 1) for r in raws],
                   bridge_rounds=[round(b["steps_per_second"], 1) for b in bridges])
@@ -172,6 +186,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"  raw env.step loop      {raw['steps_per_second']:8.1f} steps/s")
         print(f"  bridge + instant actor {br['steps_per_second']:8.1f} steps/s   "
               f"({100 * slower:+.1f}% slower; goal <= 15%)")
+        print(f"  per step: MetaDrive {env_us:.0f} us; outside it raw loop {raw_other_us:.0f} us, bridge "
+              f"{bridge_other_us:.0f} us (+{100 * result['bridge_overhead_vs_env']:.1f}% of a step)")
         print(f"  action latency p50/p99 {br['latency_p50_us']:.0f} / {br['latency_p99_us']:.0f} us, "
               f"watchdog stops {br['watchdog_stops']}, max heartbeat gap "
               f"{result['bridge_max_heartbeat_gap_s']:.3f} s")

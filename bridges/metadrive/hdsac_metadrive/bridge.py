@@ -167,6 +167,9 @@ class BridgeReport:
     wall_seconds: float = 0.0
     #: From the first episode's reset to the end of the last step (no start-up, no peer wait).
     drive_seconds: float = 0.0
+    #: Of drive_seconds, the time inside MetaDrive (env.reset and env.step); the rest is the
+    #: bridge's own work, the wire and the actor.
+    env_seconds: float = 0.0
     #: steps / drive_seconds.
     steps_per_second: float = 0.0
     stopped_by: str = ""
@@ -234,16 +237,22 @@ def zenoh_config(listen: List[str], connect: List[str], mode: str = "peer"):
 
 class Publisher:
     """One protobuf message type on one key: encoding application/protobuf with the message
-    name as schema, express, blocking congestion control (as `ProtoPublisher`)."""
+    name as schema, blocking congestion control (never dropped), as `ProtoPublisher`.
 
-    def __init__(self, session, key: str, full_name: str, counts: Dict[str, int], topic: str):
+    `express` (sent at once, not batched) is for what the loop waits on: observations. An
+    express put from Python costs a send per call (measured 160 us under load against 5-8 us
+    batched) and the round trip is no shorter for the messages nobody waits on (step reports,
+    episode events, heartbeats), so those are batched by zenoh's transmit thread."""
+
+    def __init__(self, session, key: str, full_name: str, counts: Dict[str, int], topic: str,
+                 express: bool = True):
         import zenoh
 
         self._pub = session.declare_publisher(
             key,
             encoding=zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(full_name),
             congestion_control=zenoh.CongestionControl.BLOCK,
-            express=True,
+            express=express,
         )
         self._counts = counts
         self._topic = topic
@@ -353,11 +362,11 @@ class Bridge:
         vid, m, counts = s.vehicle_id, self.msgs, self.report.published
         sess = self._session
 
-        def pub(topic, cls):
+        def pub(topic, cls, express=False):
             name = cls.DESCRIPTOR.full_name
-            return Publisher(sess, P.key(vid, topic), name, counts, topic)
+            return Publisher(sess, P.key(vid, topic), name, counts, topic, express)
 
-        self._obs_pub = pub("obs", m.Observation)
+        self._obs_pub = pub("obs", m.Observation, express=True)
         self._step_pub = pub("step", m.StepReport)
         self._episode_pub = pub("episode", m.EpisodeEvent)
         self._heartbeat_pub = pub("heartbeat", m.Heartbeat)
@@ -521,7 +530,9 @@ class Bridge:
             while not self.stop.is_set() and not self._budget_reached():
                 seed = s.seed_for_episode(episode)
                 self.headers.episode_id = run_id + episode
+                t_env = time.monotonic()
                 obs, _info = env.reset(seed=seed)
+                r.env_seconds += time.monotonic() - t_env
                 if human is not None:
                     human.reset()
                 if self.human_input is not None:
@@ -568,7 +579,9 @@ class Bridge:
                             a_h = v.a_h
                             takeover, takeover_start = v.decision.takeover, v.decision.takeover_start
                     a_b = a_h if (takeover and a_h is not None) else a_n
+                    t_env = time.monotonic()
                     obs, reward, terminated, truncated, info = env.step(np.asarray(a_b, dtype=np.float32))
+                    r.env_seconds += time.monotonic() - t_env
                     if not _finite(obs) or len(obs) != self._obs_dim:
                         # Executed, but its next observation cannot be reported: the episode
                         # ends at the last good report.
