@@ -56,6 +56,7 @@ def raw_loop(args) -> dict:
     total_reward = 0.0
     t0 = time.monotonic()
     env_s = 0.0
+    env_us, other_us = [], []
     while steps < args.steps:
         t_env = time.monotonic()
         env.reset(seed=first + episodes % count)
@@ -64,6 +65,7 @@ def raw_loop(args) -> dict:
             human.reset()
         ep_steps = 0
         while True:
+            t_step = time.monotonic()
             # the actor sends float32 on the wire: round the same way
             a = [float(np.float32(x)) for x in act()]
             a_b = a
@@ -73,17 +75,21 @@ def raw_loop(args) -> dict:
                     a_b = v.a_h
             t_env = time.monotonic()
             _, r, term, trunc, _ = env.step(np.asarray(a_b, dtype=np.float32))
-            env_s += time.monotonic() - t_env
+            dt_env = time.monotonic() - t_env
+            env_s += dt_env
             steps += 1
             ep_steps += 1
             total_reward += float(r)
+            env_us.append(dt_env * 1e6)
+            other_us.append((time.monotonic() - t_step - dt_env) * 1e6)
             if term or trunc or ep_steps >= args.horizon or steps >= args.steps:
                 break
         episodes += 1
     dt = time.monotonic() - t0
     env.close()
     return dict(steps=steps, seconds=dt, steps_per_second=steps / dt, total_reward=total_reward,
-                episodes=episodes, env_seconds=env_s)
+                episodes=episodes, env_seconds=env_s, env_step_p50_us=sorted(env_us)[len(env_us) // 2],
+                other_p50_us=sorted(other_us)[len(other_us) // 2])
 
 
 def bridge_round(args, py: str) -> dict:
@@ -120,7 +126,8 @@ def bridge_round(args, py: str) -> dict:
         with open(brep) as f:
             rep = json.load(f)
     return dict(steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
-                env_seconds=rep["env_seconds"],
+                env_seconds=rep["env_seconds"], env_step_p50_us=rep["env_step_p50_us"],
+                other_p50_us=rep["other_p50_us"],
                 total_reward=rep["total_reward"], episodes=len(rep["episodes"]),
                 watchdog_stops=rep["watchdog_stops"], latency_p50_us=rep["latency_p50_us"],
                 latency_p99_us=rep["latency_p99_us"], max_heartbeat_gap_s=rep["max_heartbeat_gap_s"])
@@ -159,11 +166,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     raw = max(raws, key=lambda r: r["steps_per_second"])
     br = max(bridges, key=lambda r: r["steps_per_second"])
     slower = 1.0 - br["steps_per_second"] / raw["steps_per_second"]
-    # Per step, outside MetaDrive: robust to machine load, which mostly stretches both loops.
-    per_step = lambda r: 1e6 * (r["seconds"] - r["env_seconds"]) / r["steps"]  # noqa: E731
-    raw_other_us = min(per_step(r) for r in raws)
-    bridge_other_us = min(per_step(b) for b in bridges)
-    env_us = min(1e6 * r["env_seconds"] / r["steps"] for r in raws + bridges)
+    # Medians per step, inside and outside env.step: robust to machine load, whose stalls land
+    # in the mean of whichever loop they hit.
+    raw_other_us = min(r["other_p50_us"] for r in raws)
+    bridge_other_us = min(b["other_p50_us"] for b in bridges)
+    env_us = min(r["env_step_p50_us"] for r in raws + bridges)
     same = all(abs(b["total_reward"] - r["total_reward"]) < 1e-3 * max(1.0, abs(r["total_reward"]))
                for b, r in zip(bridges, raws))
     result = dict(action=args.action, human=args.human, steps=args.steps, rounds=args.rounds,
@@ -186,8 +193,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"  raw env.step loop      {raw['steps_per_second']:8.1f} steps/s")
         print(f"  bridge + instant actor {br['steps_per_second']:8.1f} steps/s   "
               f"({100 * slower:+.1f}% slower; goal <= 15%)")
-        print(f"  per step: MetaDrive {env_us:.0f} us; outside it raw loop {raw_other_us:.0f} us, bridge "
-              f"{bridge_other_us:.0f} us (+{100 * result['bridge_overhead_vs_env']:.1f}% of a step)")
+        print(f"  per step (medians): env.step {env_us:.0f} us; the rest: raw loop {raw_other_us:.0f} us, "
+              f"bridge {bridge_other_us:.0f} us (+{100 * result['bridge_overhead_vs_env']:.1f}% of an env.step)")
         print(f"  action latency p50/p99 {br['latency_p50_us']:.0f} / {br['latency_p99_us']:.0f} us, "
               f"watchdog stops {br['watchdog_stops']}, max heartbeat gap "
               f"{result['bridge_max_heartbeat_gap_s']:.3f} s")

@@ -170,6 +170,10 @@ class BridgeReport:
     #: Of drive_seconds, the time inside MetaDrive (env.reset and env.step); the rest is the
     #: bridge's own work, the wire and the actor.
     env_seconds: float = 0.0
+    #: Median per step of env.step, and of everything else in a step (publishing, waiting for
+    #: the action, the human's judgement, the report): the bridge's own cost per step.
+    env_step_p50_us: Optional[float] = None
+    other_p50_us: Optional[float] = None
     #: steps / drive_seconds.
     steps_per_second: float = 0.0
     stopped_by: str = ""
@@ -319,6 +323,8 @@ class Bridge:
         self._hb_lock = threading.Lock()
         self._act_q: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
         self._latencies: List[float] = []
+        self._env_us: List[float] = []
+        self._other_us: List[float] = []
         self._obs_dim = 0
         self._step_now = 0
         self._last_hb = None
@@ -554,6 +560,7 @@ class Bridge:
                         t0 = time.monotonic()
                         r.learner_timeouts += int(self.pacing.wait(r.steps, self.stop))
                         r.learner_wait_seconds += time.monotonic() - t0
+                    t_step = time.monotonic()
                     step = stats.episode_length
                     self._step_now = step
                     header = self.headers.next("obs", step)
@@ -581,7 +588,8 @@ class Bridge:
                     a_b = a_h if (takeover and a_h is not None) else a_n
                     t_env = time.monotonic()
                     obs, reward, terminated, truncated, info = env.step(np.asarray(a_b, dtype=np.float32))
-                    r.env_seconds += time.monotonic() - t_env
+                    env_dt = time.monotonic() - t_env
+                    r.env_seconds += env_dt
                     if not _finite(obs) or len(obs) != self._obs_dim:
                         # Executed, but its next observation cannot be reported: the episode
                         # ends at the last good report.
@@ -618,6 +626,8 @@ class Bridge:
                         watchdog_stop=watchdog,
                     )
                     self._step_pub.put(rep)
+                    self._env_us.append(env_dt * 1e6)
+                    self._other_us.append((time.monotonic() - t_step - env_dt) * 1e6)
                     last = out
                     r.human_steps += int(takeover)
                     r.takeovers += int(takeover_start)
@@ -687,6 +697,8 @@ class Bridge:
                 r.drive_seconds = time.monotonic() - drive_start
             r.steps_per_second = r.steps / r.drive_seconds if r.drive_seconds > 0 else 0.0
             r.summarize()
+            r.env_step_p50_us = quantile(sorted(self._env_us), 0.5)
+            r.other_p50_us = quantile(sorted(self._other_us), 0.5)
             lat = sorted(self._latencies)
             r.latency_p50_us = quantile(lat, 0.5)
             r.latency_p99_us = quantile(lat, 0.99)
