@@ -531,7 +531,7 @@ class Bridge:
         drive_start = None
         try:
             self._wait_for_peer()
-            drive_start = time.monotonic()
+            drive_start = next_tick = time.monotonic()
             episode = 0
             while not self.stop.is_set() and not self._budget_reached():
                 seed = s.seed_for_episode(episode)
@@ -555,7 +555,9 @@ class Bridge:
                         now = time.monotonic()
                         if next_tick > now:
                             time.sleep(next_tick - now)
-                        next_tick = max(next_tick + period, time.monotonic())
+                        # A late step moves the tick: the next one is a full period after it,
+                        # never bunched up behind it.
+                        next_tick = max(next_tick, now) + period
                     if self.pacing is not None:
                         t0 = time.monotonic()
                         r.learner_timeouts += int(self.pacing.wait(r.steps, self.stop))

@@ -286,3 +286,13 @@ def test_through_a_router_in_client_mode(msgs):
         actor_session.close()
     finally:
         router.close()
+
+
+def test_realtime_clock_and_episode_budget(msgs):
+    env = FakeEnv(length=3)
+    net = Net(msgs, env, clock="realtime", hz=50.0, episodes=2)
+    r = net.run()
+    assert (r.steps, len(r.episodes), r.stopped_by) == (6, 2, "budget")
+    assert all(e.ended_by == "terminated" for e in r.episodes)
+    # 6 ticks of 20 ms: the first at once
+    assert 0.09 <= r.drive_seconds < 1.0
