@@ -548,7 +548,8 @@ class Bridge:
                 start = P.episode_start(msgs, self.headers.next("episode", 0), seed)
                 self._episode_pub.put(start)
                 stats = EpisodeStats(episode_id=self.headers.episode_id, seed=seed)
-                problem = P.obs_problem(obs.tolist(), self._obs_dim)
+                obs_list = obs.tolist()  # the values of the next Observation
+                problem = P.obs_problem(obs_list, self._obs_dim)
                 last = None
                 while problem is None:
                     if s.clock == "realtime":
@@ -568,7 +569,7 @@ class Bridge:
                     header = self.headers.next("obs", step)
                     obs_seq = header.sequence
                     published = time.monotonic()
-                    self._obs_pub.put(msgs.Observation(header=header, values=obs.tolist(), dims=self._obs_dim))
+                    self._obs_pub.put(msgs.Observation(header=header, values=obs_list, dims=self._obs_dim))
                     answer = self.wait_action(obs_seq, published + deadline)
                     if answer is None:
                         a_n, policy_version, watchdog = P.BRAKE, 0, True
@@ -597,6 +598,7 @@ class Bridge:
                         # ends at the last good report.
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
+                    obs_list = obs.tolist()
                     reward, cost = float(reward), float(info.get("cost", 0.0))
                     if s.takeover_cost != "off" and a_h is not None:
                         charged = takeover_start if s.takeover_cost == "start" else takeover
@@ -613,7 +615,7 @@ class Bridge:
                     rep = P.step_report(
                         msgs,
                         self.headers.next("step", step),
-                        next_obs=obs.tolist(),
+                        next_obs=obs_list,
                         a_n=a_n,
                         a_h=a_h,
                         a_b=a_b,
