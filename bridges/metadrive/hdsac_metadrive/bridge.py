@@ -79,6 +79,10 @@ class BridgeSettings:
     human_timeout_ms: int = 500
     #: Episode ids are run_id + episode index (None: ms since the epoch * 1000, as sessions do).
     run_id: Optional[int] = None
+    #: Every topic's header sequence starts here. A bridge restarted under the same vehicle id
+    #: must start above what its predecessor sent, or readers (ingest's assembler) take its
+    #: messages for late duplicates.
+    first_sequence: int = 0
     #: Before the first episode wait this long for a subscriber of the obs key (0: do not wait).
     wait_for_peer_s: float = 30.0
     seed: int = 0
@@ -108,7 +112,7 @@ class BridgeSettings:
             raise ValueError("no network: give --listen ENDPOINT and/or --connect ENDPOINT")
         if self.hz <= 0 or self.horizon <= 0 or self.num_scenarios <= 0:
             raise ValueError("hz, horizon and num_scenarios must be > 0")
-        for name in ("steps", "episodes", "learner_slack_steps", "action_deadline_ms"):
+        for name in ("steps", "episodes", "learner_slack_steps", "action_deadline_ms", "first_sequence"):
             v = getattr(self, name)
             if v is not None and v < 0:
                 raise ValueError(f"{name} must be >= 0")
@@ -317,7 +321,7 @@ class Bridge:
         self.report = BridgeReport()
         self.stop = threading.Event()
         self.stop_reason = ""
-        self.headers = P.Headers(msgs, settings.vehicle_id)
+        self.headers = P.Headers(msgs, settings.vehicle_id, settings.first_sequence)
         self._env = env
         self._human = human
         self._hb_lock = threading.Lock()

@@ -147,6 +147,13 @@ def parser() -> argparse.ArgumentParser:
         help=f"vehicle heartbeat period, also while idle (default {d.heartbeat_period_ms})",
     )
     g.add_argument("--run-id", type=int, default=None, help="episode ids start here (default: ms since epoch * 1000)")
+    g.add_argument(
+        "--first-sequence",
+        type=int,
+        default=None,
+        help="header sequences of every topic start here (default 0); a bridge restarted under "
+        "the same vehicle id must start above its predecessor's",
+    )
     g = p.add_argument_group("human")
     g.add_argument(
         "--human",

@@ -230,11 +230,11 @@ def obs_problem(values: Sequence[float], dims: int) -> Optional[str]:
 class Headers:
     """Headers of one vehicle: a sequence counter per topic, the current episode id."""
 
-    def __init__(self, msgs: Messages, vehicle_id: str):
+    def __init__(self, msgs: Messages, vehicle_id: str, first_sequence: int = 0):
         self.msgs = msgs
         self.vehicle_id = validate_vehicle_id(vehicle_id)
         self.episode_id = 0
-        self._seq = {t: 0 for t in TOPICS}
+        self._seq = {t: first_sequence for t in TOPICS}
 
     def next(self, topic: str, step: int, stamp_ns: Optional[int] = None):
         """The header of the next message on `topic` (its sequence counter advances)."""

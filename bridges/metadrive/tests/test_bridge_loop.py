@@ -288,6 +288,14 @@ def test_through_a_router_in_client_mode(msgs):
         router.close()
 
 
+def test_a_restarted_bridge_continues_the_sequences(msgs):
+    net = Net(msgs, FakeEnv(length=100), steps=3, first_sequence=500)
+    net.run()
+    assert [o.header.sequence for o in net.of("obs")] == [500, 501, 502]
+    assert [s.header.sequence for s in net.of("step")] == [500, 501, 502]
+    assert net.of("episode")[0].header.sequence == 500
+
+
 def test_realtime_clock_and_episode_budget(msgs):
     env = FakeEnv(length=3)
     net = Net(msgs, env, clock="realtime", hz=50.0, episodes=2)
