@@ -167,3 +167,59 @@ def test_bridge_on_metadrive_records_what_it_reports(msgs, hdsac_bin, tmp_path):
     with open(table / "meta" / "info.json") as f:
         info = json.load(f)
     assert info["dims"]["obs"] == 259
+
+
+def test_a_killed_bridge_and_its_restart_ingest_as_two_chains(msgs, hdsac_bin, tmp_path):
+    """SIGKILL mid-episode: heartbeats stop, no END comes; a new bridge with --first-sequence
+    above the old one's drives on, and ingest keeps every transition of both."""
+    import zenoh
+
+    rec_ep, ep = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    mcap = tmp_path / "kill.mcap"
+    rec = subprocess.Popen([hdsac_bin, "record", "--listen", rec_ep, "-o", str(mcap)],
+                           stderr=subprocess.PIPE, text=True)
+    assert "recording" in rec.stderr.readline()
+    peer = zenoh.open(zenoh_config([ep], [rec_ep]))
+    beats = []
+    hb_sub = peer.declare_subscriber(P.key(VID, "heartbeat"), lambda s: beats.append(time.monotonic()))
+    actor = Actor(msgs, peer, VID, action="0.0,0.3")
+    time.sleep(0.3)
+
+    def bridge(*extra):
+        return subprocess.Popen(
+            [sys.executable, os.path.join(HERE, "hdsac_metadrive_bridge.py"), "--connect", ep, "--connect",
+             rec_ep, "--vehicle-id", VID, "--hdsac", hdsac_bin, "--scenarios", "100..101", "--horizon", "400",
+             "--human", "none", "--no-learner-pacing", "--log-level", "WARNING", *extra])
+
+    try:
+        first = bridge()
+        wait_until(lambda: actor.counts["observations"] >= 80, 120, "the first bridge's steps", first)
+        first.kill()
+        first.wait(timeout=30)
+        killed_at = time.monotonic()
+        time.sleep(1.0)
+        assert not [t for t in beats if t > killed_at + 0.3], "heartbeats after the kill"
+        sent_by_first = actor.counts["observations"]
+        report = tmp_path / "second.json"
+        second = bridge("--first-sequence", "1000000", "--steps", "60", "--report", str(report))
+        assert second.wait(timeout=120) == 0
+        time.sleep(0.5)
+    finally:
+        for p in (locals().get("first"), locals().get("second")):
+            if p is not None and p.poll() is None:
+                p.kill()
+        rec.send_signal(signal.SIGINT)
+        rec.wait(timeout=60)
+    hb_sub.undeclare()
+    peer.close()
+    r = json.loads(report.read_text())
+    assert r["steps"] == 60
+    ins = hdsac_json(hdsac_bin, "inspect", str(mcap))
+    # the first bridge's reports up to the kill (the observation in flight has none) and all
+    # of the second's
+    assert sent_by_first - 1 <= ins["transitions"] - 60 <= sent_by_first
+    assert ins["episodes"] == 2
+    table = tmp_path / "replay"
+    subprocess.run([hdsac_bin, "ingest", str(mcap), "-o", str(table)], check=True, capture_output=True,
+                   timeout=120)
+    assert hdsac_json(hdsac_bin, "inspect", str(table))["transitions"] == ins["transitions"]
