@@ -10,6 +10,7 @@ pub mod inspect;
 pub mod online;
 pub mod online_curves;
 pub mod record;
+pub mod schemas;
 pub mod serve;
 pub mod sim;
 pub mod sim_record;
