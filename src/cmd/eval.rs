@@ -34,9 +34,14 @@ pub struct EvalArgs {
     /// Print exactly one JSON object (the keys of `hdsac sim --json`) instead of tables.
     #[arg(long)]
     pub json: bool,
-    /// Also print one row per episode.
+    /// Also print one row per episode (native simulator only).
     #[arg(long)]
     pub per_episode: bool,
+    /// Where to drive: the native simulator, or the real MetaDrive through its bridge
+    /// (`scripts/setup-metadrive.sh`; `test` then means MetaDrive's held-out seeds 1000..1049
+    /// and the bridge's output goes to `eval-metadrive.log` beside the checkpoint).
+    #[arg(long, value_enum, default_value_t = super::metadrive::VehicleKind::Native)]
+    pub vehicle: super::metadrive::VehicleKind,
 }
 
 /// The checkpoint directory behind `path`: itself when it holds a manifest, else `path/checkpoint`.
@@ -57,6 +62,27 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     let (mut algo, manifest) = registry::from_checkpoint(&dir)
         .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
     let steps = algo.steps();
+    if args.vehicle == super::metadrive::VehicleKind::Metadrive {
+        let summary = super::metadrive::evaluate(
+            hdsac_online::session::clone_algorithm(algo.as_ref())?,
+            args.scenarios,
+            args.episodes,
+            args.horizon,
+            args.stochastic,
+            &dir.join("eval-metadrive.log"),
+        )?;
+        let title = format!(
+            "eval on MetaDrive: {} after {} steps, x{}",
+            manifest.algorithm, steps, args.episodes
+        );
+        let report = RunReport {
+            episodes: Vec::new(),
+            summary,
+            steps: 0,
+            seconds: 0.0,
+        };
+        return Ok((report, title));
+    }
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
     let mut env = make_env(args.horizon)?;
     let mut progress = Progress::new(args.episodes, !show_progress);

@@ -7,6 +7,7 @@ pub mod bench_ingest;
 pub mod eval;
 pub mod ingest;
 pub mod inspect;
+pub mod metadrive;
 pub mod online;
 pub mod online_curves;
 pub mod record;

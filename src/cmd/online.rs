@@ -20,6 +20,7 @@ use hdsac_sim::{Env, ScenarioSet};
 use hdsac_train::AlgoKind;
 use hdsac_train::{registry, save_checkpoint};
 
+use super::metadrive::{Bridge, VehicleKind};
 use crate::policy_driver::PolicyDriver;
 use crate::report::{Summary, progress};
 
@@ -56,6 +57,12 @@ pub struct OnlineArgs {
     /// Their output goes to `<out>/workers/<id>.log`.
     #[arg(long, conflicts_with = "vehicles")]
     pub workers: Option<u32>,
+    /// What the workers are: the native simulator, or the real MetaDrive through
+    /// `bridges/metadrive` (one bridge process per env; needs `scripts/setup-metadrive.sh`).
+    /// With `metadrive` the session runs on 1 bridge unless --workers says more, and the
+    /// evaluation after it runs on MetaDrive's held-out seeds too.
+    #[arg(long, value_enum, default_value_t = VehicleKind::Native)]
+    pub vehicle: VehicleKind,
     /// Drive vehicles already running elsewhere (e.g. `hdsac sim serve` or the MetaDrive
     /// bridge on other hosts) instead of the embedded one: their ids, comma-separated. Needs
     /// --connect (or --listen for them to connect here). The session ends when they reported
@@ -128,6 +135,14 @@ fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
         cfg.fleet.workers = n;
         cfg.fleet.vehicles.clear();
     }
+    if args.vehicle == VehicleKind::Metadrive {
+        if !args.vehicles.is_empty() {
+            bail!("--vehicle metadrive starts its bridges itself; --vehicles names running ones");
+        }
+        // MetaDrive's engine is a singleton: one bridge process per env, at least one.
+        cfg.fleet.workers = cfg.fleet.workers.max(1);
+        cfg.fleet.vehicles.clear();
+    }
     if !args.vehicles.is_empty() {
         cfg.fleet.vehicles.clone_from(&args.vehicles);
         cfg.fleet.workers = 0;
@@ -161,11 +176,19 @@ pub fn worker_command(exe: &Path, out: &Path, spec: &WorkerSpec) -> std::process
     for e in &spec.connect {
         c.args(["--connect", e]);
     }
+    log_worker_output(&mut c, out, spec.vehicle.as_str());
+    c.stdin(std::process::Stdio::null());
+    c
+}
+
+/// Sends a worker's stdout and stderr to `<out>/workers/<id>.log` (appending: a restarted
+/// worker logs after its predecessor).
+pub(crate) fn log_worker_output(c: &mut std::process::Command, out: &Path, id: &str) {
     let log = std::fs::create_dir_all(out.join("workers")).and_then(|()| {
         std::fs::OpenOptions::new()
             .create(true)
             .append(true)
-            .open(out.join("workers").join(format!("{}.log", spec.vehicle)))
+            .open(out.join("workers").join(format!("{id}.log")))
     });
     match log.and_then(|f| f.try_clone().map(|g| (f, g))) {
         Ok((f, g)) => {
@@ -177,8 +200,6 @@ pub fn worker_command(exe: &Path, out: &Path, spec: &WorkerSpec) -> std::process
                 .stderr(std::process::Stdio::null());
         }
     }
-    c.stdin(std::process::Stdio::null());
-    c
 }
 
 #[derive(Debug)]
@@ -309,7 +330,14 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     };
     let resume = prev.as_ref().map(|p| p.resume.clone());
     let exe = std::env::current_exe().context("finding this program to start workers")?;
-    let launcher = |spec: &WorkerSpec| worker_command(&exe, out, spec);
+    let bridge = match args.vehicle {
+        VehicleKind::Native => None,
+        VehicleKind::Metadrive => Some(Bridge::locate()?),
+    };
+    let launcher = |spec: &WorkerSpec| match &bridge {
+        Some(b) => super::metadrive::worker_command(b, &exe, out, &this, spec),
+        None => worker_command(&exe, out, spec),
+    };
     let mut session = run_session(
         &this,
         &recording,
@@ -340,7 +368,17 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     )?;
     let wall_seconds = started.elapsed().as_secs_f64();
 
-    let eval = if args.eval_episodes > 0 {
+    let eval = if args.eval_episodes > 0 && args.vehicle == VehicleKind::Metadrive {
+        let policy = hdsac_online::session::clone_algorithm(session.learner.algo.as_ref())?;
+        Some(super::metadrive::evaluate(
+            policy,
+            ScenarioSet::TEST,
+            args.eval_episodes,
+            cfg.env.horizon.unwrap_or(1000),
+            false,
+            &out.join("eval-metadrive.log"),
+        )?)
+    } else if args.eval_episodes > 0 {
         let mut env = Env::generated(cfg.env.clone())?;
         let mut driver = PolicyDriver::new(session.learner.algo.as_mut(), true)?;
         let r = run(

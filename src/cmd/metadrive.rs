@@ -1,0 +1,214 @@
+//! The real MetaDrive behind the same protocol: the bridge (`bridges/metadrive`, Python, its venv
+//! from `scripts/setup-metadrive.sh`) started as a session's worker process, and a policy
+//! evaluated on it. The bridge is one more vehicle: everything else is the session's own code.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use anyhow::{Context, Result, bail};
+use hdsac_online::actor::{ActorHandle, ActorSettings};
+use hdsac_online::config::{ClockMode, NetConfig};
+use hdsac_online::fleet::WorkerSpec;
+use hdsac_online::{SessionConfig, net};
+use hdsac_schemas::VehicleId;
+use hdsac_sim::ScenarioSet;
+use hdsac_sim::rollout::RunSummary;
+use hdsac_train::Algorithm;
+
+/// Which vehicle a session or an evaluation drives.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum VehicleKind {
+    /// The native simulator (embedded, or `hdsac sim serve` workers).
+    #[default]
+    Native,
+    /// The real MetaDrive through `bridges/metadrive` (one process per env).
+    Metadrive,
+}
+
+/// Observation layout the bridge announces.
+pub const METADRIVE_LAYOUT: &str = "metadrive-259";
+
+/// Where the bridge and its Python are.
+#[derive(Clone, Debug)]
+pub struct Bridge {
+    python: PathBuf,
+    script: PathBuf,
+}
+
+impl Bridge {
+    /// The venv of `scripts/setup-metadrive.sh` (`$HDSAC_METADRIVE_VENV`, default
+    /// `~/.cache/hdsac-metadrive-venv`) and the bridge script (`$HDSAC_METADRIVE_BRIDGE`, else
+    /// `bridges/metadrive/` under the working directory or this source tree).
+    ///
+    /// # Errors
+    /// When the venv or the script is missing (with what to run).
+    pub fn locate() -> Result<Self> {
+        let venv = std::env::var_os("HDSAC_METADRIVE_VENV").map_or_else(
+            || {
+                let home = std::env::var_os("HOME").unwrap_or_default();
+                PathBuf::from(home).join(".cache/hdsac-metadrive-venv")
+            },
+            PathBuf::from,
+        );
+        let python = venv.join("bin/python");
+        if !python.is_file() {
+            bail!(
+                "no MetaDrive venv at {}: run scripts/setup-metadrive.sh (or set HDSAC_METADRIVE_VENV)",
+                venv.display()
+            );
+        }
+        let rel = Path::new("bridges/metadrive/hdsac_metadrive_bridge.py");
+        let candidates: Vec<PathBuf> = match std::env::var_os("HDSAC_METADRIVE_BRIDGE") {
+            Some(p) => vec![PathBuf::from(p)],
+            None => vec![
+                rel.to_path_buf(),
+                Path::new(env!("CARGO_MANIFEST_DIR")).join(rel),
+            ],
+        };
+        let Some(script) = candidates.iter().find(|p| p.is_file()).cloned() else {
+            bail!(
+                "the MetaDrive bridge is not at {} (set HDSAC_METADRIVE_BRIDGE)",
+                candidates
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" or ")
+            );
+        };
+        Ok(Self { python, script })
+    }
+
+    /// `python bridge.py --hdsac EXE` (the bridge asks this binary for the schemas).
+    fn command(&self, exe: &Path) -> Command {
+        let mut c = Command::new(&self.python);
+        c.arg(&self.script).arg("--hdsac").arg(exe);
+        c.stdin(Stdio::null());
+        c
+    }
+}
+
+/// The bridge's name for a scenario set (its `train`/`test` are MetaDrive's own seeds).
+fn bridge_scenarios(set: ScenarioSet) -> String {
+    if set == ScenarioSet::TRAIN {
+        "train".into()
+    } else if set == ScenarioSet::TEST {
+        "test".into()
+    } else {
+        format!("{}..{}", set.first, set.last)
+    }
+}
+
+/// The command line of one bridge worker of a session: the session's clock, watchdog, pacing,
+/// horizon and takeover level, output to `<out>/workers/<id>.log`.
+#[must_use]
+pub fn worker_command(
+    bridge: &Bridge,
+    exe: &Path,
+    out: &Path,
+    cfg: &SessionConfig,
+    spec: &WorkerSpec,
+) -> Command {
+    let mut c = bridge.command(exe);
+    let deadline = u64::try_from(cfg.clock.deadline().as_millis()).unwrap_or(u64::MAX);
+    c.args(["--vehicle-id", spec.vehicle.as_str()])
+        .args(["--steps", &spec.steps.to_string()])
+        .args(["--scenarios", &bridge_scenarios(cfg.scenarios)])
+        .args(["--horizon", &cfg.env.horizon.unwrap_or(1000).to_string()])
+        .args(["--action-deadline-ms", &deadline.to_string()])
+        .args([
+            "--learner-timeout-ms",
+            &cfg.clock.learner_timeout_ms.to_string(),
+        ])
+        .args(["--free-level", &cfg.human.takeover.free_level.to_string()]);
+    match cfg.clock.mode {
+        ClockMode::Lockstep => c.args(["--clock", "lockstep"]),
+        ClockMode::Realtime => c.args(["--clock", "realtime", "--hz", &cfg.clock.hz.to_string()]),
+    };
+    match cfg.clock.learner_slack_steps {
+        Some(s) => c.args(["--learner-slack-steps", &s.to_string()]),
+        None => c.arg("--no-learner-pacing"),
+    };
+    c.args([
+        "--human",
+        if cfg.human.disabled { "none" } else { "expert" },
+    ]);
+    for e in &spec.connect {
+        c.args(["--connect", e]);
+    }
+    super::online::log_worker_output(&mut c, out, spec.vehicle.as_str());
+    c
+}
+
+/// Drives `episodes` episodes of `scenarios` on MetaDrive with `algo`'s policy (its mean
+/// unless `stochastic`), nobody taking over; the bridge's summary has the keys of
+/// `hdsac sim --json`. The bridge's output goes to `log`.
+///
+/// # Errors
+/// No venv or bridge, zenoh failures, the bridge failing, or a report without a summary.
+pub fn evaluate(
+    algo: Box<dyn Algorithm + Send>,
+    scenarios: ScenarioSet,
+    episodes: u64,
+    horizon: u32,
+    stochastic: bool,
+    log: &Path,
+) -> Result<RunSummary> {
+    let bridge = Bridge::locate()?;
+    let exe = std::env::current_exe().context("finding this program for the bridge")?;
+    let net = net::with_free_ports(&NetConfig::default());
+    let session = net::open(&net)?;
+    let vehicle = VehicleId::new("metadrive-eval")?;
+    let actor = ActorHandle::spawn(
+        &session,
+        &vehicle,
+        algo,
+        ActorSettings {
+            deterministic: !stochastic,
+            obs_layout: METADRIVE_LAYOUT.into(),
+            ..ActorSettings::default()
+        },
+    )?;
+    let dir = tempfile::tempdir()?;
+    let report = dir.path().join("report.json");
+    let mut c = bridge.command(&exe);
+    c.args(["--vehicle-id", vehicle.as_str()])
+        .args(["--scenarios", &bridge_scenarios(scenarios)])
+        .args(["--episodes", &episodes.to_string()])
+        .args(["--horizon", &horizon.to_string()])
+        .args(["--human", "none", "--no-learner-pacing"])
+        .arg("--report")
+        .arg(&report);
+    for e in &net.listen {
+        c.args(["--connect", e]);
+    }
+    let file = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    c.stdout(file.try_clone()?).stderr(file);
+    let status = c
+        .status()
+        .context("starting the MetaDrive bridge (scripts/setup-metadrive.sh)")?;
+    let actor = actor.stop();
+    drop(session);
+    if !status.success() {
+        bail!(
+            "the MetaDrive bridge failed ({status}); see {}",
+            log.display()
+        );
+    }
+    actor?;
+    let text = std::fs::read_to_string(&report)
+        .with_context(|| format!("the bridge wrote no report; see {}", log.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    serde_json::from_value(v["summary"].clone()).context("the bridge's report has no summary")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scenario_sets_keep_the_bridges_names() {
+        assert_eq!(bridge_scenarios(ScenarioSet::TRAIN), "train");
+        assert_eq!(bridge_scenarios(ScenarioSet::TEST), "test");
+        assert_eq!(bridge_scenarios(ScenarioSet { first: 5, last: 9 }), "5..9");
+    }
+}
