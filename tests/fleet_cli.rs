@@ -198,8 +198,10 @@ fn two_workers_feed_one_learner_and_a_killed_worker_is_restarted() {
         SessionAlgo::Fresh,
         None,
         &mut |v| {
-            // Mid-episode for both (episodes are 100 steps unless one crashes).
-            if killed.is_none() && v.steps >= 250 {
+            // Mid-episode for w1 (episodes are 100 steps unless one crashes): w2 is frozen
+            // at about 50 of its steps, so at 280 in all w1 is about 30 into its third episode
+            // (at 250 it sat on the boundary at 200 and the kill could land between episodes).
+            if killed.is_none() && v.steps >= 280 {
                 let pid = worker_pid(&log).expect("w1 printed no pid");
                 let ok = Command::new("kill")
                     .args(["-KILL", &pid.to_string()])

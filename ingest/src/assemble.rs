@@ -476,7 +476,10 @@ impl Assembler {
         }
         let Some(h) = &e.header else { return };
         if e.kind == v1::episode_event::Kind::End as i32 {
-            // Nothing may join an episode after its end.
+            // Everything the vehicle sent before its End joins first (reports still held for
+            // reordering, e.g. after a gap), then nothing may join the episode any more.
+            let id = h.vehicle_id.clone();
+            while self.release(&id, true) {}
             if let Some(state) = self.vehicles.get_mut(&h.vehicle_id) {
                 if state
                     .chain
@@ -711,6 +714,26 @@ mod tests {
         assert!(c.next_obs.iter().all(|x| x.is_finite()));
         // Steps 0 and 2 survive; 1 and 3 are lost, and 2 has no observation.
         assert_eq!(c.len(), 1);
+    }
+
+    /// A vehicle restarted above its predecessor's sequences (a gap) ends its episode while its
+    /// last reports are still held for reordering: the End releases them first, so none is
+    /// lost (ingest of a killed-and-restarted MetaDrive bridge kept one report too few).
+    #[test]
+    fn an_end_event_releases_the_reports_held_after_a_gap() {
+        let mut msgs = episode("car", 1, 6, 0);
+        msgs.truncate(4); // killed after 3 reports, no End
+        msgs.extend(episode("car", 2, 3, 1000));
+        msgs.push(StreamMessage::Episode(v1::EpisodeEvent {
+            header: header("car", 1, 2, 3),
+            kind: v1::episode_event::Kind::End as i32,
+            ..Default::default()
+        }));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        assert_eq!(c.len(), 3 + 3, "{:?}", a.report());
+        assert_eq!(a.report().gap_count, 1);
+        assert_eq!(a.report().episodes["car/2"].transitions, 3);
     }
 
     #[test]
