@@ -361,11 +361,18 @@ pub fn mix_human(
             },
         ),
     };
-    let a_b = match a_h {
-        Some(a) if decision.takeover => a,
+    (a_h, decision, behavior_action(a_n, a_h, decision.takeover))
+}
+
+/// The executed action `a_b = I * a_h + (1 - I) * a_n`: the human's action while it takes over
+/// (`takeover` with an `a_h`), the agent's otherwise. Every human source (the simulated one,
+/// real input devices) mixes with this rule.
+#[must_use]
+pub fn behavior_action(a_n: [f32; 2], a_h: Option<[f32; 2]>, takeover: bool) -> [f32; 2] {
+    match a_h {
+        Some(a) if takeover => a,
         _ => a_n,
-    };
-    (a_h, decision, a_b)
+    }
 }
 
 /// Runs one episode of scenario `seed`.

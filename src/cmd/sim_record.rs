@@ -11,10 +11,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use anyhow::Context;
 use hdsac_ingest::{RecordError, Recorder, RecorderOptions};
 use hdsac_online::convert::{self, Headers};
-use hdsac_schemas::google::protobuf::Timestamp;
-use hdsac_schemas::{Topic, VehicleId, foxglove, v1};
-use hdsac_sim::geom::{OrientedBox, Vec2};
-use hdsac_sim::map::LineType;
+use hdsac_online::scene;
+use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_sim::rollout::{EpisodeStats, StepObserver, StepRecord};
 use hdsac_sim::vehicle::ENV_DT;
 use hdsac_sim::{Env, Observation};
@@ -23,8 +21,6 @@ use hdsac_sim::{Env, Observation};
 pub const SIM_VEHICLE_ID: &str = "sim-0";
 /// A heartbeat every this many steps (and at every episode start).
 const HEARTBEAT_EVERY: u64 = 100;
-/// Sampling step along curved lane edges for the scene's road lines (m).
-const LINE_STEP_M: f64 = 2.0;
 
 /// Records a run; errors are kept and returned by [`SimRecorder::finish`] since observer hooks
 /// cannot fail.
@@ -156,128 +152,9 @@ impl StepObserver for SimRecorder {
     }
 
     fn on_env(&mut self, env: &Env) {
-        let ts = timestamp(self.stamp());
-        let mut entities = Vec::with_capacity(2);
-        if std::mem::take(&mut self.send_map) {
-            entities.push(map_entity(env, ts));
-        }
-        entities.push(actors_entity(env, ts));
-        let msg = foxglove::SceneUpdate {
-            deletions: Vec::new(),
-            entities,
-        };
+        let with_map = std::mem::take(&mut self.send_map);
+        let msg = scene::scene_update(env, self.stamp(), with_map);
         self.write(Topic::Scene, &msg);
-    }
-}
-
-fn timestamp(ns: u64) -> Timestamp {
-    Timestamp {
-        seconds: i64::try_from(ns / 1_000_000_000).unwrap_or(i64::MAX),
-        nanos: i32::try_from(ns % 1_000_000_000).unwrap_or(0),
-    }
-}
-
-fn color(r: f64, g: f64, b: f64) -> Option<foxglove::Color> {
-    Some(foxglove::Color { r, g, b, a: 1.0 })
-}
-
-fn point(p: Vec2) -> foxglove::Point3 {
-    foxglove::Point3 {
-        x: p.x,
-        y: p.y,
-        z: 0.0,
-    }
-}
-
-/// Lane edges as line strips: continuous lines white, broken ones grey.
-fn map_entity(env: &Env, ts: Timestamp) -> foxglove::SceneEntity {
-    let mut lines = Vec::new();
-    for lane in env.map().network.roads.iter().flat_map(|r| r.lanes.iter()) {
-        for (line, side) in [(lane.line_left, 1.0), (lane.line_right, -1.0)] {
-            let c = match line {
-                LineType::None => continue,
-                LineType::Broken => color(0.6, 0.6, 0.6),
-                LineType::Continuous | LineType::Side => color(1.0, 1.0, 1.0),
-            };
-            let len = lane.length();
-            let steps = if lane.curvature() == 0.0 {
-                1
-            } else {
-                (len / LINE_STEP_M).ceil().max(1.0) as usize
-            };
-            let lat = side * lane.width / 2.0;
-            lines.push(foxglove::LinePrimitive {
-                r#type: foxglove::line_primitive::Type::LineStrip as i32,
-                thickness: 0.15,
-                points: (0..=steps)
-                    .map(|k| point(lane.position(len * k as f64 / steps as f64, lat)))
-                    .collect(),
-                color: c,
-                ..Default::default()
-            });
-        }
-    }
-    foxglove::SceneEntity {
-        timestamp: Some(ts),
-        frame_id: "map".into(),
-        id: "road".into(),
-        lines,
-        ..Default::default()
-    }
-}
-
-fn cube(b: &OrientedBox, height: f64, c: Option<foxglove::Color>) -> foxglove::CubePrimitive {
-    let half = b.heading / 2.0;
-    foxglove::CubePrimitive {
-        pose: Some(foxglove::Pose {
-            position: Some(foxglove::Vector3 {
-                x: b.center.x,
-                y: b.center.y,
-                z: height / 2.0,
-            }),
-            orientation: Some(foxglove::Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: half.sin(),
-                w: half.cos(),
-            }),
-        }),
-        size: Some(foxglove::Vector3 {
-            x: 2.0 * b.half_length,
-            y: 2.0 * b.half_width,
-            z: height,
-        }),
-        color: c,
-    }
-}
-
-/// Ego (blue), traffic (grey) and static objects (orange) as boxes.
-fn actors_entity(env: &Env, ts: Timestamp) -> foxglove::SceneEntity {
-    let scene = env.scene();
-    let mut cubes: Vec<_> = scene
-        .vehicles
-        .iter()
-        .map(|(b, ego)| {
-            let c = if *ego {
-                color(0.2, 0.5, 1.0)
-            } else {
-                color(0.7, 0.7, 0.7)
-            };
-            cube(b, 1.5, c)
-        })
-        .collect();
-    cubes.extend(
-        scene
-            .objects
-            .iter()
-            .map(|(b, _)| cube(b, 0.8, color(1.0, 0.5, 0.0))),
-    );
-    foxglove::SceneEntity {
-        timestamp: Some(ts),
-        frame_id: "map".into(),
-        id: "actors".into(),
-        cubes,
-        ..Default::default()
     }
 }
 
