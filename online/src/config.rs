@@ -6,6 +6,9 @@ use std::time::Duration;
 use hdsac_sim::takeover::TakeoverConfig;
 use hdsac_sim::{EnvConfig, ExpertConfig, ScenarioSet};
 
+use crate::human_input::DEFAULT_STALE_MS;
+pub use crate::human_input::HumanSource;
+
 /// How the vehicle's clock advances.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -64,14 +67,35 @@ impl ClockConfig {
     }
 }
 
-/// The simulated human on the vehicle side.
+/// The human on the vehicle side: the simulated expert, or a real one through `HumanInput`.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HumanConfig {
-    /// `false`: nobody supervises (the policy drives alone).
+    /// `true`: nobody supervises (the policy drives alone).
     pub disabled: bool,
+    /// `simulated` (the expert below) or `input` (HumanInput messages from `hdsac human`).
+    pub source: HumanSource,
+    /// `source = "input"`: an input older than this counts as not engaged. `None`: 300 ms.
+    pub stale_ms: Option<u64>,
+    /// Publish the top-down scene (`foxglove.SceneUpdate` on `hdsac/v1/<vehicle>/scene`) every
+    /// step for the live view (`hdsac view`). `None`: on when `source = "input"`.
+    pub scene: Option<bool>,
     pub expert: ExpertConfig,
     pub takeover: TakeoverConfig,
+}
+
+impl HumanConfig {
+    /// The staleness limit of `source = "input"`.
+    #[must_use]
+    pub fn stale(&self) -> Duration {
+        Duration::from_millis(self.stale_ms.unwrap_or(DEFAULT_STALE_MS))
+    }
+
+    /// Whether the vehicle publishes the scene.
+    #[must_use]
+    pub fn publishes_scene(&self) -> bool {
+        self.scene.unwrap_or(self.source == HumanSource::Input)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

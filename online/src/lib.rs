@@ -8,6 +8,8 @@
 //! - [`learner`]: step reports -> the ingest [`hdsac_ingest::Assembler`] -> replay buffers ->
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
+//! - [`human_input`]: the vehicle side of a real human (HumanInput decides the takeover);
+//!   [`human_map`] and [`human_node`]: the human station side (device controls -> HumanInput).
 //! - [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
 //! - [`session`]: all of them on one zenoh session.
 
@@ -15,6 +17,9 @@ pub mod actor;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod human_input;
+pub mod human_map;
+pub mod human_node;
 pub mod learner;
 pub mod net;
 pub mod recorder;

@@ -1,4 +1,7 @@
 //! The vehicle node: the native simulator and the simulated human behind the wire protocol.
+//! With `human.source = "input"` the human is a real one, heard through HumanInput messages
+//! ([`crate::human_input`]); with `human.scene` it publishes the top-down scene for the live
+//! view.
 //!
 //! Per step: publish the Observation, wait for the ActionCommand answering it, let the human
 //! judge the action, execute `a_b`, publish the StepReport (and episode events, heartbeats).
@@ -20,7 +23,9 @@ use prost::Message;
 use crate::config::{ClockConfig, ClockMode, HumanConfig};
 use crate::convert::{self, Headers};
 use crate::error::OnlineError;
+use crate::human_input::{HumanSource, InputHuman};
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
+use crate::scene::LiveScene;
 
 /// The action the watchdog executes: no steering, full brake.
 pub const BRAKE: [f32; 2] = [0.0, -1.0];
@@ -104,6 +109,11 @@ pub struct VehicleReport {
     pub invalid_actions: u64,
     /// Steps braked by the watchdog.
     pub watchdog_stops: u64,
+    /// `human.source = "input"`: HumanInput messages received, refused (see
+    /// [`crate::human_input`]), and steps without a fresh one.
+    pub human_inputs: u64,
+    pub invalid_human_inputs: u64,
+    pub stale_human_steps: u64,
     /// Lockstep pacing: time spent waiting for the learner, and waits that timed out.
     pub learner_wait_seconds: f64,
     pub learner_timeouts: u64,
@@ -146,6 +156,9 @@ pub struct VehicleNode {
     _act_sub: zenoh::pubsub::Subscriber<()>,
     act_rx: mpsc::Receiver<Received>,
     pacing: Option<Pacing>,
+    /// `human.source = "input"`: the human behind HumanInput messages.
+    input_human: Option<InputHuman>,
+    scene: Option<LiveScene>,
     headers: Headers,
     report: VehicleReport,
 }
@@ -172,8 +185,18 @@ impl VehicleNode {
             }
             _ => None,
         };
+        let h = &settings.human;
+        let input_human = (!h.disabled && h.source == HumanSource::Input)
+            .then(|| InputHuman::new(session, v, h.stale()))
+            .transpose()?;
+        let scene = h
+            .publishes_scene()
+            .then(|| LiveScene::new(session, v))
+            .transpose()?;
         Ok(Self {
             pacing,
+            input_human,
+            scene,
             obs_pub: ProtoPublisher::new(session, Topic::Obs.key_expr(v))?,
             step_pub: ProtoPublisher::new(session, Topic::Step.key_expr(v))?,
             episode_pub: ProtoPublisher::new(session, Topic::Episode.key_expr(v))?,
@@ -226,7 +249,8 @@ impl VehicleNode {
         let started = Instant::now();
         let s = self.settings.clone();
         let mut env = Env::generated(s.env.clone())?;
-        let mut human = (!s.human.disabled)
+        let simulated = !s.human.disabled && s.human.source == HumanSource::Simulated;
+        let mut human = simulated
             .then(|| SimulatedHuman::new(s.human.expert.clone(), s.human.takeover.clone()));
         let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
         let deadline = s.clock.deadline();
@@ -237,6 +261,13 @@ impl VehicleNode {
             env.reset(seed)?;
             if let Some(h) = human.as_mut() {
                 h.reset();
+            }
+            if let Some(h) = self.input_human.as_mut() {
+                h.reset();
+            }
+            if let Some(scene) = self.scene.as_mut() {
+                scene.reset();
+                scene.publish(&env)?;
             }
             self.headers.episode_id = s.run_id + episode;
             self.heartbeat(0)?;
@@ -280,8 +311,14 @@ impl VehicleNode {
                 };
                 // The human judges only a policy action; a watchdog stop is the vehicle's own.
                 let judge = human.as_mut().filter(|_| !watchdog);
-                let (a_h, decision, a_b) = mix_human(judge, &env, a_n);
+                let (a_h, decision, a_b) = match self.input_human.as_mut() {
+                    Some(h) => h.mix(a_n, watchdog, Instant::now()),
+                    None => mix_human(judge, &env, a_n),
+                };
                 let result = env.step(a_b)?;
+                if let Some(scene) = self.scene.as_mut() {
+                    scene.publish(&env)?;
+                }
                 let record = StepRecord {
                     episode,
                     seed,
@@ -304,6 +341,12 @@ impl VehicleNode {
                 r.human_steps += u64::from(decision.takeover);
                 r.takeovers += u64::from(decision.takeover_start);
                 r.watchdog_stops += u64::from(watchdog);
+                if let Some(h) = self.input_human.as_ref() {
+                    let c = h.counts();
+                    r.human_inputs = c.received;
+                    r.invalid_human_inputs = c.invalid;
+                    r.stale_human_steps = c.stale_steps;
+                }
                 r.total_cost += result.cost;
                 r.total_reward += result.reward;
                 stats.episodic_return += result.reward;
