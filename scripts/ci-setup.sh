@@ -1,7 +1,20 @@
 #!/usr/bin/env bash
-# Python tools for the interop check (scripts/interop.py): the reference MCAP reader with its
-# protobuf decoder, pyarrow and DuckDB. Pinned; skipped when the venv already has them.
+# What the build and the tests need beyond cargo:
+# - libudev's headers and pkg-config, which gilrs (the wheel/gamepad input of `hdsac human`)
+#   links against on Linux; installed with apt only when pkg-config cannot find libudev.
+# - Python tools for the interop check (scripts/interop.py): the reference MCAP reader with its
+#   protobuf decoder, pyarrow and DuckDB. Pinned; skipped when the venv already has them.
 set -euo pipefail
+
+if ! pkg-config --exists libudev 2>/dev/null; then
+  echo "== installing libudev-dev and pkg-config (gilrs)"
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libudev-dev pkg-config >/dev/null
+else
+  echo "== libudev-dev present"
+fi
 
 VENV="${HDSAC_VENV:-$HOME/.cache/hdsac-venv}"
 PINS=(mcap==1.6.0 mcap-protobuf-support==0.6.0 pyarrow==26.0.1 duckdb==2.0.1 protobuf==7.37.0)

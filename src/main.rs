@@ -32,6 +32,12 @@ enum Command {
     Online(cmd::online::OnlineArgs),
     /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
     Record(cmd::record::RecordArgs),
+    /// A human station: a wheel with pedals, a gamepad or the keyboard publishes HumanInput to
+    /// a vehicle (whose session has `human.source = "input"`) to take over from the policy.
+    Human(cmd::human::HumanArgs),
+    /// The live view: serve a zenoh network to Foxglove over its WebSocket protocol (the
+    /// recording's topics: scene, actions, takeovers, speed).
+    View(cmd::view::ViewArgs),
     /// Print the crate version.
     Version,
 }
@@ -55,6 +61,8 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Record(args) => cmd::record::run(&args),
+        Command::Human(args) => cmd::human::run(&args),
+        Command::View(args) => cmd::view::run(&args),
         Command::Online(args) => {
             let r = cmd::online::run_online(&args)?;
             cmd::online::print(&r, args.json)

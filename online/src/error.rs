@@ -31,6 +31,8 @@ pub enum OnlineError {
     Panicked(&'static str),
     #[error("invalid session config: {0}")]
     Config(String),
+    #[error("live view: {0}")]
+    View(String),
 }
 
 impl OnlineError {

@@ -10,7 +10,8 @@
 //! - [`recorder`]: every message to MCAP.
 //! - [`human_input`]: the vehicle side of a real human (HumanInput decides the takeover);
 //!   [`human_map`] and [`human_node`]: the human station side (device controls -> HumanInput).
-//! - [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
+//! - [`view`]: the live view, `hdsac/v1/**` served to Foxglove over its WebSocket protocol;
+//!   [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
 //! - [`session`]: all of them on one zenoh session.
 
 pub mod actor;
@@ -26,6 +27,7 @@ pub mod recorder;
 pub mod scene;
 pub mod session;
 pub mod vehicle;
+pub mod view;
 
 pub use config::{ClockMode, SessionConfig};
 pub use error::OnlineError;

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod bench_ingest;
 pub mod eval;
+pub mod human;
 pub mod ingest;
 pub mod inspect;
 pub mod online;
@@ -11,6 +12,7 @@ pub mod record;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
+pub mod view;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
 
