@@ -1,10 +1,25 @@
 #!/usr/bin/env bash
-# What the build and the tests need beyond cargo:
+# Tools the tests use that cargo test does not build:
+# - zenohd, the zenoh router (the multi-host test runs workers and a learner through it),
+#   built once with cargo install into a cache and skipped when that version is there;
 # - libudev's headers and pkg-config, which gilrs (the wheel/gamepad input of `hdsac human`)
 #   links against on Linux; installed with apt only when pkg-config cannot find libudev.
 # - Python tools for the interop check (scripts/interop.py): the reference MCAP reader with its
 #   protobuf decoder, pyarrow and DuckDB. Pinned; skipped when the venv already has them.
 set -euo pipefail
+
+# zenohd: the version of the workspace's zenoh (Cargo.lock), so router and sessions agree.
+TOOLS="${HDSAC_TOOLS:-$HOME/.cache/hdsac-tools}"
+ZENOHD_VERSION=1.10.2
+if [ -x "$TOOLS/bin/zenohd" ] && "$TOOLS/bin/zenohd" --version 2>/dev/null | grep -q "v$ZENOHD_VERSION"; then
+  echo "== zenohd $ZENOHD_VERSION in $TOOLS/bin up to date"
+else
+  # About 15 minutes on 2 cores, once; its own build folder so the workspace's stays clean.
+  echo "== installing zenohd $ZENOHD_VERSION into $TOOLS (cargo install, once)"
+  cargo install zenohd --locked --version "$ZENOHD_VERSION" --root "$TOOLS" \
+    --target-dir "$TOOLS/build"
+  rm -rf "$TOOLS/build"
+fi
 
 if ! pkg-config --exists libudev 2>/dev/null; then
   echo "== installing libudev-dev and pkg-config (gilrs)"

@@ -82,7 +82,7 @@ impl HumanPublisher {
             header: self.headers.next(Topic::Heartbeat, now_ns(), 0),
             role: HUMAN_ROLE.into(),
             descriptor: None,
-            trained_through: 0,
+            ..v1::Heartbeat::default()
         };
         self.heartbeat.put(&hb)
     }

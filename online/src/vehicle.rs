@@ -11,9 +11,19 @@
 //!   and counted;
 //! - no valid action within the deadline: the watchdog brakes (`[0, -1]`) for this step and
 //!   says so in the StepReport (`watchdog_stop`); it keeps braking until actions come back.
+//!
+//! From the moment the node exists it announces itself: a Heartbeat (role `vehicle`, its
+//! [`v1::StreamDescriptor`] and counters) every `heartbeat_ms` from a thread of its own, so a
+//! session sees it alive even while it waits. With `wait_for_actor` it publishes its first
+//! Observation only once an actor's heartbeat was heard on its key. Told to stop (or at its
+//! step budget), it reports the step it executed last as truncated and closes the episode
+//! with an End event (`reason = "stopped"`).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_sim::rollout::{DEFAULT_STEP_CAP, EpisodeStats, SimulatedHuman, StepRecord, mix_human};
@@ -21,7 +31,7 @@ use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use prost::Message;
 
 use crate::config::{ClockConfig, ClockMode, HumanConfig};
-use crate::convert::{self, Headers};
+use crate::convert::{self, Headers, ROLE_ACTOR, ROLE_LEARNER, VehicleCounters};
 use crate::error::OnlineError;
 use crate::human_input::{HumanSource, InputHuman};
 use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
@@ -38,58 +48,269 @@ pub struct VehicleSettings {
     pub scenarios: ScenarioSet,
     pub clock: ClockConfig,
     pub heartbeat_every: u64,
+    /// One [`CurvePoint`] per this many steps.
+    pub curve_every: u64,
     pub env: EnvConfig,
     pub human: HumanConfig,
-    /// Added to the episode index to make episode ids (distinct across sessions).
+    /// Added to the episode index to make episode ids (distinct across sessions and
+    /// restarts: episode ids of a vehicle never repeat).
     pub run_id: u64,
+    /// Scenario index of the first episode (workers of one session start at different
+    /// places in the scenario cycle).
+    pub first_episode: u64,
+    /// Period of the liveness heartbeats (0: only the per-episode and per-`heartbeat_every`
+    /// ones).
+    pub heartbeat_ms: u64,
+    /// Publish the first Observation only after an actor's heartbeat was heard.
+    pub wait_for_actor: bool,
 }
 
-/// Lockstep pacing on the learner's `trained_through` heartbeats.
+/// How often waits look at the stop flag.
+const STOP_POLL: Duration = Duration::from_millis(20);
+
+/// What the vehicle hears on its heartbeat key: the learner's progress (lockstep pacing) and
+/// whether an actor is there.
 #[derive(Debug)]
-struct Pacing {
+struct Control {
     rx: mpsc::Receiver<Received>,
     _sub: zenoh::pubsub::Subscriber<()>,
-    slack: u64,
-    timeout: std::time::Duration,
+    /// Lockstep pacing: slack in steps, `None` without pacing.
+    slack: Option<u64>,
+    timeout: Duration,
     trained_through: u64,
     /// The learner was not heard within the timeout: drive on until it is.
     suspended: bool,
+    actor_heard: bool,
 }
 
-impl Pacing {
+impl Control {
     fn take(&mut self, r: &Received) {
-        if let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice())
-            && hb.role == LEARNER_ROLE
-        {
+        let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice()) else {
+            return;
+        };
+        if hb.role == ROLE_LEARNER {
             self.trained_through = self.trained_through.max(hb.trained_through);
             self.suspended = false;
+        } else if hb.role == ROLE_ACTOR {
+            self.actor_heard = true;
+        }
+    }
+
+    fn drain(&mut self) {
+        while let Ok(r) = self.rx.try_recv() {
+            self.take(&r);
         }
     }
 
     /// Waits until the learner is within `slack` of `steps`; returns whether it timed out.
-    fn wait(&mut self, steps: u64) -> bool {
-        while let Ok(r) = self.rx.try_recv() {
-            self.take(&r);
-        }
+    fn wait(&mut self, steps: u64, stop: &AtomicBool) -> bool {
+        self.drain();
+        let Some(slack) = self.slack else {
+            return false;
+        };
         let until = Instant::now() + self.timeout;
-        while !self.suspended && steps > self.trained_through + self.slack {
-            match self
-                .rx
-                .recv_timeout(until.saturating_duration_since(Instant::now()))
-            {
-                Ok(r) => self.take(&r),
-                Err(_) => {
-                    self.suspended = true;
-                    return true;
-                }
+        while !self.suspended && steps > self.trained_through + slack {
+            if stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                self.suspended = true;
+                return true;
+            }
+            if let Ok(r) = self.rx.recv_timeout(left.min(STOP_POLL)) {
+                self.take(&r);
             }
         }
         false
     }
+
+    /// Waits for an actor's heartbeat; `false` when told to stop first.
+    fn wait_actor(&mut self, stop: &AtomicBool) -> bool {
+        loop {
+            self.drain();
+            if self.actor_heard {
+                return true;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            if let Ok(r) = self.rx.recv_timeout(STOP_POLL) {
+                self.take(&r);
+            }
+        }
+    }
 }
 
-/// Heartbeat role of the learner.
-pub const LEARNER_ROLE: &str = "learner";
+/// What every heartbeat of the vehicle says, shared by the loop and the liveness thread.
+#[derive(Debug)]
+struct Beat {
+    publisher: ProtoPublisher<v1::Heartbeat>,
+    vehicle: VehicleId,
+    state: Mutex<BeatState>,
+}
+
+#[derive(Debug, Default)]
+struct BeatState {
+    sequence: u64,
+    episode_id: u64,
+    step: u32,
+    counters: VehicleCounters,
+}
+
+impl Beat {
+    fn update(&self, f: impl FnOnce(&mut BeatState)) {
+        // A poisoned lock means a heartbeat thread panicked mid-update; the counters are
+        // plain numbers, still usable.
+        let mut st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&mut st);
+    }
+
+    fn send(&self) -> Result<(), OnlineError> {
+        let mut st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let header = v1::Header {
+            vehicle_id: self.vehicle.to_string(),
+            sequence: st.sequence,
+            stamp_ns: now_ns(),
+            episode_id: st.episode_id,
+            step: st.step,
+        };
+        st.sequence += 1;
+        let msg = convert::vehicle_heartbeat(Some(header), st.counters);
+        // Published under the lock so heartbeat sequences go out in order.
+        self.publisher.put(&msg)
+    }
+}
+
+/// The liveness thread: a heartbeat every period until dropped.
+#[derive(Debug)]
+struct Liveness {
+    stop: Option<mpsc::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Liveness {
+    fn start(beat: &Arc<Beat>, period: Duration) -> Result<Self, OnlineError> {
+        if period.is_zero() {
+            return Ok(Self {
+                stop: None,
+                thread: None,
+            });
+        }
+        let (tx, rx) = mpsc::channel::<()>();
+        let beat = Arc::clone(beat);
+        let thread = std::thread::Builder::new()
+            .name("hdsac-vehicle-heartbeat".into())
+            .spawn(move || {
+                loop {
+                    // A failed put means the session is closing; the next try says so again.
+                    let _ = beat.send();
+                    match rx.recv_timeout(period) {
+                        Err(RecvTimeoutError::Timeout) => {}
+                        Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+            })
+            .map_err(|source| OnlineError::Io {
+                path: "vehicle heartbeat thread".into(),
+                source,
+            })?;
+        Ok(Self {
+            stop: Some(tx),
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for Liveness {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(t) = self.thread.take() {
+            // The thread only sleeps and publishes; a panic there has nothing left to clean.
+            let _ = t.join();
+        }
+    }
+}
+
+/// The training curve over one window of steps (the paper's Fig. 5 takeover rate, and
+/// whether the policy is getting closer to the human).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CurvePoint {
+    /// Steps driven by the end of the window (this session).
+    pub steps: u64,
+    /// Steps in the window.
+    pub window: u64,
+    pub human_steps: u64,
+    pub takeovers: u64,
+    pub cost: f64,
+    /// Mean squared distance between the policy's action and the human's (a_n - a_h),
+    /// over the window's steps where the human gave one; `None` without a human.
+    pub action_gap: Option<f64>,
+    pub episodes_ended: u64,
+    pub successes: u64,
+}
+
+impl CurvePoint {
+    #[must_use]
+    pub fn takeover_rate(&self) -> f64 {
+        self.human_steps as f64 / self.window.max(1) as f64
+    }
+}
+
+/// Accumulates the open window of the curve.
+#[derive(Debug, Default)]
+struct CurveWindow {
+    point: CurvePoint,
+    gap_sum: f64,
+    gap_count: u64,
+}
+
+impl CurveWindow {
+    fn step(
+        &mut self,
+        a_n: [f32; 2],
+        a_h: Option<[f32; 2]>,
+        takeover: bool,
+        start: bool,
+        cost: f64,
+    ) {
+        let p = &mut self.point;
+        p.window += 1;
+        p.human_steps += u64::from(takeover);
+        p.takeovers += u64::from(start);
+        p.cost += cost;
+        if let Some(h) = a_h {
+            let d0 = f64::from(a_n[0] - h[0]);
+            let d1 = f64::from(a_n[1] - h[1]);
+            self.gap_sum += d0 * d0 + d1 * d1;
+            self.gap_count += 1;
+        }
+    }
+
+    fn episode_end(&mut self, success: bool) {
+        self.point.episodes_ended += 1;
+        self.point.successes += u64::from(success);
+    }
+
+    /// Closes the window at `steps` (nothing when it is empty).
+    fn close(&mut self, steps: u64, curve: &mut Vec<CurvePoint>) {
+        if self.point.window == 0 {
+            return;
+        }
+        let mut p = std::mem::take(&mut self.point);
+        p.steps = steps;
+        p.action_gap = (self.gap_count > 0).then(|| self.gap_sum / self.gap_count as f64);
+        curve.push(p);
+        self.gap_sum = 0.0;
+        self.gap_count = 0;
+    }
+}
 
 /// What happened on the vehicle side.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -120,6 +341,8 @@ pub struct VehicleReport {
     /// Observation published -> valid action received, per step that got one (ns).
     #[serde(skip)]
     pub action_latency_ns: Vec<u64>,
+    /// One point per `curve_every` steps (and the last, partial window).
+    pub curve: Vec<CurvePoint>,
     pub wall_seconds: f64,
 }
 
@@ -152,38 +375,31 @@ pub struct VehicleNode {
     obs_pub: ProtoPublisher<v1::Observation>,
     step_pub: ProtoPublisher<v1::StepReport>,
     episode_pub: ProtoPublisher<v1::EpisodeEvent>,
-    heartbeat_pub: ProtoPublisher<v1::Heartbeat>,
+    beat: Arc<Beat>,
     _act_sub: zenoh::pubsub::Subscriber<()>,
     act_rx: mpsc::Receiver<Received>,
-    pacing: Option<Pacing>,
+    control: Control,
     /// `human.source = "input"`: the human behind HumanInput messages.
     input_human: Option<InputHuman>,
     scene: Option<LiveScene>,
     headers: Headers,
     report: VehicleReport,
+    // Last: dropped (joined) after everything it could still use.
+    _liveness: Liveness,
 }
 
 impl VehicleNode {
-    /// Declares the node's publishers and its action subscriber.
+    /// Declares the node's publishers and subscribers and starts its liveness heartbeats.
     ///
     /// # Errors
     /// [`OnlineError::Zenoh`] when a declaration fails.
     pub fn new(session: &zenoh::Session, settings: VehicleSettings) -> Result<Self, OnlineError> {
         let v = &settings.vehicle;
         let (act_sub, act_rx) = subscribe(session, Topic::Act.key_expr(v))?;
-        let pacing = match (settings.clock.mode, settings.clock.learner_slack_steps) {
-            (ClockMode::Lockstep, Some(slack)) => {
-                let (sub, rx) = subscribe(session, Topic::Heartbeat.key_expr(v))?;
-                Some(Pacing {
-                    rx,
-                    _sub: sub,
-                    slack,
-                    timeout: std::time::Duration::from_millis(settings.clock.learner_timeout_ms),
-                    trained_through: 0,
-                    suspended: false,
-                })
-            }
-            _ => None,
+        let (control_sub, control_rx) = subscribe(session, Topic::Heartbeat.key_expr(v))?;
+        let slack = match settings.clock.mode {
+            ClockMode::Lockstep => settings.clock.learner_slack_steps,
+            ClockMode::Realtime => None,
         };
         let h = &settings.human;
         let input_human = (!h.disabled && h.source == HumanSource::Input)
@@ -193,19 +409,35 @@ impl VehicleNode {
             .publishes_scene()
             .then(|| LiveScene::new(session, v))
             .transpose()?;
+        let control = Control {
+            rx: control_rx,
+            _sub: control_sub,
+            slack,
+            timeout: Duration::from_millis(settings.clock.learner_timeout_ms),
+            trained_through: 0,
+            suspended: false,
+            actor_heard: false,
+        };
+        let beat = Arc::new(Beat {
+            publisher: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
+            vehicle: v.clone(),
+            state: Mutex::new(BeatState::default()),
+        });
+        let liveness = Liveness::start(&beat, Duration::from_millis(settings.heartbeat_ms))?;
         Ok(Self {
-            pacing,
+            control,
             input_human,
             scene,
             obs_pub: ProtoPublisher::new(session, Topic::Obs.key_expr(v))?,
             step_pub: ProtoPublisher::new(session, Topic::Step.key_expr(v))?,
             episode_pub: ProtoPublisher::new(session, Topic::Episode.key_expr(v))?,
-            heartbeat_pub: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
+            beat,
             _act_sub: act_sub,
             act_rx,
             headers: Headers::new(v.clone()),
             report: VehicleReport::default(),
             settings,
+            _liveness: liveness,
         })
     }
 
@@ -233,9 +465,26 @@ impl VehicleNode {
         }
     }
 
+    /// Where the heartbeats stand: the episode, step and counters they report.
+    fn mark(&self, step: u32) {
+        let r = &self.report;
+        let counters = VehicleCounters {
+            steps: r.steps,
+            stale_actions: r.stale_actions,
+            invalid_actions: r.invalid_actions,
+            watchdog_stops: r.watchdog_stops,
+        };
+        let episode_id = self.headers.episode_id;
+        self.beat.update(|st| {
+            st.episode_id = episode_id;
+            st.step = step;
+            st.counters = counters;
+        });
+    }
+
     fn heartbeat(&mut self, step: u32) -> Result<(), OnlineError> {
-        let h = self.headers.next(Topic::Heartbeat, now_ns(), step);
-        self.heartbeat_pub.put(&convert::vehicle_heartbeat(h))
+        self.mark(step);
+        self.beat.send()
     }
 
     /// Drives `settings.steps` steps over the scenarios, calling `on_step` after each.
@@ -243,20 +492,37 @@ impl VehicleNode {
     /// # Errors
     /// Simulator or zenoh failures.
     pub fn run(
-        mut self,
+        self,
         on_step: &mut dyn FnMut(&VehicleReport),
     ) -> Result<VehicleReport, OnlineError> {
-        let started = Instant::now();
+        self.run_until(&AtomicBool::new(false), on_step)
+    }
+
+    /// [`VehicleNode::run`] until `stop` is set: the step under way is reported as truncated
+    /// and its episode closed (`reason = "stopped"`), and the report returned.
+    ///
+    /// # Errors
+    /// Simulator or zenoh failures.
+    pub fn run_until(
+        mut self,
+        stop: &AtomicBool,
+        on_step: &mut dyn FnMut(&VehicleReport),
+    ) -> Result<VehicleReport, OnlineError> {
         let s = self.settings.clone();
         let mut env = Env::generated(s.env.clone())?;
+        if s.wait_for_actor && !self.control.wait_actor(stop) {
+            return Ok(self.report);
+        }
+        let started = Instant::now();
         let simulated = !s.human.disabled && s.human.source == HumanSource::Simulated;
         let mut human = simulated
             .then(|| SimulatedHuman::new(s.human.expert.clone(), s.human.takeover.clone()));
         let cap = env.config().horizon.unwrap_or(DEFAULT_STEP_CAP);
         let deadline = s.clock.deadline();
         let mut next_tick = Instant::now();
-        let mut episode = 0u64;
-        while self.report.steps < s.steps {
+        let mut episode = s.first_episode;
+        let mut window = CurveWindow::default();
+        while self.report.steps < s.steps && !stop.load(Ordering::Relaxed) {
             let seed = s.scenarios.seed_for_episode(episode);
             env.reset(seed)?;
             if let Some(h) = human.as_mut() {
@@ -287,9 +553,10 @@ impl VehicleNode {
                     // A late step moves the tick instead of bunching the next ones up.
                     next_tick = (next_tick + s.clock.period()).max(Instant::now());
                 }
-                if let Some(p) = self.pacing.as_mut() {
+                {
                     let t = Instant::now();
-                    self.report.learner_timeouts += u64::from(p.wait(self.report.steps));
+                    let timed_out = self.control.wait(self.report.steps, stop);
+                    self.report.learner_timeouts += u64::from(timed_out);
                     self.report.learner_wait_seconds += t.elapsed().as_secs_f64();
                 }
                 let step = env.info().episode_length;
@@ -333,6 +600,12 @@ impl VehicleNode {
                 let header = self.headers.next(Topic::Step, now_ns(), step);
                 let mut report = convert::step_report(header, &record, policy_version);
                 report.watchdog_stop = watchdog;
+                // The last step of the drive (budget reached or told to stop) cuts the
+                // episode: say so in the report itself, so the transition is marked.
+                let cut = !report.terminated
+                    && (self.report.steps.saturating_add(1) >= s.steps
+                        || stop.load(Ordering::Relaxed));
+                report.truncated |= cut;
                 let last_outcome = report.outcome;
                 self.step_pub.put(&report)?;
 
@@ -358,20 +631,35 @@ impl VehicleNode {
                 stats.out_of_road |= result.info.out_of_road;
                 stats.episode_length = result.info.episode_length;
                 stats.route_completion = result.info.route_completion;
+                window.step(
+                    a_n,
+                    a_h,
+                    decision.takeover,
+                    decision.takeover_start,
+                    result.cost,
+                );
+                if s.curve_every > 0 && self.report.steps.is_multiple_of(s.curve_every) {
+                    window.close(self.report.steps, &mut self.report.curve);
+                }
+                self.mark(stats.episode_length);
                 on_step(&self.report);
 
-                if result.terminated || result.truncated || stats.episode_length >= cap {
+                let ended = result.terminated || result.truncated || stats.episode_length >= cap;
+                if ended || cut {
                     stats.success = result.info.arrive_dest;
                     stats.truncated = !result.terminated;
                     let h = self
                         .headers
                         .next(Topic::Episode, now_ns(), stats.episode_length);
-                    self.episode_pub
-                        .put(&convert::episode_end(h, &stats, last_outcome))?;
-                    self.report.episodes.push(stats);
-                    break;
-                }
-                if self.report.steps >= s.steps {
+                    let mut end = convert::episode_end(h, &stats, last_outcome);
+                    if cut && !ended {
+                        end.reason = convert::REASON_STOPPED.into();
+                    } else {
+                        // Finished episodes only; a cut one says nothing about the policy.
+                        window.episode_end(stats.success);
+                        self.report.episodes.push(stats);
+                    }
+                    self.episode_pub.put(&end)?;
                     break;
                 }
                 if s.heartbeat_every > 0 && self.report.steps.is_multiple_of(s.heartbeat_every) {
@@ -380,6 +668,7 @@ impl VehicleNode {
             }
             episode += 1;
         }
+        window.close(self.report.steps, &mut self.report.curve);
         self.report.wall_seconds = started.elapsed().as_secs_f64();
         Ok(self.report)
     }
@@ -394,6 +683,33 @@ mod tests {
             action: a,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn curve_windows_count_takeovers_and_the_policy_human_gap() {
+        let mut w = CurveWindow::default();
+        let mut curve = Vec::new();
+        w.close(0, &mut curve);
+        assert!(curve.is_empty(), "an empty window is not a point");
+        // gaps: (0.5^2 + 0) and (0 + 1^2): mean 0.625; the third step has no human action
+        w.step([0.5, 0.0], Some([0.0, 0.0]), true, true, 1.0);
+        w.step([0.0, 1.0], Some([0.0, 0.0]), false, false, 0.0);
+        w.step([0.0, 0.0], None, false, false, 0.5);
+        w.episode_end(true);
+        w.close(3, &mut curve);
+        let p = &curve[0];
+        assert_eq!(
+            (p.steps, p.window, p.human_steps, p.takeovers),
+            (3, 3, 1, 1)
+        );
+        assert_eq!((p.episodes_ended, p.successes), (1, 1));
+        assert!((p.cost - 1.5).abs() < 1e-12);
+        assert!((p.action_gap.unwrap() - 0.625).abs() < 1e-9);
+        assert!((p.takeover_rate() - 1.0 / 3.0).abs() < 1e-12);
+        w.step([0.0, 0.0], None, false, false, 0.0);
+        w.close(4, &mut curve);
+        assert_eq!(curve[1].window, 1);
+        assert_eq!(curve[1].action_gap, None, "no human, no gap");
     }
 
     #[test]

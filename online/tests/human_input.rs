@@ -94,6 +94,7 @@ fn human_input_takes_over_while_engaged_and_hands_back_when_released_or_stale() 
                 ..ClockConfig::default()
             },
             heartbeat_every: 0,
+            curve_every: 0,
             env: EnvConfig::default(),
             human: HumanConfig {
                 source: HumanSource::Input,
@@ -101,6 +102,9 @@ fn human_input_takes_over_while_engaged_and_hands_back_when_released_or_stale() 
                 ..HumanConfig::default()
             },
             run_id: 0,
+            first_episode: 0,
+            heartbeat_ms: 0,
+            wait_for_actor: false,
         },
     )
     .unwrap();

@@ -2,13 +2,18 @@
 //! the library so end-to-end tests can call them too.
 
 pub mod bench;
+pub mod bench_fleet;
 pub mod bench_ingest;
 pub mod eval;
 pub mod human;
 pub mod ingest;
 pub mod inspect;
+pub mod metadrive;
 pub mod online;
+pub mod online_curves;
 pub mod record;
+pub mod schemas;
+pub mod serve;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
