@@ -2,6 +2,8 @@
 # Tools the tests use that cargo test does not build:
 # - zenohd, the zenoh router (the multi-host test runs workers and a learner through it),
 #   built once with cargo install into a cache and skipped when that version is there;
+# - libudev's headers and pkg-config, which gilrs (the wheel/gamepad input of `hdsac human`)
+#   links against on Linux; installed with apt only when pkg-config cannot find libudev.
 # - Python tools for the interop check (scripts/interop.py): the reference MCAP reader with its
 #   protobuf decoder, pyarrow and DuckDB. Pinned; skipped when the venv already has them.
 set -euo pipefail
@@ -17,6 +19,16 @@ else
   cargo install zenohd --locked --version "$ZENOHD_VERSION" --root "$TOOLS" \
     --target-dir "$TOOLS/build"
   rm -rf "$TOOLS/build"
+fi
+
+if ! pkg-config --exists libudev 2>/dev/null; then
+  echo "== installing libudev-dev and pkg-config (gilrs)"
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libudev-dev pkg-config >/dev/null
+else
+  echo "== libudev-dev present"
 fi
 
 VENV="${HDSAC_VENV:-$HOME/.cache/hdsac-venv}"

@@ -45,6 +45,8 @@ pub enum OnlineError {
         vehicle: hdsac_dataset::Dims,
         layout: String,
     },
+    #[error("live view: {0}")]
+    View(String),
 }
 
 impl OnlineError {

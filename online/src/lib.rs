@@ -10,6 +10,10 @@
 //! - [`recorder`]: every message to MCAP.
 //! - [`fleet`]: the session's watch over its vehicles: descriptor handshake, liveness, worker
 //!   processes and their restarts.
+//! - [`human_input`]: the vehicle side of a real human (HumanInput decides the takeover);
+//!   [`human_map`] and [`human_node`]: the human station side (device controls -> HumanInput).
+//! - [`view`]: the live view, `hdsac/v1/**` served to Foxglove over its WebSocket protocol;
+//!   [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
 //! - [`session`]: all of them on one zenoh network, the vehicles embedded, as worker
 //!   processes, or elsewhere.
 
@@ -18,11 +22,16 @@ pub mod config;
 pub mod convert;
 pub mod error;
 pub mod fleet;
+pub mod human_input;
+pub mod human_map;
+pub mod human_node;
 pub mod learner;
 pub mod net;
 pub mod recorder;
+pub mod scene;
 pub mod session;
 pub mod vehicle;
+pub mod view;
 
 pub use config::{ClockMode, SessionConfig};
 pub use error::OnlineError;

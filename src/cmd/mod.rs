@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_fleet;
 pub mod bench_ingest;
 pub mod eval;
+pub mod human;
 pub mod ingest;
 pub mod inspect;
 pub mod metadrive;
@@ -16,6 +17,7 @@ pub mod serve;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
+pub mod view;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
 
