@@ -51,6 +51,15 @@ fn tiny(workers: u32, steps: u64) -> SessionConfig {
     cfg
 }
 
+/// Sends `SIG<name>` to `pid` (the `kill` command, so no libc in the tests).
+fn signal(pid: u32, name: &str) {
+    let ok = Command::new("kill")
+        .args([format!("-{name}"), pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success(), "kill -{name} {pid}");
+}
+
 /// The pid a worker printed in its log.
 fn worker_pid(log: &Path) -> Option<u32> {
     let text = std::fs::read_to_string(log).ok()?;
@@ -110,11 +119,7 @@ fn sim_serve_announces_its_descriptor_and_ends_its_episode_on_sigterm() {
             .expect("no step reports");
         steps.push(v1::StepReport::decode(r.payload.as_slice()).unwrap());
     }
-    let term = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(term.success());
+    signal(child.id(), "TERM");
     let until = Instant::now() + Duration::from_secs(10);
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -203,21 +208,13 @@ fn two_workers_feed_one_learner_and_a_killed_worker_is_restarted() {
             // (at 250 it sat on the boundary at 200 and the kill could land between episodes).
             if killed.is_none() && v.steps >= 280 {
                 let pid = worker_pid(&log).expect("w1 printed no pid");
-                let ok = Command::new("kill")
-                    .args(["-KILL", &pid.to_string()])
-                    .status()
-                    .unwrap();
-                assert!(ok.success());
+                signal(pid, "KILL");
                 killed = Some(v.steps);
             }
             // w2 hangs (SIGSTOP): alive as a process, silent on the wire.
             if !frozen && v.steps >= 100 {
                 let pid = worker_pid(&log2).expect("w2 printed no pid");
-                let ok = Command::new("kill")
-                    .args(["-STOP", &pid.to_string()])
-                    .status()
-                    .unwrap();
-                assert!(ok.success());
+                signal(pid, "STOP");
                 frozen = true;
             }
         },

@@ -149,32 +149,37 @@ fn cmd(answers: u64, action: [f32; 2]) -> v1::ActionCommand {
     }
 }
 
+/// A vehicle `id` that nobody supervises, without learner pacing or liveness heartbeats.
+fn settings(id: VehicleId, steps: u64, deadline_ms: u64) -> VehicleSettings {
+    VehicleSettings {
+        vehicle: id,
+        steps,
+        scenarios: ScenarioSet::TEST,
+        clock: ClockConfig {
+            action_deadline_ms: Some(deadline_ms),
+            // No learner here to pace on.
+            learner_slack_steps: None,
+            ..ClockConfig::default()
+        },
+        heartbeat_every: 0,
+        curve_every: 0,
+        env: EnvConfig::default(),
+        // Nobody takes over: what the vehicle executes is what the checks let through.
+        human: HumanConfig {
+            disabled: true,
+            ..HumanConfig::default()
+        },
+        run_id: 0,
+        first_episode: 0,
+        heartbeat_ms: 0,
+        wait_for_actor: false,
+    }
+}
+
 fn vehicle(session: &zenoh::Session, steps: u64, deadline_ms: u64) -> VehicleNode {
     VehicleNode::new(
         session,
-        VehicleSettings {
-            vehicle: VehicleId::new("wd").unwrap(),
-            steps,
-            scenarios: ScenarioSet::TEST,
-            clock: ClockConfig {
-                action_deadline_ms: Some(deadline_ms),
-                // No learner here to pace on.
-                learner_slack_steps: None,
-                ..ClockConfig::default()
-            },
-            heartbeat_every: 0,
-            curve_every: 0,
-            env: EnvConfig::default(),
-            // Nobody takes over: what the vehicle executes is what the checks let through.
-            human: HumanConfig {
-                disabled: true,
-                ..HumanConfig::default()
-            },
-            run_id: 0,
-            first_episode: 0,
-            heartbeat_ms: 0,
-            wait_for_actor: false,
-        },
+        settings(VehicleId::new("wd").unwrap(), steps, deadline_ms),
     )
     .unwrap()
 }
@@ -373,26 +378,10 @@ fn an_actor_stopped_mid_episode_brakes_the_vehicle_and_a_new_actor_drives_it_on(
     let node = VehicleNode::new(
         &session,
         VehicleSettings {
-            vehicle: id.clone(),
-            steps: 160,
-            scenarios: ScenarioSet::TEST,
-            clock: ClockConfig {
-                action_deadline_ms: Some(60),
-                learner_slack_steps: None,
-                ..ClockConfig::default()
-            },
-            heartbeat_every: 0,
-            curve_every: 0,
-            env: EnvConfig::default(),
-            human: HumanConfig {
-                disabled: true,
-                ..HumanConfig::default()
-            },
-            run_id: 0,
-            first_episode: 0,
             heartbeat_ms: 50,
             // Drives only once an actor announced itself.
             wait_for_actor: true,
+            ..settings(id.clone(), 160, 60)
         },
     )
     .unwrap();

@@ -64,7 +64,7 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     let steps = algo.steps();
     if args.vehicle == super::metadrive::VehicleKind::Metadrive {
         let summary = super::metadrive::evaluate(
-            hdsac_online::session::clone_algorithm(algo.as_ref())?,
+            algo,
             args.scenarios,
             args.episodes,
             args.horizon,

@@ -90,6 +90,9 @@ pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
 /// # Errors
 /// Drawing or writing failures (nothing to draw is not an error: the plot is skipped).
 pub fn plot_fig5(out: &Path, curve: &[CurvePoint], log: &MetricLog) -> Result<()> {
+    if curve.is_empty() && log.rows().is_empty() {
+        return Ok(());
+    }
     let x = |p: &CurvePoint| p.steps as f64;
     let s = |name: &str| log.series(name);
     let panels = vec![
@@ -121,9 +124,6 @@ pub fn plot_fig5(out: &Path, curve: &[CurvePoint], log: &MetricLog) -> Result<()
                 .collect(),
         ),
     ];
-    if curve.is_empty() && log.rows().is_empty() {
-        return Ok(());
-    }
     for ext in ["png", "svg"] {
         plot_panels(
             &out.join(format!("fig5.{ext}")),
