@@ -47,6 +47,7 @@ fn record_writes_every_hdsac_message_of_the_network_and_skips_foreign_keys() {
     let session = open(&NetConfig {
         listen: Vec::new(),
         connect: vec![endpoint],
+        ..NetConfig::default()
     })
     .unwrap();
     let vehicle = VehicleId::new("w1").unwrap();

@@ -1,6 +1,7 @@
 //! The session file: every option of a live session, read from TOML (`--config`) and written
 //! back next to the results with what was actually used.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use hdsac_sim::takeover::TakeoverConfig;
@@ -113,7 +114,7 @@ pub struct ActorConfig {
     pub deterministic: bool,
 }
 
-/// Zenoh endpoints of the session.
+/// Zenoh endpoints of the session, and its security (`docs/SECURITY.md`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NetConfig {
@@ -121,6 +122,13 @@ pub struct NetConfig {
     pub listen: Vec<String>,
     /// Peers or routers to connect to.
     pub connect: Vec<String>,
+    /// zenoh access-control file (`access_control` in JSON5, e.g. `docs/examples/acl.json5`):
+    /// what each peer, known by its certificate's common name, may put and subscribe. Naming a
+    /// file turns access control on.
+    pub acl: Option<PathBuf>,
+    /// Mutual TLS (`[net.tls]`): every endpoint is then `tls/...`, and only peers with a
+    /// certificate of `tls.ca` get a link.
+    pub tls: Option<TlsConfig>,
 }
 
 impl Default for NetConfig {
@@ -128,8 +136,32 @@ impl Default for NetConfig {
         Self {
             listen: vec!["tcp/127.0.0.1:0".into()],
             connect: Vec::new(),
+            acl: None,
+            tls: None,
         }
     }
+}
+
+/// `[net.tls]`: the network's CA and this process's identity. PEM files; relative paths are
+/// relative to the working directory.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// Certificate of the CA that signed every peer's certificate (`scripts/make-certs.sh`).
+    pub ca: PathBuf,
+    /// This process's certificate, to listen and to connect with; its common name is the
+    /// identity the access-control file knows (`learner`, `vehicle-sim-0`, `recorder`).
+    pub cert: PathBuf,
+    /// The private key of `cert`.
+    pub key: PathBuf,
+    /// When connecting, the listener's certificate must name the host connected to (its
+    /// subject alternative names); `false` accepts any certificate of the CA.
+    #[serde(default = "verify_name_default")]
+    pub verify_name: bool,
+}
+
+fn verify_name_default() -> bool {
+    true
 }
 
 /// Everything a session needs.

@@ -22,6 +22,8 @@ pub enum OnlineError {
     Columns(#[from] hdsac_dataset::ColumnsError),
     #[error(transparent)]
     VehicleId(#[from] hdsac_schemas::VehicleIdError),
+    #[error(transparent)]
+    Security(#[from] crate::security::SecurityError),
     #[error("cannot create {path}: {source}")]
     Io {
         path: PathBuf,

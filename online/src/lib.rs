@@ -8,6 +8,7 @@
 //! - [`learner`]: step reports -> the ingest [`hdsac_ingest::Assembler`] -> replay buffers ->
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
+//! - [`security`]: mutual TLS and access control of a session's `[net]` (`docs/SECURITY.md`).
 //! - [`session`]: all of them on one zenoh session.
 
 pub mod actor;
@@ -17,6 +18,7 @@ pub mod error;
 pub mod learner;
 pub mod net;
 pub mod recorder;
+pub mod security;
 pub mod session;
 pub mod vehicle;
 

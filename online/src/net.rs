@@ -11,14 +11,19 @@ use zenoh::qos::CongestionControl;
 
 use crate::config::NetConfig;
 use crate::error::OnlineError;
+use crate::security;
 
 /// Zenoh config: peer mode, listening and connecting only where `net` says, no multicast or
 /// gossip scouting (a session on loopback must not discover or be discovered by anything
-/// else on the network).
+/// else on the network); with `net.tls` mutual TLS, with `net.acl` access control
+/// ([`security`]).
 ///
 /// # Errors
-/// [`OnlineError::Zenoh`] when an endpoint is not valid JSON5 for zenoh.
+/// [`OnlineError::Zenoh`] when an endpoint is not valid JSON5 for zenoh;
+/// [`OnlineError::Security`] when endpoints and TLS settings disagree or a TLS or
+/// access-control file is unreadable or invalid (the error names it).
 pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, OnlineError> {
+    security::check_endpoints(net)?;
     let mut c = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, key: &str, value: String| {
         c.insert_json5(key, &value)
@@ -30,31 +35,40 @@ pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, OnlineError> {
     set(&mut c, "connect/endpoints", list(&net.connect))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    if let Some(tls) = &net.tls {
+        security::apply_tls(&mut c, tls)?;
+    }
+    if let Some(acl) = &net.acl {
+        security::apply_acl(&mut c, acl)?;
+    }
     Ok(c)
 }
 
-/// `net` with every `tcp/HOST:0` listen endpoint given a free port, so the endpoints a
-/// session listens on are known (and can be printed for peers to connect to).
+/// `net` with every `tcp/HOST:0` or `tls/HOST:0` listen endpoint given a free port, so the
+/// endpoints a session listens on are known (and can be printed for peers to connect to).
 #[must_use]
 pub fn with_free_ports(net: &NetConfig) -> NetConfig {
     let listen = net
         .listen
         .iter()
         .map(|e| {
-            let Some(host) = e.strip_prefix("tcp/").and_then(|a| a.strip_suffix(":0")) else {
+            let Some((proto, host)) = ["tcp/", "tls/"].iter().find_map(|p| {
+                let host = e.strip_prefix(p)?.strip_suffix(":0")?;
+                Some((p, host))
+            }) else {
                 return e.clone();
             };
             // Bind and release: the port stays free for zenoh unless another process takes
             // it in between, which then fails the open loudly.
             match std::net::TcpListener::bind((host, 0)).and_then(|l| l.local_addr()) {
-                Ok(addr) => format!("tcp/{host}:{}", addr.port()),
+                Ok(addr) => format!("{proto}{host}:{}", addr.port()),
                 Err(_) => e.clone(),
             }
         })
         .collect();
     NetConfig {
         listen,
-        connect: net.connect.clone(),
+        ..net.clone()
     }
 }
 
@@ -63,9 +77,14 @@ pub fn with_free_ports(net: &NetConfig) -> NetConfig {
 /// # Errors
 /// [`OnlineError::Zenoh`] when the config is invalid or an endpoint cannot be bound.
 pub fn open(net: &NetConfig) -> Result<zenoh::Session, OnlineError> {
-    zenoh::open(zenoh_config(net)?)
-        .wait()
-        .map_err(|e| OnlineError::zenoh("open session", e))
+    zenoh::open(zenoh_config(net)?).wait().map_err(|e| {
+        // zenoh checks the access-control rules (ids, references) only here.
+        let what = net.acl.as_ref().map_or_else(
+            || "open session".to_owned(),
+            |acl| format!("open session (access control from {})", acl.display()),
+        );
+        OnlineError::zenoh(what, e)
+    })
 }
 
 /// A publisher of one protobuf message type on one key (encoding `application/protobuf` with

@@ -273,6 +273,7 @@ fn vehicle_and_actor_in_two_sessions_talk_over_loopback_tcp() {
     let b = open(&NetConfig {
         listen: Vec::new(),
         connect: vec![endpoint],
+        ..NetConfig::default()
     })
     .unwrap();
     let id = VehicleId::new("wd").unwrap();
