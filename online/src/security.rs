@@ -29,11 +29,12 @@ use crate::config::{NetConfig, TlsConfig};
 /// A security setting that cannot be used; every variant names the file or endpoint.
 #[derive(Debug, thiserror::Error)]
 pub enum SecurityError {
-    #[error("cannot read the {what} {path}: {source}")]
+    // `error`, not `source`: the message already says it, a source would repeat it.
+    #[error("cannot read the {what} {path}: {error}")]
     Read {
         what: &'static str,
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{path} is not a valid {what}: {message}")]
     Invalid {
@@ -81,10 +82,10 @@ pub fn check_endpoints(net: &NetConfig) -> Result<(), SecurityError> {
 }
 
 fn read(path: &Path, what: &'static str) -> Result<Vec<u8>, SecurityError> {
-    std::fs::read(path).map_err(|source| SecurityError::Read {
+    std::fs::read(path).map_err(|error| SecurityError::Read {
         what,
         path: path.to_owned(),
-        source,
+        error,
     })
 }
 
@@ -155,7 +156,10 @@ pub fn check_tls_files(tls: &TlsConfig) -> Result<(), SecurityError> {
             invalid(
                 &tls.cert,
                 CERT,
-                format!("not accepted by the CA {}: {e}", tls.ca.display()),
+                format!(
+                    "not accepted by the CA {} as a client certificate: {e}",
+                    tls.ca.display()
+                ),
             )
         })?;
     Ok(())
@@ -187,7 +191,7 @@ fn check_key(
 /// certificates are required (mTLS), and links close when a peer's certificate expires.
 ///
 /// # Errors
-/// [`SecurityError`] for an unusable file; `Err(message)` of zenoh is mapped the same way.
+/// [`SecurityError`] for an unusable file (or a setting zenoh refuses), naming the file.
 pub fn apply_tls(c: &mut zenoh::Config, tls: &TlsConfig) -> Result<(), SecurityError> {
     check_tls_files(tls)?;
     let ca = json_path(&tls.ca, CA)?;

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use hdsac_online::SessionConfig;
 use hdsac_online::config::{NetConfig, TlsConfig};
 use hdsac_online::net::{ProtoPublisher, Received, open, subscribe, zenoh_config};
 use hdsac_schemas::{Topic, VehicleId, v1};
@@ -433,4 +434,39 @@ fn bad_files_and_endpoints_are_refused_naming_them() {
         e.contains("tls/10.0.0.5:7447") && e.contains("[net.tls]"),
         "{e}"
     );
+}
+
+#[test]
+fn the_session_file_reads_and_writes_net_tls_and_acl() {
+    let cfg: SessionConfig = toml::from_str(
+        r#"
+[net]
+listen = ["tls/0.0.0.0:7447"]
+acl = "certs/acl.json5"
+
+[net.tls]
+ca = "certs/ca.pem"
+cert = "certs/learner.pem"
+key = "certs/learner.key"
+"#,
+    )
+    .unwrap();
+    let tls = cfg.net.tls.clone().unwrap();
+    assert_eq!(tls.cert, Path::new("certs/learner.pem"));
+    assert!(tls.verify_name, "verify_name defaults to true");
+    assert_eq!(cfg.net.acl.as_deref(), Some(Path::new("certs/acl.json5")));
+    assert!(cfg.net.connect.is_empty());
+    // Written back next to the results (config.toml) and read again: the same.
+    let written = toml::to_string(&cfg).unwrap();
+    assert_eq!(toml::from_str::<SessionConfig>(&written).unwrap(), cfg);
+    // Without security, nothing of it is written.
+    let plain = toml::to_string(&SessionConfig::default()).unwrap();
+    assert!(!plain.contains("tls") && !plain.contains("acl"), "{plain}");
+    // A misspelt TLS key is refused, not ignored.
+    let e = toml::from_str::<SessionConfig>(
+        "[net.tls]\nca = \"a\"\ncert = \"b\"\nkey = \"c\"\nverify = false\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("verify"), "{e}");
 }
