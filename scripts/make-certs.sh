@@ -2,7 +2,7 @@
 # Certificates for a TLS-secured hdsac network (docs/SECURITY.md): a CA, and for each identity
 # a key and a certificate signed by that CA whose common name is the identity.
 #
-#   scripts/make-certs.sh [-o DIR] [--host NAME_OR_IP]... [IDENTITY...]
+#   scripts/make-certs.sh [-o DIR] [--host NAME_OR_IP]... [IDENTITY[@HOST,HOST...]]...
 #
 # IDENTITY defaults to: learner vehicle-sim-0 recorder intruder (intruder is for trying out
 # the access control: a valid certificate whose name the ACL does not allow). DIR defaults to
@@ -11,10 +11,10 @@
 # overwritten.
 #
 # Every certificate is valid as TLS server and client (an hdsac node both listens and
-# connects) and names, as subject alternative names, the identity, localhost, 127.0.0.1 and
-# each --host: a node that connects checks the listener's certificate names the host it
-# connected to, so give the vehicle's (or learner's) address that peers use, e.g.
-# `--host vehicle1.lan --host 10.0.0.5`.
+# connects) and names, as subject alternative names, the identity, localhost, 127.0.0.1, the
+# hosts after its @ and every --host (added to all). A node that connects checks that the
+# listener's certificate names the host it dialled, so give each listening identity the
+# names or addresses its peers use: `vehicle-sim-0@vehicle1.lan,10.0.0.5`.
 #
 # Keys are ECDSA P-256, certificates valid for DAYS (env, default 365), the CA for 10 years.
 # The CA key (DIR/ca.key) signs identities: keep it off the vehicles.
@@ -27,7 +27,7 @@ while [ $# -gt 0 ]; do
   case "$1" in
     -o) out="$2"; shift 2 ;;
     --host) hosts+=("$2"); shift 2 ;;
-    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) echo "make-certs.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
     *) names+=("$1"); shift ;;
   esac
@@ -47,7 +47,10 @@ if [ ! -f "$out/ca.pem" ] || [ ! -f "$out/ca.key" ]; then
   echo "CA: $out/ca.pem (key $out/ca.key)"
 fi
 
-for name in "${names[@]}"; do
+for spec in "${names[@]}"; do
+  name="${spec%%@*}"
+  own_hosts=()
+  if [[ "$spec" == *@* ]]; then IFS=, read -r -a own_hosts <<< "${spec#*@}"; fi
   if ! [[ "$name" =~ ^[A-Za-z0-9._-]+$ ]]; then
     echo "make-certs.sh: identity '$name' must be [A-Za-z0-9._-]" >&2; exit 2
   fi
@@ -56,7 +59,8 @@ for name in "${names[@]}"; do
     continue
   fi
   san="DNS:$name,DNS:localhost,IP:127.0.0.1"
-  for h in "${hosts[@]}"; do
+  for h in "${own_hosts[@]}" "${hosts[@]}"; do
+    [ -n "$h" ] || continue
     if [[ "$h" =~ ^[0-9.]+$ || "$h" == *:* ]]; then san="$san,IP:$h"; else san="$san,DNS:$h"; fi
   done
   ext="$(mktemp)"
