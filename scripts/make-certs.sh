@@ -4,11 +4,11 @@
 #
 #   scripts/make-certs.sh [-o DIR] [--host NAME_OR_IP]... [IDENTITY[@HOST,HOST...]]...
 #
-# IDENTITY defaults to: learner vehicle-sim-0 recorder intruder (intruder is for trying out
-# the access control: a valid certificate whose name the ACL does not allow). DIR defaults to
-# certs/. An existing DIR/ca.pem + DIR/ca.key is reused, so running the script again with a
-# new name adds an identity to the same network; existing identity files are never
-# overwritten.
+# IDENTITY defaults to: learner vehicle-sim-0 human-sim-0 recorder intruder (intruder is for
+# trying out the access control: a valid certificate whose name the ACL does not allow). DIR
+# defaults to certs/. An existing DIR/ca.pem + DIR/ca.key is reused, so running the script
+# again with a new name adds an identity to the same network; existing identity files are
+# never overwritten.
 #
 # Every certificate is valid as TLS server and client (an hdsac node both listens and
 # connects) and names, as subject alternative names, the identity, localhost, 127.0.0.1, the
@@ -32,7 +32,7 @@ while [ $# -gt 0 ]; do
     *) names+=("$1"); shift ;;
   esac
 done
-[ ${#names[@]} -gt 0 ] || names=(learner vehicle-sim-0 recorder intruder)
+[ ${#names[@]} -gt 0 ] || names=(learner vehicle-sim-0 human-sim-0 recorder intruder)
 days="${DAYS:-365}"
 
 command -v openssl >/dev/null || { echo "make-certs.sh: openssl not found" >&2; exit 1; }

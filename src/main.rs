@@ -17,7 +17,8 @@ enum Command {
     /// simulated human taking over) and print their figures; `sim render` draws a scenario.
     Sim(cmd::sim::SimCommand),
     /// Benchmarks that print tables: `sim` (env steps/s, expert decision), `train` (grad
-    /// steps/s vs matmul), `ingest` (transitions/s, MB/s), `online` (actor latency).
+    /// steps/s vs matmul), `ingest` (transitions/s, MB/s), `online` (actor latency), `fleet`
+    /// (whole-system env steps/s with 1, 2, 4 workers).
     Bench(cmd::bench::BenchCommand),
     /// Train an algorithm offline from a replay table.
     Train(cmd::train::TrainArgs),
@@ -27,11 +28,21 @@ enum Command {
     Ingest(cmd::ingest::IngestArgs),
     /// Show what a recording (.mcap) or replay table (directory) holds.
     Inspect(cmd::inspect::InspectArgs),
-    /// A live H-DSAC session over zenoh with the simulated human, then its replay table,
-    /// checkpoint and an evaluation on `test`.
+    /// A live H-DSAC session over zenoh with the simulated human (embedded vehicle, --workers
+    /// processes, or --vehicles elsewhere), then its replay table, checkpoint and an
+    /// evaluation on `test`.
     Online(cmd::online::OnlineArgs),
     /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
     Record(cmd::record::RecordArgs),
+    /// Print hdsac.v1's zenoh keys and messages, or write its protobuf descriptor set
+    /// (`--descriptor-set FILE`) for programs in other languages.
+    Schemas(cmd::schemas::SchemasArgs),
+    /// A human station: a wheel with pedals, a gamepad or the keyboard publishes HumanInput to
+    /// a vehicle (whose session has `human.source = "input"`) to take over from the policy.
+    Human(cmd::human::HumanArgs),
+    /// The live view: serve a zenoh network to Foxglove over its WebSocket protocol (the
+    /// recording's topics: scene, actions, takeovers, speed).
+    View(cmd::view::ViewArgs),
     /// Print the crate version.
     Version,
 }
@@ -55,6 +66,9 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Record(args) => cmd::record::run(&args),
+        Command::Schemas(args) => cmd::schemas::run(&args),
+        Command::Human(args) => cmd::human::run(&args),
+        Command::View(args) => cmd::view::run(&args),
         Command::Online(args) => {
             let r = cmd::online::run_online(&args)?;
             cmd::online::print(&r, args.json)

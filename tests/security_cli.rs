@@ -1,7 +1,11 @@
 //! `scripts/make-certs.sh` certificates and `docs/examples/acl.json5` with real processes: an
 //! `hdsac record` listening on TLS as `recorder` records what `vehicle-sim-0` publishes under
 //! its own keys, and nothing that an `intruder`, the `learner` (forging vehicle data) or the
-//! vehicle under another vehicle's id publishes. Needs `openssl` (the script's tool).
+//! vehicle under another vehicle's id publishes. Needs `openssl` (the script's tool). And
+//! what `hdsac online` refuses with TLS.
+
+// The helpers below run inside tests: a failure there is a test failure.
+#![allow(clippy::unwrap_used)]
 
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -160,4 +164,151 @@ fn a_session_file_whose_tls_files_are_missing_is_refused_naming_the_file() {
         err.contains("ca.pem") && err.contains("cannot read"),
         "{err}"
     );
+}
+
+#[test]
+fn worker_processes_with_tls_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("session.toml");
+    std::fs::write(
+        &cfg,
+        "[net]\nlisten = [\"tls/127.0.0.1:0\"]\n\n[net.tls]\nca = \"ca.pem\"\ncert = \"learner.pem\"\nkey = \"learner.key\"\n",
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--workers", "2", "--steps", "10", "-o"])
+        .arg(tmp.path().join("run"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("worker processes"), "{err}");
+}
+
+const TINY: &str = r#"
+[env]
+horizon = 100
+
+[clock]
+learner_timeout_ms = 2000
+
+[learner]
+warmup = 40
+updates_per_step = 0.25
+publish_every = 25
+
+[fleet]
+handshake_timeout_ms = 3000
+
+[algo]
+hidden = [32, 32]
+batch = { human = 16, novice = 16 }
+"#;
+
+/// A session file: TINY with `[net]` acl and `[net.tls]` of identity `name`.
+fn session_file(dir: &Path, certs: &Path, name: &str) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    let acl = repo("docs/examples/acl.json5");
+    let t = tls(certs, name);
+    std::fs::write(
+        &path,
+        format!(
+            "{TINY}\n[net]\nacl = {acl:?}\n\n[net.tls]\nca = {:?}\ncert = {:?}\nkey = {:?}\n",
+            t.ca, t.cert, t.key
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// Two real processes over mutual TLS and the example ACL: `hdsac sim serve` as
+/// `vehicle-sim-0` listening, `hdsac online --vehicles sim-0 --connect` as `learner` drives
+/// it; the same session as `intruder` gets nothing from the vehicle (no handshake) and drives
+/// not one of its steps.
+#[test]
+fn a_tls_vehicle_process_is_driven_by_the_learner_and_not_by_an_intruder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = tmp.path().join("certs");
+    let made = Command::new("bash")
+        .arg(repo("scripts/make-certs.sh"))
+        .arg("-o")
+        .arg(&certs)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let vehicle_cfg = tmp.path().join("vehicle.toml");
+    std::fs::write(&vehicle_cfg, TINY).unwrap();
+    let vehicle = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "sim",
+            "serve",
+            "--vehicle-id",
+            "sim-0",
+            "--steps",
+            "150",
+            "--json",
+        ])
+        .args(["--listen", &endpoint])
+        .arg("--config")
+        .arg(&vehicle_cfg)
+        .arg("--tls-ca")
+        .arg(certs.join("ca.pem"))
+        .arg("--tls-cert")
+        .arg(certs.join("vehicle-sim-0.pem"))
+        .arg("--tls-key")
+        .arg(certs.join("vehicle-sim-0.key"))
+        .arg("--acl")
+        .arg(repo("docs/examples/acl.json5"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "sim serve never listened"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let online = |name: &str| {
+        Command::new(env!("CARGO_BIN_EXE_hdsac"))
+            .args(["online", "--vehicles", "sim-0", "--steps", "150"])
+            .args(["--eval-episodes", "0", "--json", "--connect", &endpoint])
+            .arg("--config")
+            .arg(session_file(tmp.path(), &certs, name))
+            .arg("-o")
+            .arg(tmp.path().join(format!("run-{name}")))
+            .output()
+            .unwrap()
+    };
+    let intruder = online("intruder");
+    assert!(!intruder.status.success(), "the intruder's session ran");
+    let err = String::from_utf8_lossy(&intruder.stderr);
+    assert!(err.contains("vehicle handshake"), "{err}");
+    let learner = online("learner");
+    assert!(
+        learner.status.success(),
+        "{}",
+        String::from_utf8_lossy(&learner.stderr)
+    );
+    let v = vehicle.wait_with_output().unwrap();
+    assert!(v.status.success(), "{}", String::from_utf8_lossy(&v.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&v.stdout).trim()).unwrap();
+    assert_eq!(report["steps"], 150, "{report}");
+    let (_, cols) = hdsac_dataset::read_table(&tmp.path().join("run-learner/replay")).unwrap();
+    assert!(cols.len() >= 140, "{}", cols.len());
 }

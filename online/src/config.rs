@@ -7,6 +7,9 @@ use std::time::Duration;
 use hdsac_sim::takeover::TakeoverConfig;
 use hdsac_sim::{EnvConfig, ExpertConfig, ScenarioSet};
 
+use crate::human_input::DEFAULT_STALE_MS;
+pub use crate::human_input::HumanSource;
+
 /// How the vehicle's clock advances.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -65,14 +68,35 @@ impl ClockConfig {
     }
 }
 
-/// The simulated human on the vehicle side.
+/// The human on the vehicle side: the simulated expert, or a real one through `HumanInput`.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HumanConfig {
-    /// `false`: nobody supervises (the policy drives alone).
+    /// `true`: nobody supervises (the policy drives alone).
     pub disabled: bool,
+    /// `simulated` (the expert below) or `input` (HumanInput messages from `hdsac human`).
+    pub source: HumanSource,
+    /// `source = "input"`: an input older than this counts as not engaged. `None`: 300 ms.
+    pub stale_ms: Option<u64>,
+    /// Publish the top-down scene (`foxglove.SceneUpdate` on `hdsac/v1/<vehicle>/scene`) every
+    /// step for the live view (`hdsac view`). `None`: on when `source = "input"`.
+    pub scene: Option<bool>,
     pub expert: ExpertConfig,
     pub takeover: TakeoverConfig,
+}
+
+impl HumanConfig {
+    /// The staleness limit of `source = "input"`.
+    #[must_use]
+    pub fn stale(&self) -> Duration {
+        Duration::from_millis(self.stale_ms.unwrap_or(DEFAULT_STALE_MS))
+    }
+
+    /// Whether the vehicle publishes the scene.
+    #[must_use]
+    pub fn publishes_scene(&self) -> bool {
+        self.scene.unwrap_or(self.source == HumanSource::Input)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,6 +115,9 @@ pub struct LearnerConfig {
     pub catch_up: bool,
     /// Seed of the minibatch stream.
     pub seed: u64,
+    /// Average the update metrics (proxy values, losses) over this many updates per logged
+    /// point.
+    pub log_every: u64,
 }
 
 impl Default for LearnerConfig {
@@ -103,6 +130,7 @@ impl Default for LearnerConfig {
             novice_capacity: 100_000,
             catch_up: true,
             seed: 0,
+            log_every: 500,
         }
     }
 }
@@ -164,22 +192,62 @@ fn verify_name_default() -> bool {
     true
 }
 
+/// Where the session's vehicles come from, and how it watches them.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FleetConfig {
+    /// Start this many `hdsac sim serve` worker processes (vehicle ids `w1..wN`), all feeding
+    /// the one learner; 0 with no `vehicles`: the embedded vehicle in this process.
+    pub workers: u32,
+    /// Ids of vehicles already running elsewhere (reached through `net.connect`); the session
+    /// drives them instead of starting any.
+    pub vehicles: Vec<String>,
+    /// Period of the liveness heartbeats of vehicles and actors.
+    pub heartbeat_ms: u64,
+    /// A vehicle not heard (no message at all) for this long is lost.
+    pub lost_after_ms: u64,
+    /// Longest wait for a vehicle's first heartbeat (its descriptor), at the start and after
+    /// a worker is restarted.
+    pub handshake_timeout_ms: u64,
+    /// Restarts of one lost worker before the session gives up on it (and goes on without).
+    pub max_restarts: u32,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            workers: 0,
+            vehicles: Vec::new(),
+            heartbeat_ms: 250,
+            lost_after_ms: 2000,
+            handshake_timeout_ms: 60_000,
+            max_restarts: 3,
+        }
+    }
+}
+
 /// Everything a session needs.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SessionConfig {
+    /// Id of the embedded vehicle (workers are `w1..wN`, outside vehicles are named in
+    /// `fleet.vehicles`).
     pub vehicle_id: String,
-    /// Environment steps to drive.
+    /// Environment steps to drive, over all vehicles together.
     pub steps: u64,
     pub scenarios: ScenarioSet,
     /// A heartbeat every this many steps (and at every episode start).
     pub heartbeat_every: u64,
+    /// The vehicle's training curve (takeover rate, cost, policy-vs-human gap) gets one point
+    /// per this many steps.
+    pub curve_every: u64,
     pub clock: ClockConfig,
     pub env: EnvConfig,
     pub human: HumanConfig,
     pub actor: ActorConfig,
     pub learner: LearnerConfig,
     pub net: NetConfig,
+    pub fleet: FleetConfig,
     /// Overrides of the H-DSAC config (e.g. `hidden = [64, 64]`); unknown keys are refused.
     pub algo: serde_json::Map<String, serde_json::Value>,
 }
@@ -191,12 +259,14 @@ impl Default for SessionConfig {
             steps: 50_000,
             scenarios: ScenarioSet::TRAIN,
             heartbeat_every: 100,
+            curve_every: 500,
             clock: ClockConfig::default(),
             env: EnvConfig::default(),
             human: HumanConfig::default(),
             actor: ActorConfig::default(),
             learner: LearnerConfig::default(),
             net: NetConfig::default(),
+            fleet: FleetConfig::default(),
             algo: serde_json::Map::new(),
         }
     }

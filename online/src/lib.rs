@@ -9,19 +9,32 @@
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
 //! - [`security`]: mutual TLS and access control of a session's `[net]` (`docs/SECURITY.md`).
-//! - [`session`]: all of them on one zenoh session.
+//! - [`fleet`]: the session's watch over its vehicles: descriptor handshake, liveness, worker
+//!   processes and their restarts.
+//! - [`human_input`]: the vehicle side of a real human (HumanInput decides the takeover);
+//!   [`human_map`] and [`human_node`]: the human station side (device controls -> HumanInput).
+//! - [`view`]: the live view, `hdsac/v1/**` served to Foxglove over its WebSocket protocol;
+//!   [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
+//! - [`session`]: all of them on one zenoh network, the vehicles embedded, as worker
+//!   processes, or elsewhere.
 
 pub mod actor;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod fleet;
+pub mod human_input;
+pub mod human_map;
+pub mod human_node;
 pub mod learner;
 pub mod net;
 pub mod recorder;
+pub mod scene;
 pub mod security;
 pub mod session;
 pub mod vehicle;
+pub mod view;
 
 pub use config::{ClockMode, SessionConfig};
 pub use error::OnlineError;
-pub use session::{SessionResult, run_session};
+pub use session::{SessionAlgo, SessionResult, run_session};

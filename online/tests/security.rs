@@ -13,8 +13,7 @@ use std::time::{Duration, Instant};
 use hdsac_online::SessionConfig;
 use hdsac_online::config::{NetConfig, TlsConfig};
 use hdsac_online::net::{ProtoPublisher, Received, open, subscribe, zenoh_config};
-use hdsac_schemas::{Topic, VehicleId, v1};
-use prost::Message;
+use hdsac_schemas::{NamedMessage, Topic, VehicleId, v1};
 use rcgen::{
     BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa,
     Issuer, KeyPair, KeyUsagePurpose,
@@ -72,7 +71,13 @@ impl Pki {
         let dir = tempfile::tempdir().unwrap();
         make_ca(
             &dir.path().join("net"),
-            &["learner", "vehicle-sim-0", "recorder", "intruder"],
+            &[
+                "learner",
+                "vehicle-sim-0",
+                "human-sim-0",
+                "recorder",
+                "intruder",
+            ],
         );
         make_ca(&dir.path().join("other"), &["learner"]);
         Self { dir }
@@ -135,145 +140,185 @@ fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// An action command tagged with its sender in `policy_version`.
-fn command(tag: u64, sequence: u64) -> v1::ActionCommand {
-    v1::ActionCommand {
-        header: Some(v1::Header {
-            vehicle_id: "sim-0".into(),
-            sequence,
-            ..Default::default()
-        }),
-        action: vec![0.0, 1.0],
-        policy_version: tag,
-        answers_sequence: sequence,
+/// A control message whose sender the test can tell: tag = the sender's place in the list.
+trait Tagged: NamedMessage + Default + Sized {
+    const TOPIC: Topic;
+    fn tagged(tag: u64, sequence: u64) -> Self;
+    fn tag(&self) -> u64;
+}
+
+fn header(sequence: u64, tag: u64) -> Option<v1::Header> {
+    Some(v1::Header {
+        vehicle_id: "sim-0".into(),
+        sequence,
+        episode_id: tag,
+        ..Default::default()
+    })
+}
+
+impl Tagged for v1::ActionCommand {
+    const TOPIC: Topic = Topic::Act;
+    fn tagged(tag: u64, sequence: u64) -> Self {
+        Self {
+            header: header(sequence, tag),
+            action: vec![0.0, 1.0],
+            policy_version: tag,
+            answers_sequence: sequence,
+        }
+    }
+    fn tag(&self) -> u64 {
+        self.policy_version
     }
 }
 
-fn tags(rx: &mpsc::Receiver<Received>) -> Vec<u64> {
+impl Tagged for v1::HumanInput {
+    const TOPIC: Topic = Topic::Human;
+    fn tagged(tag: u64, sequence: u64) -> Self {
+        Self {
+            header: header(sequence, tag),
+            action: vec![0.0, 1.0],
+            engaged: true,
+            device: "test".into(),
+        }
+    }
+    fn tag(&self) -> u64 {
+        self.header.as_ref().map_or(0, |h| h.episode_id)
+    }
+}
+
+fn tags<M: Tagged>(rx: &mpsc::Receiver<Received>) -> Vec<u64> {
     rx.try_iter()
-        .map(|r| {
-            v1::ActionCommand::decode(r.payload.as_slice())
-                .unwrap()
-                .policy_version
-        })
+        .map(|r| M::decode(r.payload.as_slice()).unwrap().tag())
         .collect()
 }
 
-/// Puts tagged commands every 20 ms until one arrives at `rx` (subscriptions take a moment
+/// Puts tagged messages every 20 ms until one arrives at `rx` (subscriptions take a moment
 /// to reach a new peer); the tags received.
-fn put_until_received(
-    publisher: &ProtoPublisher<v1::ActionCommand>,
+fn put_until_received<M: Tagged>(
+    publisher: &ProtoPublisher<M>,
     tag: u64,
     rx: &mpsc::Receiver<Received>,
     limit: Duration,
 ) -> Vec<u64> {
     let started = Instant::now();
     for k in 0.. {
-        publisher.put(&command(tag, k)).unwrap();
+        publisher.put(&M::tagged(tag, k)).unwrap();
         std::thread::sleep(Duration::from_millis(20));
-        let got = tags(rx);
+        let got = tags::<M>(rx);
         if !got.is_empty() {
             return got;
         }
         assert!(
             started.elapsed() < limit,
-            "no command of sender {tag} arrived within {limit:?}"
+            "nothing of sender {tag} arrived within {limit:?}"
         );
     }
     unreachable!()
 }
 
-const LEARNER: u64 = 1;
-const RECORDER: u64 = 2;
-const INTRUDER: u64 = 666;
-
-fn act_key() -> String {
-    Topic::Act.key_expr(&VehicleId::new("sim-0").unwrap())
-}
-
-/// The vehicle side (with or without the ACL) and, connected to it over mutual TLS, one
-/// session per sender identity with an `act` publisher each.
-struct Drive {
+/// The vehicle side (with or without the ACL) subscribed to `M`'s key of `sim-0` and,
+/// connected to it over mutual TLS, one session per sender identity with a publisher of `M`
+/// each; sender `k` (from 0) tags its messages `k + 1`.
+struct Drive<M> {
     rx: mpsc::Receiver<Received>,
-    learner: ProtoPublisher<v1::ActionCommand>,
-    recorder: ProtoPublisher<v1::ActionCommand>,
-    intruder: ProtoPublisher<v1::ActionCommand>,
+    publishers: Vec<ProtoPublisher<M>>,
     _sub: zenoh::pubsub::Subscriber<()>,
     _sessions: Vec<zenoh::Session>,
 }
 
-impl Drive {
-    fn new(pki: &Pki, acl: Option<PathBuf>) -> Self {
+impl<M: Tagged> Drive<M> {
+    fn new(pki: &Pki, acl: Option<PathBuf>, senders: &[&str]) -> Self {
+        let key = M::TOPIC.key_expr(&VehicleId::new("sim-0").unwrap());
         let (endpoint, _) = free_tls_endpoint();
         let vehicle = vehicle_side(pki, &endpoint, acl);
-        let (sub, rx) = subscribe(&vehicle, act_key()).unwrap();
-        let senders: Vec<zenoh::Session> = ["learner", "recorder", "intruder"]
+        let (sub, rx) = subscribe(&vehicle, key.clone()).unwrap();
+        let mut sessions: Vec<zenoh::Session> = senders
             .iter()
             .map(|name| client(pki, name, &endpoint))
             .collect();
-        // TLS admits all three: their certificates are all of the network's CA.
+        // TLS admits every sender: their certificates are all of the network's CA. (They
+        // only connect, so each is a zenoh client of the vehicle's peer and sees it.)
+        let vehicle_zid = vehicle.info().zid().wait();
         wait_for(
-            "all three linked to the vehicle",
+            "every sender linked to the vehicle",
             Duration::from_secs(5),
-            || peers(&vehicle).len() == 3,
+            || sessions.iter().all(|s| peers(s) == vec![vehicle_zid]),
         );
-        let publisher = |k: usize| ProtoPublisher::new(&senders[k], act_key()).unwrap();
-        let (learner, recorder, intruder) = (publisher(0), publisher(1), publisher(2));
-        let mut sessions = senders;
+        let publishers = sessions
+            .iter()
+            .map(|s| ProtoPublisher::new(s, key.clone()).unwrap())
+            .collect();
         sessions.push(vehicle);
         Self {
             rx,
-            learner,
-            recorder,
-            intruder,
+            publishers,
             _sub: sub,
             _sessions: sessions,
         }
     }
 }
 
-#[test]
-fn only_the_learner_identity_drives_the_vehicle() {
+/// With the example ACL, only the first of `senders` gets `M` through to the vehicle.
+fn only_the_first_gets_through<M: Tagged>(senders: &[&str]) {
     let pki = Pki::new();
-    let d = Drive::new(&pki, Some(example_acl()));
-    // The learner's commands arrive...
-    let mut got = put_until_received(&d.learner, LEARNER, &d.rx, Duration::from_secs(5));
-    // ...those of `recorder` (an identity of the network that may subscribe, so it knows the
-    // vehicle's subscription and its puts travel to the vehicle, which drops them) and of
-    // `intruder` (a valid certificate the ACL does not name: the vehicle tells it nothing)
-    // never do, within the 1 s in which the control test below sees them arrive.
+    let d = Drive::<M>::new(&pki, Some(example_acl()), senders);
+    // The first sender's messages arrive...
+    let mut got = put_until_received(&d.publishers[0], 1, &d.rx, Duration::from_secs(5));
+    // ...the others' never do, within the 1 s in which the control test below sees them
+    // arrive. Known identities (`recorder`, `learner` for a human input, `human-sim-0` for
+    // an action) may subscribe, so their puts travel to the vehicle, which drops them;
+    // `intruder` (a valid certificate the ACL does not name) is told nothing at all.
     for k in 0..50 {
-        d.recorder.put(&command(RECORDER, k)).unwrap();
-        d.intruder.put(&command(INTRUDER, k)).unwrap();
+        for (i, p) in d.publishers.iter().enumerate().skip(1) {
+            p.put(&M::tagged(i as u64 + 1, k)).unwrap();
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
-    // The learner still drives after their attempts.
+    // The first still gets through after their attempts.
     got.extend(put_until_received(
-        &d.learner,
-        LEARNER,
+        &d.publishers[0],
+        1,
         &d.rx,
         Duration::from_secs(5),
     ));
     std::thread::sleep(Duration::from_millis(300));
-    got.extend(tags(&d.rx));
+    got.extend(tags::<M>(&d.rx));
     assert!(
-        got.iter().all(|t| *t == LEARNER),
-        "an unauthorised identity's action reached the vehicle: {got:?}"
+        got.iter().all(|t| *t == 1),
+        "on {}, a message of an unauthorised sender reached the vehicle: {got:?} (senders {senders:?})",
+        M::TOPIC.suffix()
     );
 }
 
-/// The control of the test above: the same senders and puts, a vehicle without the ACL; the
-/// actions of `recorder` and `intruder` arrive, so the test above sees the ACL at work, not a
-/// slow network.
+#[test]
+fn only_the_learner_identity_drives_the_vehicle() {
+    only_the_first_gets_through::<v1::ActionCommand>(&[
+        "learner",
+        "recorder",
+        "human-sim-0",
+        "intruder",
+    ]);
+}
+
+#[test]
+fn only_the_vehicles_human_station_takes_it_over() {
+    only_the_first_gets_through::<v1::HumanInput>(&["human-sim-0", "learner", "intruder"]);
+}
+
+/// The control of the tests above: the same senders and puts, a vehicle without the ACL;
+/// every certificate of the CA gets its actions through, so the tests above see the ACL at
+/// work, not a slow network.
 #[test]
 fn without_the_acl_any_certificate_of_the_ca_would_drive_the_vehicle() {
     let pki = Pki::new();
-    let d = Drive::new(&pki, None);
+    let senders = ["learner", "recorder", "human-sim-0", "intruder"];
+    let d = Drive::<v1::ActionCommand>::new(&pki, None, &senders);
     // As above: first the learner gets through, then the others have 1 s each.
-    put_until_received(&d.learner, LEARNER, &d.rx, Duration::from_secs(5));
-    for (publisher, tag) in [(&d.recorder, RECORDER), (&d.intruder, INTRUDER)] {
-        let got = put_until_received(publisher, tag, &d.rx, Duration::from_secs(1));
-        assert!(got.contains(&tag), "{got:?}");
+    put_until_received(&d.publishers[0], 1, &d.rx, Duration::from_secs(5));
+    for (i, p) in d.publishers.iter().enumerate().skip(1) {
+        let tag = i as u64 + 1;
+        let got = put_until_received(p, tag, &d.rx, Duration::from_secs(1));
+        assert!(got.contains(&tag), "{}: {got:?}", senders[i]);
     }
 }
 
@@ -316,12 +361,11 @@ fn no_certificate_another_ca_or_plain_tcp_cannot_connect() {
     let plain = raw(&format!("tcp/127.0.0.1:{port}"), &[]);
     // A good learner connects meanwhile: the wait below is long enough for a link.
     let learner = client(&pki, "learner", &endpoint);
-    let learner_zid = learner.info().zid().wait();
+    let vehicle_zid = vehicle.info().zid().wait();
     wait_for("the learner linked", Duration::from_secs(5), || {
-        !peers(&vehicle).is_empty()
+        peers(&learner) == vec![vehicle_zid]
     });
     std::thread::sleep(Duration::from_millis(1500));
-    assert_eq!(peers(&vehicle), vec![learner_zid]);
     for (what, s) in [
         ("no certificate", &no_cert),
         ("another CA", &foreign),
