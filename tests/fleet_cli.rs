@@ -106,6 +106,7 @@ fn sim_serve_announces_its_descriptor_and_ends_its_episode_on_sigterm() {
     let session = open(&NetConfig {
         listen: Vec::new(),
         connect: vec![endpoint],
+        ..NetConfig::default()
     })
     .unwrap();
     let id = VehicleId::new("s1").unwrap();

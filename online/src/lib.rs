@@ -8,6 +8,7 @@
 //! - [`learner`]: step reports -> the ingest [`hdsac_ingest::Assembler`] -> replay buffers ->
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
+//! - [`security`]: mutual TLS and access control of a session's `[net]` (`docs/SECURITY.md`).
 //! - [`fleet`]: the session's watch over its vehicles: descriptor handshake, liveness, worker
 //!   processes and their restarts.
 //! - [`human_input`]: the vehicle side of a real human (HumanInput decides the takeover);
@@ -29,6 +30,7 @@ pub mod learner;
 pub mod net;
 pub mod recorder;
 pub mod scene;
+pub mod security;
 pub mod session;
 pub mod vehicle;
 pub mod view;

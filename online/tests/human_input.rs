@@ -75,6 +75,7 @@ fn human_input_takes_over_while_engaged_and_hands_back_when_released_or_stale() 
     let station = open(&NetConfig {
         listen: Vec::new(),
         connect: vec![net.listen[0].clone()],
+        ..NetConfig::default()
     })
     .unwrap();
     let id = VehicleId::new("hum").unwrap();

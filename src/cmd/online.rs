@@ -160,6 +160,13 @@ fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
             "--vehicles drives vehicles elsewhere: say where with --connect ENDPOINT (or --listen)"
         );
     }
+    if cfg.net.tls.is_some() && cfg.fleet.workers > 0 {
+        bail!(
+            "[net.tls] does not reach worker processes (--workers, --vehicle metadrive): each \
+             would need a certificate of its own; start `hdsac sim serve --tls-*` vehicles and \
+             drive them with --vehicles (docs/SECURITY.md)"
+        );
+    }
     Ok(())
 }
 

@@ -8,7 +8,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use hdsac_online::config::NetConfig;
 use hdsac_online::session::run_id;
 use hdsac_online::vehicle::{VehicleNode, VehicleSettings};
 use hdsac_online::{fleet, net};
@@ -53,6 +52,8 @@ pub struct ServeArgs {
     /// Print the vehicle's report as one JSON object at the end.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub security: crate::cmd::record::NetSecurityArgs,
 }
 
 /// `hdsac sim serve`.
@@ -76,11 +77,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     {
         bail!("the parent process {parent} is gone (or its death cannot be watched)");
     }
-    let session = net::open(&NetConfig {
-        listen: args.listen.clone(),
-        connect: args.connect.clone(),
-    })
-    .context("opening the zenoh session")?;
+    let session = net::open(&args.security.net(&args.listen, &args.connect))
+        .context("opening the zenoh session")?;
     let settings = VehicleSettings {
         vehicle: vehicle.clone(),
         steps: args.steps.unwrap_or(u64::MAX),

@@ -6,7 +6,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use hdsac_online::config::NetConfig;
 use hdsac_online::net;
 use hdsac_online::view::{ViewServer, ViewSettings};
 use hdsac_schemas::VehicleId;
@@ -39,6 +38,8 @@ pub struct ViewArgs {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub security: crate::cmd::record::NetSecurityArgs,
 }
 
 /// `hdsac view`.
@@ -49,11 +50,8 @@ pub fn run(args: &ViewArgs) -> Result<()> {
     if args.connect.is_empty() && args.listen.is_empty() {
         anyhow::bail!("nothing to view: give --connect ENDPOINT and/or --listen ENDPOINT");
     }
-    let session = net::open(&NetConfig {
-        listen: args.listen.clone(),
-        connect: args.connect.clone(),
-    })
-    .context("opening the zenoh session")?;
+    let session = net::open(&args.security.net(&args.listen, &args.connect))
+        .context("opening the zenoh session")?;
     let view = ViewServer::start(
         &session,
         &ViewSettings {

@@ -13,7 +13,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use hdsac_online::config::NetConfig;
 use hdsac_online::human_map::{HumanDeviceConfig, HumanSample};
 use hdsac_online::human_node::{DevicePoll, HumanNodeReport, HumanPublisher, run_human_node};
 use hdsac_online::net;
@@ -71,6 +70,8 @@ pub struct HumanArgs {
     /// No status line.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub security: crate::cmd::record::NetSecurityArgs,
 }
 
 /// The defaults with the file's values laid over them.
@@ -122,11 +123,8 @@ pub fn run(args: &HumanArgs) -> Result<()> {
             flag.store(true, Ordering::Relaxed);
         });
     }
-    let session = net::open(&NetConfig {
-        listen: args.listen.clone(),
-        connect: args.connect.clone(),
-    })
-    .context("opening the zenoh session")?;
+    let session = net::open(&args.security.net(&args.listen, &args.connect))
+        .context("opening the zenoh session")?;
     let kind = match args.device {
         Device::Keyboard => "keyboard",
         Device::Wheel => "wheel",
