@@ -78,6 +78,67 @@ fn sim_with_takeover_reports_a_takeover_rate() {
     assert!(v["episode_length"].as_f64().unwrap() <= 200.0);
 }
 
+/// `takeover_rate` of a noisy expert judged by the human of `extra` (none: the defaults).
+// A test helper: a failed run or a missing figure is a test failure.
+#[allow(clippy::unwrap_used)]
+fn noisy_expert_takeover_rate(extra: &[&str]) -> f64 {
+    let mut args = vec![
+        "sim",
+        "--scenarios",
+        "100..101",
+        "--episodes",
+        "2",
+        "--driver",
+        "expert",
+        "--action-noise",
+        "0.1",
+        "--seed",
+        "1",
+        "--takeover",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let o = hdsac(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    v["takeover_rate"].as_f64().unwrap()
+}
+
+#[test]
+fn human_config_sets_the_simulated_humans_knobs() {
+    let dir = tempfile::tempdir().unwrap();
+    // a session file's [human] section: the first defaults (1 s prediction, 5-step hold)
+    let strict = dir.path().join("session.toml");
+    std::fs::write(
+        &strict,
+        "steps = 10\n[human.takeover]\nsafety_horizon_steps = 10\nmin_hold_steps = 5\n",
+    )
+    .unwrap();
+    // a file of its own, with the density rule alone
+    let lenient = dir.path().join("human.toml");
+    std::fs::write(&lenient, "[takeover]\nsafety_rule = false\n").unwrap();
+    let default = noisy_expert_takeover_rate(&[]);
+    let strict_rate = noisy_expert_takeover_rate(&["--human-config", strict.to_str().unwrap()]);
+    let lenient_rate = noisy_expert_takeover_rate(&["--human-config", lenient.to_str().unwrap()]);
+    assert!(
+        strict_rate > default + 0.1 && default > lenient_rate,
+        "strict {strict_rate}, default {default}, density rule alone {lenient_rate}"
+    );
+
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[takeover]\nmin_hold = 5\n").unwrap();
+    let o = hdsac(&["sim", "--takeover", "--human-config", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bad.toml") && stderr(&o).contains("unknown field `min_hold`"),
+        "{}",
+        stderr(&o)
+    );
+    // without --takeover there is no human to configure
+    let o = hdsac(&["sim", "--human-config", bad.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("--takeover"));
+}
+
 #[test]
 fn sim_table_lists_the_figures() {
     let o = hdsac(&[
@@ -176,6 +237,7 @@ fn help_explains_every_flag() {
         "--episodes",
         "--driver",
         "--takeover",
+        "--human-config",
         "--json",
         "--horizon",
         "--seed",

@@ -34,9 +34,14 @@ impl Default for TakeoverConfig {
             density_rule: true,
             free_level: 0.95,
             safety_rule: true,
-            safety_horizon_steps: 10,
+            // 0.5 s and no minimum hold. With 1 s and a 5-step hold (the first defaults) this
+            // human took over 34% of the steps of the expert itself driving with action noise
+            // 0.05 on `train` (46% at 0.1, 64% at 0.2), a floor no stochastic policy gets
+            // under; with these: 0.8%, 4.5%, 16%, still at cost 0 (`hdsac sim --driver expert
+            // --scenarios train --episodes 20 --action-noise 0.1 --takeover --human-config F`).
+            safety_horizon_steps: 5,
             reaction_delay_steps: 0,
-            min_hold_steps: 5,
+            min_hold_steps: 1,
         }
     }
 }

@@ -60,10 +60,16 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = DriverChoice::Expert)]
     pub driver: DriverChoice,
     /// Let a simulated human (the expert) watch the driver and take over: PVP's density rule
-    /// (free level 0.95) plus a 1 s safety prediction of the driver's action; while engaged the
+    /// (free level 0.95) plus a 0.5 s safety prediction of the driver's action; while engaged the
     /// expert's mean action is executed.
     #[arg(long)]
     pub takeover: bool,
+    /// The simulated human's knobs for --takeover, from TOML: a session file (its `[human.expert]`
+    /// and `[human.takeover]` tables) or a file with `[expert]` and `[takeover]` tables; values
+    /// not given keep their defaults. `hdsac sim --driver expert --action-noise 0.1 --takeover
+    /// --human-config F` shows how often that human takes over from a near-expert driver.
+    #[arg(long, value_name = "FILE.toml", requires = "takeover")]
+    pub human_config: Option<PathBuf>,
     /// Print exactly one JSON object on stdout (success_rate, episodic_return, episodic_cost,
     /// route_completion, episode_length, steps_per_second, takeover_rate) instead of tables.
     #[arg(long)]
@@ -170,6 +176,33 @@ impl StepObserver for Progress {
     }
 }
 
+/// The simulated human's knobs as `--human-config` reads them.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct HumanKnobs {
+    expert: hdsac_sim::ExpertConfig,
+    takeover: hdsac_sim::takeover::TakeoverConfig,
+}
+
+/// Reads `[human.expert]`/`[human.takeover]` of a session file, or `[expert]`/`[takeover]`.
+fn read_human_knobs(path: &std::path::Path) -> anyhow::Result<HumanKnobs> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut doc: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let table = match doc.remove("human") {
+        Some(toml::Value::Table(human)) => human
+            .into_iter()
+            .filter(|(k, _)| k == "expert" || k == "takeover")
+            .collect(),
+        Some(_) => anyhow::bail!("{}: `human` is not a table", path.display()),
+        None => doc,
+    };
+    table
+        .try_into()
+        .with_context(|| format!("{}: the simulated human's knobs", path.display()))
+}
+
 /// Runs the episodes of `args` and returns the report (no printing).
 ///
 /// # Errors
@@ -180,7 +213,17 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
     if args.action_noise > 0.0 {
         driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
     }
-    let mut human = args.takeover.then(SimulatedHuman::default);
+    let mut human = if args.takeover {
+        Some(match &args.human_config {
+            Some(path) => {
+                let knobs = read_human_knobs(path)?;
+                SimulatedHuman::new(knobs.expert, knobs.takeover)
+            }
+            None => SimulatedHuman::default(),
+        })
+    } else {
+        None
+    };
     let mut observer = Progress::new(args.episodes, !show_progress);
     let mut recorder = args
         .record
