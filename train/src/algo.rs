@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::CheckpointError;
-use crate::nn::{Adam, Mlp};
+use crate::nn::{Activation, Adam, Mlp};
 
 /// What one gradient step measured. `None` where the algorithm has no such quantity or did
 /// not compute it this step (e.g. the policy loss on a critic-only step).
@@ -68,6 +68,31 @@ impl UpdateMetrics {
     }
 }
 
+/// How a policy network's output row becomes an action: what an evaluator of the `policy.*`
+/// tensors outside this crate must compute to act as [`Algorithm::act_into`] does (the MetaDrive
+/// bridge's onboard actor).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[serde(tag = "head", rename_all = "snake_case")]
+pub enum PolicyHead {
+    /// Output `[mean(A), log_std(A)]`, log_std clamped to `[log_std_min, log_std_max]`:
+    /// deterministic `tanh(mean)`, stochastic `tanh(mean + exp(log_std) * eps)`
+    /// ([`crate::dist::TanhGaussian`]).
+    TanhGaussian { log_std_min: f32, log_std_max: f32 },
+    /// Output `[u(A)]`: deterministic `tanh(u)`, stochastic
+    /// `clamp(tanh(u) + exploration_noise * eps, -1, 1)` (TD3's exploration, PVP).
+    Tanh { exploration_noise: f32 },
+}
+
+/// The policy network as an outside evaluator needs it: the hidden layers' activation (the
+/// output layer is linear) and the head. Layer sizes are the `policy.<l>.weight` shapes.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PolicySpec {
+    pub activation: Activation,
+    /// Serialised flat: `{"activation": .., "head": "tanh_gaussian", "log_std_min": ..}`.
+    #[serde(flatten)]
+    pub head: PolicyHead,
+}
+
 /// A learning algorithm on the shared buffers and networks.
 pub trait Algorithm {
     /// Stable name, written into checkpoints ("hdsac", "dsac", "sac", "pvp", "bc", ...).
@@ -79,6 +104,11 @@ pub trait Algorithm {
     fn update(&mut self, batch: &Batch) -> UpdateMetrics;
     /// The policy's action for one observation, written into `action`.
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]);
+    /// The stochastic action for a given standard-normal draw `eps` (`action_dim` values): what
+    /// `act_into(obs, false, ..)` does with the draw it takes from its own stream.
+    fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]);
+    /// How the `policy.*` tensors map an observation to an action.
+    fn policy_spec(&self) -> PolicySpec;
     /// Convenience form of [`Algorithm::act_into`].
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Vec<f32> {
         let mut a = vec![0.0; self.dims().action];

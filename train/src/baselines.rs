@@ -6,7 +6,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::algo::{AlgoState, Algorithm, RngState, UpdateMetrics, fill_obs_act};
+use crate::algo::{
+    AlgoState, Algorithm, PolicyHead, PolicySpec, RngState, UpdateMetrics, fill_obs_act,
+};
 use crate::checkpoint::CheckpointError;
 use crate::dist::TanhGaussian;
 use crate::nn::{Activation, Adam, Mlp, polyak};
@@ -366,8 +368,22 @@ impl Algorithm for Sac {
             let out = self.pi.forward(obs, 1);
             self.head.mean_action(out, 1, action);
         } else {
-            let (a, _, _, _) = self.sample(obs, 1);
-            action.copy_from_slice(&a);
+            let mut eps = vec![0.0; self.dims.action];
+            normal(&mut self.rng, &mut eps);
+            self.act_with_noise(obs, &eps, action);
+        }
+    }
+    fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let out = self.pi.forward(obs, 1);
+        self.head.sample(out, eps, action, &mut [0.0]);
+    }
+    fn policy_spec(&self) -> PolicySpec {
+        PolicySpec {
+            activation: self.cfg.activation,
+            head: PolicyHead::TanhGaussian {
+                log_std_min: self.head.log_std_min,
+                log_std_max: self.head.log_std_max,
+            },
         }
     }
     fn steps(&self) -> u64 {
@@ -636,15 +652,29 @@ impl Algorithm for Pvp {
     }
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
-        let out = self.pi.forward(obs, 1);
-        for (a, o) in action.iter_mut().zip(out) {
-            *a = o.tanh();
-        }
-        if !deterministic {
-            for a in action.iter_mut() {
-                let e: f32 = self.rng.sample(StandardNormal);
-                *a = (*a + e * self.cfg.exploration_noise).clamp(-1.0, 1.0);
+        if deterministic {
+            let out = self.pi.forward(obs, 1);
+            for (a, o) in action.iter_mut().zip(out) {
+                *a = o.tanh();
             }
+        } else {
+            let mut eps = vec![0.0; self.dims.action];
+            normal(&mut self.rng, &mut eps);
+            self.act_with_noise(obs, &eps, action);
+        }
+    }
+    fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let out = self.pi.forward(obs, 1);
+        for ((a, o), e) in action.iter_mut().zip(out).zip(eps) {
+            *a = (o.tanh() + e * self.cfg.exploration_noise).clamp(-1.0, 1.0);
+        }
+    }
+    fn policy_spec(&self) -> PolicySpec {
+        PolicySpec {
+            activation: self.cfg.activation,
+            head: PolicyHead::Tanh {
+                exploration_noise: self.cfg.exploration_noise,
+            },
         }
     }
     fn steps(&self) -> u64 {
@@ -884,13 +914,26 @@ impl Algorithm for Bc {
     }
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
-        let out = self.pi.forward(obs, 1).to_vec();
         if deterministic {
-            self.head.mean_action(&out, 1, action);
+            let out = self.pi.forward(obs, 1);
+            self.head.mean_action(out, 1, action);
         } else {
             let mut eps = vec![0.0; self.dims.action];
             normal(&mut self.rng, &mut eps);
-            self.head.sample(&out, &eps, action, &mut [0.0]);
+            self.act_with_noise(obs, &eps, action);
+        }
+    }
+    fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let out = self.pi.forward(obs, 1);
+        self.head.sample(out, eps, action, &mut [0.0]);
+    }
+    fn policy_spec(&self) -> PolicySpec {
+        PolicySpec {
+            activation: self.cfg.activation,
+            head: PolicyHead::TanhGaussian {
+                log_std_min: self.head.log_std_min,
+                log_std_max: self.head.log_std_max,
+            },
         }
     }
     fn steps(&self) -> u64 {

@@ -153,6 +153,15 @@ pub fn weights_from_bytes(
     Ok(tensors)
 }
 
+/// The `__metadata__` of safetensors bytes (empty when they have none).
+///
+/// # Errors
+/// Malformed bytes.
+pub fn weights_metadata(bytes: &[u8]) -> Result<HashMap<String, String>, CheckpointError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes)?;
+    Ok(meta.metadata().clone().unwrap_or_default())
+}
+
 /// Writes `algo` (and optionally the sampler) to checkpoint directory `dir`.
 ///
 /// # Errors

@@ -5,7 +5,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::algo::{AlgoState, Algorithm, RngState, UpdateMetrics, fill_obs_act};
+use crate::algo::{
+    AlgoState, Algorithm, PolicyHead, PolicySpec, RngState, UpdateMetrics, fill_obs_act,
+};
 use crate::checkpoint::CheckpointError;
 use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
 use crate::nn::{Activation, Adam, Mlp, polyak};
@@ -554,8 +556,8 @@ impl Algorithm for Hdsac {
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
         let ad = self.dims.action;
-        let out = self.pi.forward(obs, 1);
         if deterministic {
+            let out = self.pi.forward(obs, 1);
             self.head.mean_action(out, 1, action);
         } else {
             // Small action spaces (the usual case) avoid a heap allocation.
@@ -568,8 +570,23 @@ impl Algorithm for Hdsac {
                 &mut heap
             };
             Self::fill_normal(&mut self.rng, eps);
-            let mut lp = [0.0];
-            self.head.sample(out, eps, action, &mut lp);
+            self.act_with_noise(obs, eps, action);
+        }
+    }
+
+    fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let out = self.pi.forward(obs, 1);
+        let mut lp = [0.0];
+        self.head.sample(out, eps, action, &mut lp);
+    }
+
+    fn policy_spec(&self) -> PolicySpec {
+        PolicySpec {
+            activation: self.cfg.activation,
+            head: PolicyHead::TanhGaussian {
+                log_std_min: self.head.log_std_min,
+                log_std_max: self.head.log_std_max,
+            },
         }
     }
 

@@ -14,7 +14,7 @@ pub mod metric_log;
 pub mod nn;
 pub mod registry;
 
-pub use algo::{AlgoState, Algorithm, UpdateMetrics};
+pub use algo::{AlgoState, Algorithm, PolicyHead, PolicySpec, UpdateMetrics};
 pub use baselines::{Bc, BcConfig, BcLoss, BcTarget, Pvp, PvpConfig, Sac, SacConfig};
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
 pub use driver::{TrainError, train_offline};

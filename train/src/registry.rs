@@ -226,6 +226,68 @@ mod tests {
     }
 
     #[test]
+    fn a_stochastic_action_is_act_with_noise_of_the_algorithms_own_draw() {
+        use rand::Rng;
+        use rand_distr::StandardNormal;
+
+        let dims = Dims { obs: 4, action: 2 };
+        let obs = [0.3, -0.2, 0.5, 0.1];
+        for kind in AlgoKind::ALL {
+            let mut cfg = kind.default_config();
+            cfg["hidden"] = serde_json::json!([8, 8]);
+            let mut algo = build(kind, dims, &cfg).unwrap();
+            let state: crate::algo::RngState =
+                serde_json::from_value(algo.state().scalars["rng"].clone()).unwrap();
+            let mut rng = state.restore();
+            let eps: Vec<f32> = (0..2).map(|_| rng.sample(StandardNormal)).collect();
+            let mut expected = [0.0; 2];
+            algo.act_with_noise(&obs, &eps, &mut expected);
+            assert_eq!(algo.act(&obs, false), expected, "{kind:?}");
+            assert_ne!(
+                algo.act(&obs, true),
+                expected,
+                "{kind:?}: the draw must matter"
+            );
+        }
+    }
+
+    #[test]
+    fn policy_specs_say_how_the_policy_acts() {
+        use crate::algo::{PolicyHead, PolicySpec};
+        use crate::nn::Activation;
+
+        let dims = Dims { obs: 3, action: 2 };
+        let spec = |kind: AlgoKind| {
+            build(kind, dims, &kind.default_config())
+                .unwrap()
+                .policy_spec()
+        };
+        assert_eq!(
+            spec(AlgoKind::Hdsac),
+            PolicySpec {
+                activation: Activation::Gelu,
+                head: PolicyHead::TanhGaussian {
+                    log_std_min: -20.0,
+                    log_std_max: 0.5
+                }
+            }
+        );
+        assert_eq!(
+            spec(AlgoKind::Pvp),
+            PolicySpec {
+                activation: Activation::Relu,
+                head: PolicyHead::Tanh {
+                    exploration_noise: 0.1
+                }
+            }
+        );
+        assert!(matches!(
+            spec(AlgoKind::Sac).head,
+            PolicyHead::TanhGaussian { log_std_max, .. } if log_std_max == 2.0
+        ));
+    }
+
+    #[test]
     fn checkpoints_rebuild_the_same_policy() {
         let dims = Dims { obs: 4, action: 2 };
         let dir = tempfile::tempdir().unwrap();
