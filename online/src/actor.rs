@@ -12,8 +12,6 @@ use std::time::{Duration, Instant};
 
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_train::Algorithm;
-use hdsac_train::algo::NamedTensor;
-use hdsac_train::checkpoint::weights_from_bytes;
 use prost::Message;
 
 use crate::convert::ROLE_ACTOR;
@@ -68,24 +66,6 @@ pub struct ActorReport {
     pub policy_version: u64,
 }
 
-/// Overwrites the tensors of `state` named in `update`, refusing the whole update if one of
-/// them is unknown or has another shape.
-fn merge(state: &mut hdsac_train::AlgoState, update: Vec<NamedTensor>) -> Result<(), OnlineError> {
-    for t in update {
-        let Some(dst) = state.tensors.iter_mut().find(|d| d.name == t.name) else {
-            return Err(OnlineError::Config(format!("unknown tensor {}", t.name)));
-        };
-        if dst.shape != t.shape {
-            return Err(OnlineError::Config(format!(
-                "tensor {} has shape {:?}, the policy {:?}",
-                t.name, t.shape, dst.shape
-            )));
-        }
-        dst.data = t.data;
-    }
-    Ok(())
-}
-
 struct Actor {
     algo: Box<dyn Algorithm + Send>,
     settings: ActorSettings,
@@ -106,10 +86,7 @@ impl Actor {
             .ok()
             .filter(|u| u.version > self.report.policy_version)
             .and_then(|u| {
-                let tensors = weights_from_bytes(&u.safetensors, None).ok()?;
-                let mut state = self.algo.state();
-                merge(&mut state, tensors).ok()?;
-                self.algo.load_state(&state).ok()?;
+                crate::policy::apply_policy(self.algo.as_mut(), &u.safetensors).ok()?;
                 Some(u.version)
             });
         match ok {

@@ -135,11 +135,28 @@ impl Default for LearnerConfig {
     }
 }
 
+/// Where the policy is evaluated.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorPlacement {
+    /// The session runs one actor per vehicle, answering each Observation with an
+    /// ActionCommand over the wire (one round trip per step).
+    #[default]
+    Remote,
+    /// The vehicle evaluates the policy itself, from the session's initial policy and the
+    /// learner's PolicyUpdates on its `policy` key (the paper's vehicle: the policy on board,
+    /// training elsewhere); the session runs no actor. Only vehicles that can do so: the
+    /// MetaDrive bridge (`--actor onboard`), not the native `sim serve`.
+    Onboard,
+}
+
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ActorConfig {
     /// Act with the policy's mean instead of sampling (training explores: `false`).
     pub deterministic: bool,
+    /// `remote` (default) or `onboard`.
+    pub placement: ActorPlacement,
 }
 
 /// Zenoh endpoints of the session, and its security (`docs/SECURITY.md`).

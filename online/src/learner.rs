@@ -23,11 +23,10 @@ use std::time::{Duration, Instant};
 use hdsac_dataset::{ReplayBuffers, TransitionColumns};
 use hdsac_ingest::{Assembler, AssemblerConfig, AssemblyReport, DecoderRegistry};
 use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
-use hdsac_train::checkpoint::weights_bytes;
 use hdsac_train::metric_log::MetricLog;
-use hdsac_train::{AlgoState, Algorithm, UpdateMetrics, train_offline};
+use hdsac_train::{Algorithm, UpdateMetrics, train_offline};
 
-use crate::actor::{POLL, is_policy_tensor};
+use crate::actor::POLL;
 use crate::config::LearnerConfig;
 use crate::convert::ROLE_LEARNER;
 use crate::error::OnlineError;
@@ -235,16 +234,7 @@ impl Learner {
     }
 
     fn publish(&mut self) -> Result<(), OnlineError> {
-        let state = self.algo.state();
-        let policy = AlgoState {
-            tensors: state
-                .tensors
-                .into_iter()
-                .filter(|t| is_policy_tensor(&t.name))
-                .collect(),
-            ..state
-        };
-        let bytes = weights_bytes(&policy, None)?;
+        let bytes = crate::policy::update_bytes(self.algo.as_ref())?;
         let sequence = self.report.policy_versions_published;
         self.report.policy_versions_published += 1;
         let mut msg = v1::PolicyUpdate {

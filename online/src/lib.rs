@@ -5,6 +5,8 @@
 //! ([`hdsac_schemas`]); in-process state is shared only for start and stop.
 //! - [`vehicle`]: native sim + simulated human, the watchdog and the action checks.
 //! - [`actor`]: answers observations with the policy, swaps weights on a PolicyUpdate.
+//! - [`policy`]: the policy tensors as they travel (PolicyUpdate bytes, the initial-policy file
+//!   of an onboard actor, all-or-nothing merges).
 //! - [`learner`]: step reports -> the ingest [`hdsac_ingest::Assembler`] -> replay buffers ->
 //!   H-DSAC updates -> PolicyUpdate.
 //! - [`recorder`]: every message to MCAP.
@@ -28,6 +30,7 @@ pub mod human_map;
 pub mod human_node;
 pub mod learner;
 pub mod net;
+pub mod policy;
 pub mod recorder;
 pub mod scene;
 pub mod security;

@@ -12,7 +12,9 @@
 //! In every case the session first waits for each vehicle's heartbeat with its
 //! [`hdsac_schemas::v1::StreamDescriptor`], builds (or checks) the algorithm for the announced
 //! sizes, and only then starts the actors: a checkpoint of other sizes is an error before any
-//! action is sent.
+//! action is sent. With onboard actors (`[actor] placement = "onboard"`) it starts none: the
+//! vehicles evaluate the policy themselves from an initial-policy file
+//! ([`prepare_onboard`]) and the learner's PolicyUpdates.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,7 +27,7 @@ use hdsac_train::{AlgoKind, Algorithm, registry};
 use zenoh::Wait;
 
 use crate::actor::{ActorHandle, ActorReport, ActorSettings};
-use crate::config::SessionConfig;
+use crate::config::{ActorPlacement, SessionConfig};
 use crate::convert::ACTION_DIM;
 use crate::error::OnlineError;
 use crate::fleet::{Fleet, FleetReport, WorkerLauncher, descriptor_dims};
@@ -126,6 +128,31 @@ pub fn clone_algorithm(
     Ok(copy)
 }
 
+/// For onboard actors (`[actor] placement = "onboard"`): the algorithm the session starts
+/// with, built now (a fresh one for `dims`, the sizes the vehicles are to announce, exactly as
+/// the session would build it after the handshake), with its initial policy written to `path`
+/// (atomically) for the vehicles to start from. The session then checks the announced sizes
+/// against it as against a checkpoint, so a vehicle of other sizes is refused before it drives.
+///
+/// # Errors
+/// Config errors of a fresh algorithm, or the file not written.
+pub fn prepare_onboard(
+    cfg: &SessionConfig,
+    algo: SessionAlgo,
+    dims: Dims,
+    path: &Path,
+) -> Result<SessionAlgo, OnlineError> {
+    let (algo, origin) = match algo {
+        SessionAlgo::Fresh => (
+            build_algorithm(cfg, dims)?,
+            format!("the initial policy {}", path.display()),
+        ),
+        SessionAlgo::Loaded { algo, origin } => (algo, origin),
+    };
+    crate::policy::write_initial_policy(path, algo.as_ref())?;
+    Ok(SessionAlgo::Loaded { algo, origin })
+}
+
 /// Episode ids of this session start here (milliseconds since the epoch times 1000), so
 /// sessions recorded into one table do not collide.
 #[must_use]
@@ -207,6 +234,13 @@ pub fn run_session(
             "external",
         ),
     };
+    if matches!(mode, Mode::Embedded) && cfg.actor.placement == ActorPlacement::Onboard {
+        return Err(OnlineError::Config(
+            "actor.placement = \"onboard\" needs vehicles that run the policy themselves (the \
+             MetaDrive bridge); the embedded native vehicle waits for an actor"
+                .into(),
+        ));
+    }
     if matches!(mode, Mode::Workers) && launcher.is_none() {
         return Err(OnlineError::Config(
             "fleet.workers needs a way to start them (a worker launcher)".into(),
@@ -404,8 +438,10 @@ fn drive<'p>(
         heartbeat_ms: cfg.fleet.heartbeat_ms,
         obs_layout: descriptor.obs_layout.clone(),
     };
+    // Onboard: the vehicles evaluate the policy themselves, from the PolicyUpdates.
+    let onboard = cfg.actor.placement == ActorPlacement::Onboard;
     let mut actors = Vec::with_capacity(ids.len());
-    for id in ids {
+    for id in ids.iter().filter(|_| !onboard) {
         actors.push((id, clone_algorithm(algo.as_ref())?));
     }
     let learner = LearnerHandle::spawn(session, ids, algo, cfg.learner.clone(), source, resume)?;

@@ -504,3 +504,59 @@ fn a_checkpoint_of_other_sizes_is_refused_before_any_action_is_sent() {
         "{topics:?}"
     );
 }
+
+#[test]
+fn onboard_actors_need_vehicles_that_run_the_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny_session(10);
+    cfg.actor.placement = hdsac_online::config::ActorPlacement::Onboard;
+    let err = run_session(
+        &cfg,
+        &dir.path().join("s.mcap"),
+        SessionAlgo::Fresh,
+        None,
+        &mut |_| {},
+        None,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, hdsac_online::OnlineError::Config(ref m) if m.contains("onboard")),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("s.mcap").exists(),
+        "refused before recording"
+    );
+}
+
+#[test]
+fn prepare_onboard_writes_the_policy_the_session_starts_with() {
+    use hdsac_online::policy::algorithm_from_policy;
+    use hdsac_online::session::{SIM_DIMS, build_algorithm, prepare_onboard};
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_session(10);
+    let path = dir
+        .path()
+        .join("workers")
+        .join("initial-policy.safetensors");
+    let SessionAlgo::Loaded { mut algo, origin } =
+        prepare_onboard(&cfg, SessionAlgo::Fresh, SIM_DIMS, &path).unwrap()
+    else {
+        unreachable!("prepare_onboard returns the algorithm it wrote");
+    };
+    assert!(origin.contains("initial-policy.safetensors"), "{origin}");
+    let mut from_file = algorithm_from_policy(&std::fs::read(&path).unwrap()).unwrap();
+    // What the session would have built after the handshake, and what it hands the learner.
+    let mut fresh = build_algorithm(&cfg, SIM_DIMS).unwrap();
+    let obs: Vec<f32> = (0..SIM_DIMS.obs).map(|i| (i as f32 * 0.37).sin()).collect();
+    let a = fresh.act(&obs, true);
+    assert_eq!(from_file.act(&obs, true), a);
+    assert_eq!(algo.act(&obs, true), a);
+    assert!(
+        !dir.path()
+            .join("workers")
+            .join("initial-policy.safetensors.tmp")
+            .exists()
+    );
+}
