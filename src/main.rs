@@ -32,6 +32,9 @@ enum Command {
     /// processes, or --vehicles elsewhere), then its replay table, checkpoint and an
     /// evaluation on `test`.
     Online(cmd::online::OnlineArgs),
+    /// The policy file of an onboard actor (a vehicle that runs the policy itself): `init`
+    /// writes a session's initial policy, `act` prints the Rust actor's actions from one.
+    Policy(cmd::policy::PolicyCommand),
     /// Record whatever crosses a zenoh network under some keys to MCAP (Ctrl-C stops).
     Record(cmd::record::RecordArgs),
     /// Print hdsac.v1's zenoh keys and messages, or write its protobuf descriptor set
@@ -66,6 +69,7 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Record(args) => cmd::record::run(&args),
+        Command::Policy(c) => cmd::policy::run(&c),
         Command::Schemas(args) => cmd::schemas::run(&args),
         Command::Human(args) => cmd::human::run(&args),
         Command::View(args) => cmd::view::run(&args),

@@ -1,6 +1,7 @@
 //! The real MetaDrive as a session's vehicle (`hdsac online --vehicle metadrive`): the bridge
 //! started by the session, killed mid-episode, detected, its episode closed as truncated,
-//! started again, and the session goes on to its step budget. Needs the bridge's venv, so it is
+//! started again, and the session goes on to its step budget; a session whose bridge runs the
+//! policy itself (`--actor onboard`). Needs the bridge's venv, so it is
 //! ignored in the plain suite and run by `scripts/metadrive-check.sh` (in `.ci/run`) with
 //! `--ignored`.
 
@@ -9,8 +10,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use hdsac::cmd::metadrive::{Bridge, worker_command};
+use hdsac::cmd::metadrive::{Bridge, METADRIVE_DIMS, initial_policy_path, worker_command};
+use hdsac_online::config::ActorPlacement;
 use hdsac_online::fleet::WorkerSpec;
+use hdsac_online::session::{build_algorithm, prepare_onboard};
 use hdsac_online::{SessionAlgo, SessionConfig, run_session};
 
 const TINY: &str = r#"
@@ -145,4 +148,104 @@ fn online_and_eval_drive_the_real_metadrive() {
         s["takeover_rate"], 0.0,
         "nobody takes over in an evaluation: {s}"
     );
+}
+
+/// `[actor] placement = "onboard"`: no Rust actor, the bridge evaluates the policy from the
+/// session's initial-policy file and the learner's PolicyUpdates. The recording still holds
+/// exactly what the learner trained on, and every a_n of the initial weights is the Rust
+/// policy's action.
+#[test]
+#[ignore = "needs the MetaDrive venv (scripts/setup-metadrive.sh); run by scripts/metadrive-check.sh"]
+fn an_onboard_metadrive_bridge_drives_from_the_policy_updates() {
+    let bridge = Bridge::locate().expect("run scripts/setup-metadrive.sh first");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_path_buf();
+    let mut cfg: SessionConfig = toml::from_str(TINY).unwrap();
+    cfg.steps = 300;
+    cfg.actor.placement = ActorPlacement::Onboard;
+    // The mean, so that a_n can be checked against the Rust policy.
+    cfg.actor.deterministic = true;
+    let policy = initial_policy_path(&out);
+    let algo = prepare_onboard(&cfg, SessionAlgo::Fresh, METADRIVE_DIMS, &policy).unwrap();
+    assert!(policy.is_file());
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_hdsac"));
+    let launcher = |spec: &WorkerSpec| worker_command(&bridge, &exe, &out, &cfg, spec);
+    let r = run_session(
+        &cfg,
+        &out.join("session.mcap"),
+        algo,
+        None,
+        &mut |_| {},
+        Some(&launcher),
+    )
+    .unwrap();
+    assert_eq!(r.actor.answered, 0, "no Rust actor: {:?}", r.actor);
+    let w1 = &r.fleet.vehicles[0];
+    assert_eq!(w1.steps, 300, "{:?}", r.fleet);
+    assert_eq!(r.vehicle.watchdog_stops, 0, "{:?}", r.vehicle);
+    let l = &r.learner;
+    assert_eq!(l.report.transitions, 300, "{:?}", l.assembly);
+    assert!(l.report.policy_versions_published >= 2, "{:?}", l.report);
+    // The recording holds what the learner trained on, row for row.
+    let table = out.join("replay");
+    hdsac_ingest::ingest_files(&[out.join("session.mcap")], &table, false).unwrap();
+    let (_, cols) = hdsac_dataset::read_table(&table).unwrap();
+    assert_eq!(cols.len(), l.live.len());
+    for i in 0..cols.len() {
+        assert_eq!(cols.row(i), l.live.row(i), "row {i}");
+    }
+    // The bridge took the learner's weights as they came...
+    let versions = &cols.policy_version;
+    assert_eq!(versions[0], 0);
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "{versions:?}");
+    assert!(
+        *versions.last().unwrap() >= 1,
+        "never took an update: {versions:?}"
+    );
+    // ... and acted as the Rust actor would have with the initial ones.
+    let mut rust = build_algorithm(&cfg, METADRIVE_DIMS).unwrap();
+    let (o, a) = (cols.obs_dim, cols.action_dim);
+    let mut checked = 0;
+    for i in (0..cols.len()).filter(|&i| versions[i] == 0) {
+        let want = rust.act(&cols.obs[i * o..(i + 1) * o], true);
+        let got = &cols.action_novice[i * a..(i + 1) * a];
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                (g - w).abs() < 2e-5,
+                "row {i}: onboard {got:?}, Rust {want:?}"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked >= 40, "{checked} rows of version 0");
+    let log = std::fs::read_to_string(out.join("workers").join("w1.log")).unwrap();
+    assert!(log.contains("onboard policy: version"), "{log}");
+}
+
+/// `hdsac online --vehicle metadrive --actor onboard` from the command line.
+#[test]
+#[ignore = "needs the MetaDrive venv (scripts/setup-metadrive.sh); run by scripts/metadrive-check.sh"]
+fn online_actor_onboard_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("session.toml");
+    std::fs::write(&cfg, TINY.replace("horizon = 300", "horizon = 120")).unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--vehicle", "metadrive", "--actor", "onboard"])
+        .args(["--steps", "150", "--eval-episodes", "0", "--config"])
+        .arg(&cfg)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(initial_policy_path(&out).is_file());
+    let used = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(used.contains("placement = \"onboard\""), "{used}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["summary"]["total_steps"], 150);
+    assert_eq!(summary["actor"]["answered"], 0, "{}", summary["actor"]);
+    let (_, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+    assert_eq!(cols.len(), 150);
 }

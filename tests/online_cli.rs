@@ -180,3 +180,90 @@ batch = { human = 16, novice = 16 }
         .unwrap();
     assert!(!again.status.success());
 }
+
+#[test]
+fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
+    let dir = tempfile::tempdir().unwrap();
+    let hdsac = env!("CARGO_BIN_EXE_hdsac");
+    let session = dir.path().join("s.toml");
+    std::fs::write(&session, "[algo]\nhidden = [16]\nseed = 3\n").unwrap();
+    let policy = dir.path().join("p.safetensors");
+    let o = Command::new(hdsac)
+        .args(["policy", "init", "--config"])
+        .arg(&session)
+        .arg("-o")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let obs: Vec<Vec<f32>> = (0..3)
+        .map(|r| {
+            (0..259)
+                .map(|i| ((r * 259 + i) as f32 * 0.1).sin())
+                .collect()
+        })
+        .collect();
+    std::fs::write(
+        dir.path().join("obs.json"),
+        serde_json::to_string(&obs).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(dir.path().join("eps.json"), "[[0,0],[1,-1],[3,3]]").unwrap();
+    let act = |eps: bool| {
+        let mut c = Command::new(hdsac);
+        c.args(["policy", "act", "--policy"])
+            .arg(&policy)
+            .arg("--obs")
+            .arg(dir.path().join("obs.json"));
+        if eps {
+            c.arg("--eps").arg(dir.path().join("eps.json"));
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let v = act(true);
+    let det = v["deterministic"].as_array().unwrap();
+    let sto = v["stochastic"].as_array().unwrap();
+    assert_eq!((det.len(), sto.len()), (3, 3));
+    assert_eq!(
+        det,
+        &act(false)["deterministic"].as_array().unwrap().clone()
+    );
+    assert_ne!(det[1], sto[1], "the draw moves the action");
+    // The session's own fresh policy for the same file: the same weights.
+    let cfg: hdsac_online::SessionConfig =
+        toml::from_str(&std::fs::read_to_string(&session).unwrap()).unwrap();
+    let mut algo =
+        hdsac_online::session::build_algorithm(&cfg, hdsac_online::session::SIM_DIMS).unwrap();
+    let got: Vec<f32> = det[0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(got, algo.act(&obs[0], true));
+    // A file that is not an initial policy is refused.
+    std::fs::write(dir.path().join("bad.safetensors"), b"nope").unwrap();
+    let bad = Command::new(hdsac)
+        .args(["policy", "act", "--obs"])
+        .arg(dir.path().join("obs.json"))
+        .arg("--policy")
+        .arg(dir.path().join("bad.safetensors"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+
+    // The native vehicle has no onboard actor.
+    let native = Command::new(hdsac)
+        .args(["online", "--actor", "onboard", "--steps", "10", "-o"])
+        .arg(dir.path().join("native"))
+        .output()
+        .unwrap();
+    assert!(!native.status.success());
+    assert!(
+        String::from_utf8_lossy(&native.stderr).contains("no onboard"),
+        "{}",
+        String::from_utf8_lossy(&native.stderr)
+    );
+}

@@ -6,9 +6,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result, bail};
+use hdsac_dataset::Dims;
 use hdsac_online::actor::{ActorHandle, ActorSettings};
-use hdsac_online::config::{ClockMode, NetConfig};
+use hdsac_online::config::{ActorPlacement, ClockMode, NetConfig};
 use hdsac_online::fleet::WorkerSpec;
+use hdsac_online::policy::INITIAL_POLICY_FILE;
 use hdsac_online::{SessionConfig, net};
 use hdsac_schemas::VehicleId;
 use hdsac_sim::ScenarioSet;
@@ -98,8 +100,23 @@ fn bridge_scenarios(set: ScenarioSet) -> String {
     }
 }
 
+/// Sizes of MetaDrive's vectors (the bridge announces them; a session with onboard actors
+/// builds its algorithm for them before the bridges start).
+pub const METADRIVE_DIMS: Dims = Dims {
+    obs: 259,
+    action: 2,
+};
+
+/// Where a session in `out` writes the initial policy of its onboard actors.
+#[must_use]
+pub fn initial_policy_path(out: &Path) -> PathBuf {
+    out.join("workers").join(INITIAL_POLICY_FILE)
+}
+
 /// The command line of one bridge worker of a session: the session's clock, watchdog, pacing,
-/// horizon and takeover level, output to `<out>/workers/<id>.log`.
+/// horizon and takeover level, output to `<out>/workers/<id>.log`. With onboard actors
+/// (`[actor] placement = "onboard"`) the bridge evaluates the policy itself, starting from
+/// [`initial_policy_path`] (written by [`hdsac_online::session::prepare_onboard`]).
 #[must_use]
 pub fn worker_command(
     bridge: &Bridge,
@@ -132,6 +149,18 @@ pub fn worker_command(
         "--human",
         if cfg.human.disabled { "none" } else { "expert" },
     ]);
+    if cfg.actor.placement == ActorPlacement::Onboard {
+        c.args(["--actor", "onboard", "--policy"])
+            .arg(initial_policy_path(out));
+        if cfg.actor.deterministic {
+            c.arg("--deterministic");
+        }
+        // A first bridge waits for the learner's first heartbeat (sent once at its start) so
+        // the learner sees its first step report; a restarted one finds the learner running.
+        if spec.incarnation > 0 {
+            c.arg("--no-wait-for-learner");
+        }
+    }
     for e in &spec.connect {
         c.args(["--connect", e]);
     }

@@ -11,6 +11,7 @@ pub mod inspect;
 pub mod metadrive;
 pub mod online;
 pub mod online_curves;
+pub mod policy;
 pub mod record;
 pub mod schemas;
 pub mod serve;

@@ -11,6 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hdsac_dataset::read_table;
+use hdsac_online::config::ActorPlacement;
 use hdsac_online::fleet::WorkerSpec;
 use hdsac_online::learner::Resume;
 use hdsac_online::session::SessionResult;
@@ -78,9 +79,38 @@ pub struct OnlineArgs {
     /// none when --connect is given).
     #[arg(long)]
     pub listen: Vec<String>,
+    /// Where the policy runs. `remote` (default): one Rust actor per vehicle in this process
+    /// answers every observation over zenoh (a round trip per step). `onboard`: the vehicle
+    /// evaluates the policy itself, in-process, as the paper's vehicle does: the session writes
+    /// the initial policy (the fresh H-DSAC, or --init's) to
+    /// `<out>/workers/initial-policy.safetensors`, starts each MetaDrive bridge with
+    /// `--actor onboard --policy` that file, runs no actor, and the learner's PolicyUpdates
+    /// reach the vehicles on their `policy` keys. Needs `--vehicle metadrive` or --vehicles
+    /// that run the policy themselves (started with `hdsac policy init`'s file); the native
+    /// vehicle has no onboard actor. Default: the session file's `[actor] placement`.
+    #[arg(long, value_enum)]
+    pub actor: Option<ActorChoice>,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--actor`: where the policy runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ActorChoice {
+    /// A Rust actor per vehicle in the session, over the wire.
+    Remote,
+    /// The vehicle runs the policy itself from the PolicyUpdates.
+    Onboard,
+}
+
+impl From<ActorChoice> for ActorPlacement {
+    fn from(c: ActorChoice) -> Self {
+        match c {
+            ActorChoice::Remote => Self::Remote,
+            ActorChoice::Onboard => Self::Onboard,
+        }
+    }
 }
 
 /// The figures of `--json` (with --resume: over every session of the run).
@@ -158,6 +188,18 @@ fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
     if !cfg.fleet.vehicles.is_empty() && cfg.net.connect.is_empty() && args.listen.is_empty() {
         bail!(
             "--vehicles drives vehicles elsewhere: say where with --connect ENDPOINT (or --listen)"
+        );
+    }
+    if let Some(a) = args.actor {
+        cfg.actor.placement = a.into();
+    }
+    if cfg.actor.placement == ActorPlacement::Onboard
+        && args.vehicle != VehicleKind::Metadrive
+        && cfg.fleet.vehicles.is_empty()
+    {
+        bail!(
+            "--actor onboard: the native vehicle (embedded or `sim serve` workers) has no onboard \
+             actor; use --vehicle metadrive, or --vehicles that run the policy themselves"
         );
     }
     if cfg.net.tls.is_some() && cfg.fleet.workers > 0 {
@@ -336,6 +378,18 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         }
     };
     let resume = prev.as_ref().map(|p| p.resume.clone());
+    // Onboard actors start from a file: the algorithm is built (or loaded) and its policy
+    // written before the vehicles start; they are checked against it at the handshake.
+    let algo = if this.actor.placement == ActorPlacement::Onboard {
+        hdsac_online::session::prepare_onboard(
+            &this,
+            algo,
+            super::metadrive::METADRIVE_DIMS,
+            &super::metadrive::initial_policy_path(out),
+        )?
+    } else {
+        algo
+    };
     let exe = std::env::current_exe().context("finding this program to start workers")?;
     let bridge = match args.vehicle {
         VehicleKind::Native => None,
@@ -421,6 +475,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         "summary": summary,
         "vehicle": v,
         "actor": session.actor,
+        "actor_placement": this.actor.placement,
         "learner": session.learner.report,
         "assembly": session.learner.assembly,
         "recorder": session.recorder,
