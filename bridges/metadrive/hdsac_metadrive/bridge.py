@@ -13,6 +13,13 @@ timer thread, also while the bridge waits). The bridge is the authority on what 
   there (END event) and the bridge goes on with the next one.
 Stopping (SIGTERM, SIGINT, the step or episode budget) finishes the step in flight, reports it
 with `truncated` set and closes the episode with its END event.
+
+With `actor = "onboard"` the bridge is its own actor, as the paper's vehicle runs its policy on
+board: it evaluates the policy in-process (`policy.Policy`, numpy) from an initial-policy file
+and the learner's PolicyUpdates on `hdsac/v1/<vehicle>/policy`, with no round trip per step; it
+publishes everything else as before (the recording and the learner's assembler need it), stamps
+each StepReport with the version of the weights that acted, and refuses (counts as invalid,
+brakes) an action that is not finite or outside [-1, 1].
 """
 
 from __future__ import annotations
@@ -85,6 +92,18 @@ class BridgeSettings:
     first_sequence: int = 0
     #: Before the first episode wait this long for a subscriber of the obs key (0: do not wait).
     wait_for_peer_s: float = 30.0
+    #: Who computes a_n: "remote" (ActionCommands answering each Observation) or "onboard"
+    #: (this process, from `policy` and the PolicyUpdates).
+    actor: str = "remote"
+    #: Onboard: the initial-policy file (`hdsac policy init`; a session writes
+    #: `<out>/workers/initial-policy.safetensors`).
+    policy: Optional[str] = None
+    #: Onboard: act with the policy's mean instead of sampling (training samples).
+    deterministic: bool = False
+    #: Before the first episode also wait (within `wait_for_peer_s`) for a learner's heartbeat,
+    #: so that the learner sees the first step report. None: in onboard mode (with a remote
+    #: actor the actor's first answer comes after the learner started).
+    wait_for_learner: Optional[bool] = None
     seed: int = 0
     log_every_s: float = 10.0
 
@@ -106,6 +125,8 @@ class BridgeSettings:
             raise ValueError(f"human must be expert, input or none, got {self.human!r}")
         if self.expert_action not in ("mean", "sample"):
             raise ValueError(f"expert_action must be mean or sample, got {self.expert_action!r}")
+        if self.actor not in ("remote", "onboard"):
+            raise ValueError(f"actor must be remote or onboard, got {self.actor!r}")
         if self.takeover_cost not in ("off", "start", "all"):
             raise ValueError(f"takeover_cost must be off, start or all, got {self.takeover_cost!r}")
         if not self.listen and not self.connect:
@@ -117,6 +138,9 @@ class BridgeSettings:
             if v is not None and v < 0:
                 raise ValueError(f"{name} must be >= 0")
         TakeoverConfig(self.free_level, self.reaction_delay_steps, self.min_hold_steps)
+
+    def waits_for_learner(self) -> bool:
+        return self.actor == "onboard" if self.wait_for_learner is None else self.wait_for_learner
 
     def seed_for_episode(self, episode: int) -> int:
         return self.first_seed + episode % self.num_scenarios
@@ -157,6 +181,13 @@ class BridgeReport:
     stale_actions: int = 0
     invalid_actions: int = 0
     watchdog_stops: int = 0
+    #: "remote" or "onboard" (who computed a_n).
+    actor: str = "remote"
+    #: Onboard: PolicyUpdates taken and refused (undecodable, old version, unknown tensors or
+    #: shapes), and the version in use at the end.
+    policy_updates: int = 0
+    bad_policy_updates: int = 0
+    policy_version: int = 0
     learner_wait_seconds: float = 0.0
     learner_timeouts: int = 0
     bad_observations: int = 0
@@ -314,11 +345,25 @@ class Pacing:
 
 
 class Bridge:
-    def __init__(self, settings: BridgeSettings, msgs: P.Messages, env=None, human=None):
+    def __init__(self, settings: BridgeSettings, msgs: P.Messages, env=None, human=None, policy=None):
         settings.validate()
         self.s = settings
         self.msgs = msgs
-        self.report = BridgeReport()
+        self.report = BridgeReport(actor=settings.actor)
+        #: Onboard: the policy that acts (`policy.Policy`), its PolicyUpdates as they arrive,
+        #: and the draws of its stochastic actions.
+        self.policy = None
+        if settings.actor == "onboard":
+            from .policy import Policy
+
+            if policy is None:
+                if not settings.policy:
+                    raise ValueError("--actor onboard needs --policy FILE (hdsac policy init)")
+                policy = Policy.from_file(settings.policy)
+            self.policy = policy
+        self._policy_q: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
+        self._policy_rng = None
+        self._learner_heard = threading.Event()
         self.stop = threading.Event()
         self.stop_reason = ""
         self.headers = P.Headers(msgs, settings.vehicle_id, settings.first_sequence)
@@ -380,14 +425,24 @@ class Bridge:
         self._step_pub = pub("step", m.StepReport)
         self._episode_pub = pub("episode", m.EpisodeEvent)
         self._heartbeat_pub = pub("heartbeat", m.Heartbeat)
-        q = self._act_q
-        self._subs = [
-            sess.declare_subscriber(
-                P.key(vid, "act"), lambda sample: q.put(sample.payload.to_bytes())
-            )
-        ]
+        if self.policy is None:
+            q = self._act_q
+            self._subs = [
+                sess.declare_subscriber(
+                    P.key(vid, "act"), lambda sample: q.put(sample.payload.to_bytes())
+                )
+            ]
+        else:
+            # Onboard: no actions come over the wire; the weights do.
+            pq = self._policy_q
+            self._subs = [
+                sess.declare_subscriber(
+                    P.key(vid, "policy"), lambda sample: pq.put(sample.payload.to_bytes())
+                )
+            ]
         if s.clock == "lockstep" and s.learner_slack_steps is not None:
             self.pacing = Pacing(s.learner_slack_steps, s.learner_timeout_ms / 1000.0)
+        if self.pacing is not None or s.waits_for_learner():
             self._subs.append(sess.declare_subscriber(P.key(vid, "heartbeat"), self._on_heartbeat))
         if s.human == "input":
             self.human_input = HumanInputState(s.human_timeout_ms / 1000.0)
@@ -405,8 +460,10 @@ class Bridge:
         if hb is None:
             self.report.bad_heartbeats += 1
             return
-        if hb.role == P.LEARNER_ROLE and self.pacing is not None:
-            self.pacing.take(hb.trained_through)
+        if hb.role == P.LEARNER_ROLE:
+            self._learner_heard.set()
+            if self.pacing is not None:
+                self.pacing.take(hb.trained_through)
 
     def _on_human(self, sample) -> None:
         msg = P.decode(self.msgs.HumanInput, sample.payload.to_bytes())
@@ -460,6 +517,40 @@ class Bridge:
                 continue
             return a, cmd.policy_version
 
+    def take_policy_updates(self) -> None:
+        """Onboard: every PolicyUpdate that arrived, in order, into the policy (the Rust actor
+        merges them before its next answer). A refused one is counted; the weights in use stay."""
+        from .policy import PolicyError
+
+        r, pol = self.report, self.policy
+        while True:
+            try:
+                payload = self._policy_q.get_nowait()
+            except queue.Empty:
+                return
+            u = P.decode(self.msgs.PolicyUpdate, payload)
+            try:
+                if u is None:
+                    raise PolicyError("undecodable PolicyUpdate")
+                pol.update(u.safetensors, u.version)
+            except PolicyError as e:
+                r.bad_policy_updates += 1
+                log.warning("PolicyUpdate refused, version %d keeps driving: %s", pol.version, e)
+                continue
+            r.policy_updates += 1
+            r.policy_version = pol.version
+            log.debug("policy version %d", pol.version)
+
+    def onboard_action(self, obs):
+        """Onboard: the policy's action for `obs` (float32) with its version; None (counted as
+        invalid) when it is not finite or outside [-1, 1]."""
+        self.take_policy_updates()
+        a = P.check_action(self.policy.act(obs, self.s.deterministic, self._policy_rng).tolist())
+        if a is None:
+            self.report.invalid_actions += 1
+            return None
+        return a, self.policy.version
+
     def _budget_reached(self) -> bool:
         s, r = self.s, self.report
         return (s.steps is not None and r.steps >= s.steps) or (
@@ -482,7 +573,18 @@ class Bridge:
             time.sleep(0.02)
         # Let the peer's remaining declarations (its act publisher) arrive.
         time.sleep(0.2)
-        log.info("a subscriber of the observations is there: starting")
+        log.info("a subscriber of the observations is there")
+        if self.s.waits_for_learner():
+            while not self._learner_heard.wait(0.02):
+                if self.stop.is_set() or time.monotonic() > until:
+                    log.warning(
+                        "no learner heartbeat on %s after %.0f s: driving anyway (its first step "
+                        "reports may reach nobody but the recorder)",
+                        P.key(self.s.vehicle_id, "heartbeat"),
+                        self.s.wait_for_peer_s,
+                    )
+                    return
+            log.info("a learner is there")
 
     def _make_env(self):
         from .env import env_config, make_env
@@ -520,6 +622,14 @@ class Bridge:
         env = self._env if self._env is not None else self._make_env()
         human = self._human if self._human is not None else self._make_human()
         self._obs_dim = int(env.observation_space.shape[0])
+        if self.policy is not None:
+            if (self.policy.obs_dim, self.policy.action_dim) != (self._obs_dim, P.ACTION_DIM):
+                raise RuntimeError(
+                    f"the policy takes obs {self.policy.obs_dim} and gives action "
+                    f"{self.policy.action_dim}; this vehicle has obs {self._obs_dim} action "
+                    f"{P.ACTION_DIM}"
+                )
+            self._policy_rng = np.random.default_rng(s.seed)
         run_id = s.run_id if s.run_id is not None else (time.time_ns() // 1_000_000) * 1000
         np.random.seed(s.seed)  # the shipped expert and MetaDrive's own draws use it
         hb_done = threading.Event()
@@ -553,6 +663,7 @@ class Bridge:
                 self._episode_pub.put(start)
                 stats = EpisodeStats(episode_id=self.headers.episode_id, seed=seed)
                 obs_list = obs.tolist()  # the values of the next Observation
+                obs_f32 = np.asarray(obs, dtype=np.float32)  # and as the actor gets them
                 problem = P.obs_problem(obs_list, self._obs_dim)
                 last = None
                 while problem is None:
@@ -574,7 +685,10 @@ class Bridge:
                     obs_seq = header.sequence
                     published = time.monotonic()
                     self._obs_pub.put(msgs.Observation(header=header, values=obs_list, dims=self._obs_dim))
-                    answer = self.wait_action(obs_seq, published + deadline)
+                    if self.policy is None:
+                        answer = self.wait_action(obs_seq, published + deadline)
+                    else:
+                        answer = self.onboard_action(obs_f32)
                     if answer is None:
                         a_n, policy_version, watchdog = P.BRAKE, 0, True
                     else:
@@ -603,6 +717,7 @@ class Bridge:
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
                     obs_list = obs.tolist()
+                    obs_f32 = np.asarray(obs, dtype=np.float32)
                     reward, cost = float(reward), float(info.get("cost", 0.0))
                     if s.takeover_cost != "off" and a_h is not None:
                         charged = takeover_start if s.takeover_cost == "start" else takeover
@@ -710,6 +825,8 @@ class Bridge:
             lat = sorted(self._latencies)
             r.latency_p50_us = quantile(lat, 0.5)
             r.latency_p99_us = quantile(lat, 0.99)
+            if self.policy is not None:
+                r.policy_version = self.policy.version
             if self.human_input is not None:
                 r.bad_human_inputs = self.human_input.invalid
                 r.human_inputs = self.human_input.received

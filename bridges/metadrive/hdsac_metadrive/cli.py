@@ -154,6 +154,36 @@ def parser() -> argparse.ArgumentParser:
         help="header sequences of every topic start here (default 0); a bridge restarted under "
         "the same vehicle id must start above its predecessor's",
     )
+    g = p.add_argument_group("actor (who computes the policy's action a_n)")
+    g.add_argument(
+        "--actor",
+        choices=["remote", "onboard"],
+        default=None,
+        help="remote (default): execute the ActionCommand answering each Observation (an actor "
+        "elsewhere, one round trip per step); onboard: evaluate the policy here, in-process "
+        "(numpy), from --policy and the learner's PolicyUpdates on hdsac/v1/<vehicle-id>/policy",
+    )
+    g.add_argument(
+        "--policy",
+        metavar="FILE",
+        default=None,
+        help="onboard: the initial policy (safetensors with hdsac's metadata: `hdsac policy init "
+        "-o FILE`, or the <out>/workers/initial-policy.safetensors a session writes)",
+    )
+    g.add_argument(
+        "--deterministic",
+        action="store_const",
+        const=True,
+        default=None,
+        help="onboard: act with the policy's mean (tanh(mean)) instead of sampling",
+    )
+    g.add_argument(
+        "--wait-for-learner",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="before the first episode also wait (within --wait-for-peer) for a learner "
+        "heartbeat, so the learner sees every step report (default: on with --actor onboard)",
+    )
     g = p.add_argument_group("human")
     g.add_argument(
         "--human",
@@ -253,7 +283,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     import zenoh
 
     zenoh.init_log_from_env_or("error")
-    bridge = Bridge(s, msgs)
+    from .policy import PolicyError
+
+    try:
+        bridge = Bridge(s, msgs)
+    except (PolicyError, ValueError) as e:
+        log.error("%s", e)
+        return 2
     bridge.install_signal_handlers()
     try:
         bridge.open()
@@ -265,6 +301,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         # An open zenoh session keeps the interpreter from exiting.
         bridge.close()
     r = report
+    if r.actor == "onboard":
+        log.info(
+            "onboard policy: version %d at the end, %d updates taken, %d refused",
+            r.policy_version,
+            r.policy_updates,
+            r.bad_policy_updates,
+        )
     log.info(
         "done (%s): %d steps in %d episodes, %.1f s, %.0f steps/s; human steps %d, takeovers %d, "
         "watchdog stops %d, stale %d, invalid %d, bad obs %d, heartbeats %d (max gap %.3f s)",

@@ -66,6 +66,7 @@ REQUIRED_FIELDS = {
         "total_reward",
         "total_cost",
     ),
+    "hdsac.v1.PolicyUpdate": ("header", "version", "safetensors"),
     "hdsac.v1.StreamDescriptor": ("obs_dim", "action_dim", "obs_layout"),
     "hdsac.v1.Heartbeat": ("header", "role", "descriptor", "trained_through"),
 }
@@ -154,6 +155,7 @@ class Messages:
     Outcome: type
     StepReport: type
     EpisodeEvent: type
+    PolicyUpdate: type
     StreamDescriptor: type
     Heartbeat: type
     KIND_START: int

@@ -24,8 +24,8 @@ class FakeEnv:
 
     observation_space = SimpleNamespace(shape=(OBS_DIM,))
 
-    def __init__(self, length=5, bad_at=None, bad_len_at=None):
-        self.length, self.bad_at, self.bad_len_at = length, bad_at, bad_len_at
+    def __init__(self, length=5, bad_at=None, bad_len_at=None, step_s=0.0):
+        self.length, self.bad_at, self.bad_len_at, self.step_s = length, bad_at, bad_len_at, step_s
         self.agent = "vehicle"
         self.actions, self.seeds = [], []
         self.t = 0
@@ -41,6 +41,8 @@ class FakeEnv:
         return self.obs(), {}
 
     def step(self, a):
+        if self.step_s:
+            time.sleep(self.step_s)
         self.t += 1
         self.actions.append(tuple(float(x) for x in a))
         o = self.obs()
@@ -58,13 +60,13 @@ class Net:
     """A bridge listening on a free loopback port, an actor session connected to it, and a
     collector of every hdsac/v1 message the bridge publishes."""
 
-    def __init__(self, msgs, env, sim_human=None, actor_kw=None, **settings):
+    def __init__(self, msgs, env, sim_human=None, actor_kw=None, policy=None, **settings):
         import zenoh
 
         s = BridgeSettings(listen=["tcp/127.0.0.1:0"], run_id=1000, wait_for_peer_s=5.0,
                            learner_slack_steps=None, heartbeat_period_ms=50,
                            **{"human": "none", **settings})
-        self.bridge = Bridge(s, msgs, env=env, human=sim_human)
+        self.bridge = Bridge(s, msgs, env=env, human=sim_human, policy=policy)
         self.bridge.open()
         self.session = zenoh.open(zenoh_config([], s.listen))
         self.got = []
@@ -88,7 +90,7 @@ class Net:
     def of(self, topic):
         cls = dict(obs=self.msgs.Observation, step=self.msgs.StepReport,
                    episode=self.msgs.EpisodeEvent, heartbeat=self.msgs.Heartbeat,
-                   act=self.msgs.ActionCommand)[topic]
+                   act=self.msgs.ActionCommand, policy=self.msgs.PolicyUpdate)[topic]
         with self.lock:
             return [cls.FromString(p) for k, p in self.got if k.endswith("/" + topic)]
 
@@ -304,3 +306,135 @@ def test_realtime_clock_and_episode_budget(msgs):
     assert all(e.ended_by == "terminated" for e in r.episodes)
     # 6 ticks of 20 ms: the first at once
     assert 0.09 <= r.drive_seconds < 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# The onboard actor: the bridge evaluates the policy itself
+
+
+def small_policy(seed=0, nan=False):
+    """A 259 -> 8 -> 4 tanh-Gaussian GELU policy (the shapes of hdsac's, smaller)."""
+    import json
+
+    from hdsac_metadrive.policy import FORMAT, Policy, write_safetensors
+
+    t = small_tensors(seed)
+    if nan:
+        t["policy.1.bias"][0] = np.nan
+    meta = dict(format=FORMAT, obs_dim=str(OBS_DIM), action_dim="2",
+                policy=json.dumps(dict(activation="gelu", head="tanh_gaussian", log_std_min=-20.0, log_std_max=0.5)))
+    return Policy.from_bytes(write_safetensors(t, meta))
+
+
+def small_tensors(seed):
+    rng = np.random.default_rng(seed)
+    # large weights so the fake env's observations give actions far from 0
+    return {"policy.0.weight": rng.uniform(-0.5, 0.5, (8, OBS_DIM)).astype(np.float32),
+            "policy.0.bias": rng.uniform(-1, 1, 8).astype(np.float32),
+            "policy.1.weight": rng.uniform(-1, 1, (4, 8)).astype(np.float32),
+            "policy.1.bias": rng.uniform(-1, 1, 4).astype(np.float32)}
+
+
+def test_onboard_the_bridge_drives_with_its_own_policy_and_takes_updates(msgs):
+    from hdsac_metadrive.policy import write_safetensors
+
+    env = FakeEnv(length=7, step_s=0.01)
+    pol = small_policy(seed=0)
+    reference = {0: small_policy(seed=0), 3: small_policy(seed=1)}
+    # an actor answering on the act key too: onboard, its actions are never executed
+    net = Net(msgs, env, actor_kw=dict(action="0.9,0.9"), policy=pol, actor="onboard",
+              deterministic=True, wait_for_learner=False, steps=30)
+    b = net.bridge
+    upd = net.session.declare_publisher("hdsac/v1/metadrive-0/policy")
+
+    def update(version, tensors):
+        u = msgs.PolicyUpdate(header=msgs.Header(vehicle_id="metadrive-0"), version=version,
+                              safetensors=write_safetensors(tensors))
+        upd.put(u.SerializeToString())
+
+    def learner():
+        while b.report.steps < 8:
+            time.sleep(0.001)
+        bad = small_tensors(1)
+        bad["policy.1.weight"] = np.zeros((4, 9), np.float32)
+        update(2, bad)  # refused: another shape
+        update(3, small_tensors(1))
+        update(1, small_tensors(2))  # refused: older
+        upd.put(b"garbage")  # refused: undecodable
+
+    threading.Thread(target=learner, daemon=True).start()
+    r = net.run()
+    assert (r.steps, r.actor, r.watchdog_stops, r.invalid_actions, r.stale_actions) == (30, "onboard", 0, 0, 0)
+    assert (r.policy_updates, r.bad_policy_updates, r.policy_version) == (1, 3, 3)
+    obs, steps = net.of("obs"), net.of("step")
+    assert len(obs) == len(steps) == 30 and net.of("act")  # the actor did answer, in vain
+    versions = [s.policy_version for s in steps]
+    assert versions == sorted(versions) and versions[0] == 0 and versions[-1] == 3
+    assert versions.count(0) >= 8
+    for o, s in zip(obs, steps):
+        want = reference[s.policy_version].act(np.asarray(o.values, np.float32), True)
+        assert list(s.a_n) == list(s.a_b) == [float(x) for x in want]
+        assert list(s.a_n) != [0.9, 0.9] and not s.watchdog_stop
+    assert [tuple(s.a_b) for s in steps] == env.actions
+    # everything else as with a remote actor
+    assert [s.header.sequence for s in steps] == list(range(30))
+    assert [e.kind for e in net.of("episode")].count(msgs.KIND_END) == 5
+    assert r.latency_p50_us is not None and r.latency_p50_us < 50_000
+
+
+def test_onboard_stochastic_actions_are_seeded_draws(msgs):
+    env = FakeEnv(length=100)
+    net = Net(msgs, env, policy=small_policy(), actor="onboard", wait_for_learner=False, steps=6, seed=11)
+    net.run()
+    rng, ref = np.random.default_rng(11), small_policy()
+    for o, s in zip(net.of("obs"), net.of("step")):
+        assert list(s.a_n) == [float(x) for x in ref.act(np.asarray(o.values, np.float32), False, rng)]
+    assert len({tuple(s.a_n) for s in net.of("step")}) == 6
+
+
+def test_onboard_an_invalid_action_is_refused_and_braked(msgs):
+    env = FakeEnv(length=100)
+    net = Net(msgs, env, policy=small_policy(nan=True), actor="onboard", deterministic=True,
+              wait_for_learner=False, steps=4)
+    r = net.run()
+    assert (r.invalid_actions, r.watchdog_stops) == (4, 4)
+    assert all(list(s.a_b) == [0.0, -1.0] and s.watchdog_stop and s.policy_version == 0 for s in net.of("step"))
+    assert set(env.actions) == {(0.0, -1.0)}
+
+
+def test_onboard_waits_for_the_learner_before_the_first_step(msgs):
+    env = FakeEnv(length=100)
+    net = Net(msgs, env, policy=small_policy(), actor="onboard", steps=3)
+    hb = net.session.declare_publisher("hdsac/v1/metadrive-0/heartbeat")
+    sent = []
+
+    def learner():
+        time.sleep(0.8)
+        sent.append(time.monotonic())
+        h = msgs.Heartbeat(header=msgs.Header(vehicle_id="metadrive-0"), role=P.LEARNER_ROLE, trained_through=0)
+        hb.put(h.SerializeToString())
+
+    threading.Thread(target=learner, daemon=True).start()
+    r = net.run()
+    assert r.steps == 3 and sent and len(net.of("step")) == 3
+    # the drive began after the learner's heartbeat (0.8 s in), not after the peer alone
+    assert r.wall_seconds - r.drive_seconds >= 0.75
+    net = Net(msgs, FakeEnv(length=100), policy=small_policy(), actor="onboard", steps=3, wait_for_learner=False)
+    r = net.run()
+    assert r.steps == 3 and r.wall_seconds - r.drive_seconds < 0.75
+
+
+def test_onboard_needs_a_policy(msgs):
+    with pytest.raises(ValueError, match="--policy"):
+        Bridge(BridgeSettings(listen=["tcp/127.0.0.1:0"], actor="onboard"), msgs, env=FakeEnv())
+    with pytest.raises(ValueError):
+        BridgeSettings(listen=["tcp/127.0.0.1:0"], actor="elsewhere").validate()
+    env = FakeEnv()
+    env.observation_space = SimpleNamespace(shape=(OBS_DIM - 1,))
+    b = Bridge(BridgeSettings(listen=["tcp/127.0.0.1:0"], actor="onboard", wait_for_peer_s=0), msgs,
+               env=env, policy=small_policy())
+    try:
+        with pytest.raises(RuntimeError, match="the policy takes obs 259"):
+            b.run()
+    finally:
+        b.close()

@@ -41,3 +41,29 @@ def test_bad_settings_are_clear_errors(tmp_path, capsys):
     with pytest.raises(SystemExit):
         parser().parse_args(["--human", "robot"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_onboard_actor_options():
+    s = settings(["--listen", "tcp/127.0.0.1:0", "--actor", "onboard", "--policy", "p.safetensors",
+                  "--deterministic", "--no-wait-for-learner"])
+    assert (s.actor, s.policy, s.deterministic, s.wait_for_learner) == ("onboard", "p.safetensors", True, False)
+    assert not s.waits_for_learner()
+    s = settings(["--listen", "tcp/127.0.0.1:0", "--actor", "onboard", "--policy", "p.safetensors"])
+    assert (s.deterministic, s.waits_for_learner()) == (False, True)
+    s = settings(["--listen", "tcp/127.0.0.1:0"])
+    assert (s.actor, s.waits_for_learner()) == ("remote", False)
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--actor", "cloud"])
+
+
+def test_a_bad_policy_file_is_a_clear_error(tmp_path, caplog, fds_bytes):
+    from hdsac_metadrive.cli import main
+
+    bad = tmp_path / "p.safetensors"
+    bad.write_bytes(b"not a policy")
+    fds = tmp_path / "fds.bin"
+    fds.write_bytes(fds_bytes)
+    rc = main(["--listen", "tcp/127.0.0.1:0", "--actor", "onboard", "--policy", str(bad),
+               "--descriptor-set", str(fds)])
+    assert rc == 2
+    assert "p.safetensors" in caplog.text
