@@ -1,7 +1,9 @@
 """A minimal actor for tests and benchmarks: answers every observation of one vehicle at once
 (inside the zenoh callback) with a zero, constant or seeded random action; can inject faults
 (stale and invalid actions, unanswered observations) and play a learner that reports
-`trained_through` = step reports seen, so a lockstep vehicle's pacing is exercised.
+`trained_through` = step reports seen, so a lockstep vehicle's pacing is exercised. With
+`--sink` it answers nothing and only takes every message of the vehicle (the peer of an
+onboard bridge in benchmarks, as a session's recorder).
 
     python actor.py --listen tcp/127.0.0.1:7448 --vehicle-id metadrive-0 --action random
 """
@@ -135,6 +137,22 @@ class Actor:
             self.counts["learner_heartbeats"] += 1
 
 
+class Sink:
+    """A peer that takes every message of one vehicle (`hdsac/v1/<vehicle>/**`) and answers
+    nothing, as a session's recorder: what an onboard bridge publishes to (benchmarks)."""
+
+    def __init__(self, session, vehicle_id: str):
+        self.counts: dict = {}
+        self.lock = threading.Lock()
+
+        def take(sample):
+            topic = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self.lock:
+                self.counts[topic] = self.counts.get(topic, 0) + 1
+
+        self.subs = [session.declare_subscriber(f"{P.KEY_PREFIX}/{vehicle_id}/**", take)]
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(
         prog="actor.py",
@@ -151,6 +169,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--skip-every", type=int, default=0, help="leave every N-th observation unanswered")
     p.add_argument("--learner", action="store_true", help="also send learner heartbeats (trained_through = reports seen)")
     p.add_argument("--learner-every", type=int, default=1, help="a learner heartbeat every N reports")
+    p.add_argument("--sink", action="store_true",
+                   help="answer nothing: only take every message of the vehicle (an onboard bridge's peer)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: SIGINT/SIGTERM)")
     p.add_argument("--descriptor-set", metavar="FILE")
     p.add_argument("--hdsac", metavar="BIN")
@@ -171,8 +191,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     zenoh.init_log_from_env_or("error")
     listen = with_free_ports(args.listen)
     session = zenoh.open(zenoh_config(listen, args.connect))
-    actor = Actor(msgs, session, args.vehicle_id, args.action, args.seed, args.stale_every,
-                  args.invalid_every, args.skip_every, args.learner, args.learner_every)
+    if args.sink:
+        actor = Sink(session, args.vehicle_id)
+    else:
+        actor = Actor(msgs, session, args.vehicle_id, args.action, args.seed, args.stale_every,
+                      args.invalid_every, args.skip_every, args.learner, args.learner_every)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

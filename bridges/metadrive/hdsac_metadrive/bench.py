@@ -7,7 +7,14 @@ The actor draws its actions from the same seeded generator as the raw loop, so b
 same trajectories: the total reward of the two must agree (a check that the bridge executes
 exactly the actions it was sent).
 
+`--actor onboard`: the bridge evaluates the policy itself (`--actor onboard --policy FILE`, the
+numpy policy; default FILE: a fresh H-DSAC from `hdsac policy init`, the weights a session
+starts with) with a peer subscribing every key of the vehicle (as a session's recorder does) and
+answering nothing; the raw loop acts with the same numpy policy and the same seeded draws, so
+again both drive the same trajectories and the difference is the bridge alone.
+
     python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --action random
+    python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --actor onboard
 """
 
 from __future__ import annotations
@@ -50,8 +57,21 @@ def raw_loop(args) -> dict:
     env = make_env(env_config(start_seed=first, num_scenarios=count, traffic_density=args.traffic_density,
                               horizon=args.horizon))
     human = SimulatedHuman(TakeoverConfig()) if args.human == "expert" else None
-    np.random.seed(0)
-    act = action_source(args.action, args.seed)
+    if args.actor == "onboard":
+        from .policy import Policy
+
+        # What the bridge does: np.random seeded by --seed, the policy's draws from its own
+        # generator of the same seed, the observation as float32.
+        np.random.seed(args.seed)
+        policy, rng = Policy.from_file(args.policy), np.random.default_rng(args.seed)
+        obs_box = [None]
+
+        def act():
+            return policy.act(np.asarray(obs_box[0], dtype=np.float32), args.deterministic, rng).tolist()
+    else:
+        np.random.seed(0)
+        act = action_source(args.action, args.seed)
+        obs_box = [None]
     steps = episodes = 0
     total_reward = 0.0
     t0 = time.monotonic()
@@ -59,7 +79,7 @@ def raw_loop(args) -> dict:
     env_us, other_us = [], []
     while steps < args.steps:
         t_env = time.monotonic()
-        env.reset(seed=first + episodes % count)
+        obs_box[0], _ = env.reset(seed=first + episodes % count)
         env_s += time.monotonic() - t_env
         if human is not None:
             human.reset()
@@ -74,7 +94,7 @@ def raw_loop(args) -> dict:
                 if v.decision.takeover:
                     a_b = v.a_h
             t_env = time.monotonic()
-            _, r, term, trunc, _ = env.step(np.asarray(a_b, dtype=np.float32))
+            obs_box[0], r, term, trunc, _ = env.step(np.asarray(a_b, dtype=np.float32))
             dt_env = time.monotonic() - t_env
             env_s += dt_env
             steps += 1
@@ -100,9 +120,17 @@ def bridge_round(args, py: str) -> dict:
             common.append(f"--descriptor-set={args.descriptor_set}")
         if args.hdsac:
             common.append(f"--hdsac={args.hdsac}")
+        if args.actor == "onboard":
+            # Nobody answers; a peer takes every message, as a session's recorder would.
+            peer = ["--sink"]
+            onboard = ["--actor", "onboard", "--policy", args.policy, "--seed", str(args.seed),
+                       "--no-wait-for-learner", *(["--deterministic"] if args.deterministic else [])]
+        else:
+            peer = ["--action", args.action, "--seed", str(args.seed)]
+            onboard = []
         actor = subprocess.Popen(
             [py, os.path.join(HERE, "actor.py"), "--listen", "tcp/127.0.0.1:0", "--ready-file", ready,
-             "--action", args.action, "--seed", str(args.seed), "--report", arep, *common],
+             "--report", arep, *peer, *common],
             stderr=subprocess.DEVNULL,
         )
         try:
@@ -118,14 +146,16 @@ def bridge_round(args, py: str) -> dict:
                    "--steps", str(args.steps), "--no-learner-pacing", "--report", brep,
                    "--scenarios", args.scenarios, "--horizon", str(args.horizon),
                    "--traffic-density", str(args.traffic_density), "--human", args.human,
-                   "--log-level", "WARNING", *common]
+                   "--log-level", "WARNING", *onboard, *common]
             subprocess.run(cmd, check=True, timeout=args.steps / 20 + 120)
         finally:
             actor.send_signal(signal.SIGTERM)
             actor.wait(timeout=30)
         with open(brep) as f:
             rep = json.load(f)
-    return dict(steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
+        with open(arep) as f:
+            peer_counts = json.load(f)
+    return dict(peer=peer_counts, invalid_actions=rep["invalid_actions"], policy_version=rep["policy_version"],steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
                 env_seconds=rep["env_seconds"], env_step_p50_us=rep["env_step_p50_us"],
                 other_p50_us=rep["other_p50_us"],
                 total_reward=rep["total_reward"], episodes=len(rep["episodes"]),
@@ -148,6 +178,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--vehicle-id", default="bench-0")
     p.add_argument("--descriptor-set", metavar="FILE")
     p.add_argument("--hdsac", metavar="BIN")
+    p.add_argument("--actor", choices=["remote", "onboard"], default="remote",
+                   help="remote: an instant actor process answers each observation (--action); "
+                   "onboard: the bridge runs the numpy policy of --policy itself")
+    p.add_argument("--policy", metavar="FILE",
+                   help="--actor onboard: the initial policy (default: `hdsac policy init`, a fresh "
+                   "H-DSAC of the session defaults)")
+    p.add_argument("--deterministic", action="store_true", help="--actor onboard: act with the mean")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--raw-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -155,9 +192,21 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(json.dumps(raw_loop(args)))
         return 0
     py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.actor == "onboard" and not args.policy:
+            args.policy = os.path.join(tmp, "initial-policy.safetensors")
+            exe = args.hdsac or os.environ.get("HDSAC_BIN") or "hdsac"
+            subprocess.run([exe, "policy", "init", "-o", args.policy], check=True, capture_output=True)
+        return run_rounds(args, argv, py)
+
+
+def run_rounds(args, argv, py) -> int:
     raws, bridges = [], []
+    raw_argv = [*(argv or sys.argv[1:])]
+    if args.policy:
+        raw_argv += ["--policy", args.policy]
     for i in range(args.rounds):
-        out = subprocess.run([py, os.path.join(HERE, "bench.py"), "--raw-only", *(argv or sys.argv[1:])],
+        out = subprocess.run([py, os.path.join(HERE, "bench.py"), "--raw-only", *raw_argv],
                              check=True, capture_output=True, text=True)
         raws.append(json.loads(out.stdout.strip().splitlines()[-1]))
         bridges.append(bridge_round(args, py))
@@ -173,12 +222,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     env_us = min(r["env_step_p50_us"] for r in raws + bridges)
     same = all(abs(b["total_reward"] - r["total_reward"]) < 1e-3 * max(1.0, abs(r["total_reward"]))
                for b, r in zip(bridges, raws))
-    result = dict(action=args.action, human=args.human, steps=args.steps, rounds=args.rounds,
+    # Every step report reached the peer (onboard: it subscribes every key).
+    delivered = (all(b["peer"].get("step", 0) == b["steps"] for b in bridges)
+                 if args.actor == "onboard" else None)
+    action = "onboard numpy policy" if args.actor == "onboard" else args.action
+    result = dict(actor=args.actor, action=action, human=args.human, steps=args.steps, rounds=args.rounds,
                   raw_steps_per_second=raw["steps_per_second"],
                   bridge_steps_per_second=br["steps_per_second"], bridge_slower=slower,
                   goal_at_most=0.15, same_trajectories=same,
                   bridge_latency_p50_us=br["latency_p50_us"], bridge_latency_p99_us=br["latency_p99_us"],
                   bridge_watchdog_stops=br["watchdog_stops"],
+                  bridge_invalid_actions=sum(b["invalid_actions"] for b in bridges),
+                  step_reports_delivered=delivered,
                   env_us_per_step=env_us, raw_loop_other_us_per_step=raw_other_us,
                   bridge_other_us_per_step=bridge_other_us,
                   bridge_overhead_vs_env=(bridge_other_us - raw_other_us) / env_us,
@@ -188,17 +243,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"MetaDrive bridge overhead ({args.action} actions, human {args.human}, "
+        print(f"MetaDrive bridge overhead ({action} actions, actor {args.actor}, human {args.human}, "
               f"{args.steps} steps x {args.rounds} rounds, best round)")
         print(f"  raw env.step loop      {raw['steps_per_second']:8.1f} steps/s")
-        print(f"  bridge + instant actor {br['steps_per_second']:8.1f} steps/s   "
+        who = "onboard policy" if args.actor == "onboard" else "instant actor"
+        print(f"  bridge + {who:<14}{br['steps_per_second']:8.1f} steps/s   "
               f"({100 * slower:+.1f}% slower; goal <= 15%)")
         print(f"  per step (medians): env.step {env_us:.0f} us; the rest: raw loop {raw_other_us:.0f} us, "
               f"bridge {bridge_other_us:.0f} us (+{100 * result['bridge_overhead_vs_env']:.1f}% of an env.step)")
-        print(f"  action latency p50/p99 {br['latency_p50_us']:.0f} / {br['latency_p99_us']:.0f} us, "
+        what = "policy evaluation" if args.actor == "onboard" else "action latency"
+        print(f"  {what} p50/p99 {br['latency_p50_us']:.0f} / {br['latency_p99_us']:.0f} us, "
               f"watchdog stops {br['watchdog_stops']}, max heartbeat gap "
               f"{result['bridge_max_heartbeat_gap_s']:.3f} s")
-        print(f"  same trajectories (total reward raw = bridge): {same}")
+        print(f"  same trajectories (total reward raw = bridge): {same}; every step report "
+              f"delivered: {delivered}")
     return 0
 
 
