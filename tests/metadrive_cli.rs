@@ -38,8 +38,9 @@ hidden = [32, 32]
 batch = { human = 16, novice = 16 }
 "#;
 
-/// The pid of this test's bridge child.
-fn bridge_pid() -> Option<u32> {
+/// The pid of this test's bridge child: of the bridges this process started (other tests run
+/// theirs at the same time), the one whose output goes to the log under `out`.
+fn bridge_pid(out: &std::path::Path) -> Option<u32> {
     let o = Command::new("pgrep")
         .args([
             "-P",
@@ -51,10 +52,10 @@ fn bridge_pid() -> Option<u32> {
         .ok()?;
     String::from_utf8_lossy(&o.stdout)
         .lines()
-        .next()?
-        .trim()
-        .parse()
-        .ok()
+        .filter_map(|l| l.trim().parse::<u32>().ok())
+        .find(|pid| {
+            std::fs::read_link(format!("/proc/{pid}/fd/1")).is_ok_and(|log| log.starts_with(out))
+        })
 }
 
 #[test]
@@ -77,7 +78,7 @@ fn a_killed_metadrive_bridge_is_detected_closed_and_restarted() {
         &mut |v| {
             // Mid-episode: episodes last up to 300 steps and the first starts at 0.
             if killed.is_none() && v.steps >= 120 {
-                let pid = bridge_pid().expect("no bridge process");
+                let pid = bridge_pid(&out).expect("no bridge process");
                 let ok = Command::new("kill")
                     .args(["-KILL", &pid.to_string()])
                     .status()

@@ -421,7 +421,9 @@ class Bridge:
             name = cls.DESCRIPTOR.full_name
             return Publisher(sess, P.key(vid, topic), name, counts, topic, express)
 
-        self._obs_pub = pub("obs", m.Observation, express=True)
+        # Express: the loop waits for the answer to it. Onboard nobody answers, so it is
+        # batched like the rest (an express put from Python is a send per call).
+        self._obs_pub = pub("obs", m.Observation, express=self.policy is None)
         self._step_pub = pub("step", m.StepReport)
         self._episode_pub = pub("episode", m.EpisodeEvent)
         self._heartbeat_pub = pub("heartbeat", m.Heartbeat)
