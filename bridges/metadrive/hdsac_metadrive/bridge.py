@@ -686,10 +686,13 @@ class Bridge:
                     header = self.headers.next("obs", step)
                     obs_seq = header.sequence
                     published = time.monotonic()
-                    self._obs_pub.put(msgs.Observation(header=header, values=obs_list, dims=self._obs_dim))
+                    obs_msg = msgs.Observation(header=header, values=obs_list, dims=self._obs_dim)
                     if self.policy is None:
+                        self._obs_pub.put(obs_msg)
                         answer = self.wait_action(obs_seq, published + deadline)
                     else:
+                        # Nobody waits for it: it goes out with the step's report, so zenoh's
+                        # idle sender is woken once per step, not twice (~25 us a wake-up).
                         answer = self.onboard_action(obs_f32)
                     if answer is None:
                         a_n, policy_version, watchdog = P.BRAKE, 0, True
@@ -716,6 +719,8 @@ class Bridge:
                     if not _finite(obs) or len(obs) != self._obs_dim:
                         # Executed, but its next observation cannot be reported: the episode
                         # ends at the last good report.
+                        if self.policy is not None:
+                            self._obs_pub.put(obs_msg)
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
                     obs_list = obs.tolist()
@@ -750,6 +755,8 @@ class Bridge:
                         policy_version=policy_version,
                         watchdog_stop=watchdog,
                     )
+                    if self.policy is not None:
+                        self._obs_pub.put(obs_msg)  # back to back with the report
                     self._step_pub.put(rep)
                     self._env_us.append(env_dt * 1e6)
                     self._other_us.append((time.monotonic() - t_step - env_dt) * 1e6)
