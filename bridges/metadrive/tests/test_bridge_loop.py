@@ -424,6 +424,22 @@ def test_onboard_waits_for_the_learner_before_the_first_step(msgs):
     assert r.steps == 3 and r.wall_seconds - r.drive_seconds < 0.75
 
 
+def test_onboard_a_bad_observation_ends_the_episode_as_with_a_remote_actor(msgs):
+    seen = {}
+    for actor in ("remote", "onboard"):
+        kw = dict(policy=small_policy(), actor="onboard", wait_for_learner=False) if actor == "onboard" else {}
+        net = Net(msgs, FakeEnv(length=10, bad_at=3), steps=4, **kw)
+        r = net.run()
+        assert r.bad_observations >= 1 and r.episodes[0].episode_length == 2
+        obs, steps = net.of("obs"), net.of("step")
+        assert all(all(math.isfinite(x) for x in o.values) for o in obs)
+        # the Observation of the step whose next one was bad is published, its report not
+        seen[actor] = ([(o.header.episode_id, o.header.step) for o in obs],
+                       [(s.header.episode_id, s.header.step) for s in steps])
+    assert seen["onboard"] == seen["remote"]
+    assert (1000, 2) in seen["onboard"][0] and (1000, 2) not in seen["onboard"][1]
+
+
 def test_onboard_needs_a_policy(msgs):
     with pytest.raises(ValueError, match="--policy"):
         Bridge(BridgeSettings(listen=["tcp/127.0.0.1:0"], actor="onboard"), msgs, env=FakeEnv())
