@@ -117,7 +117,14 @@ pub fn merge(state: &mut AlgoState, update: Vec<NamedTensor>) -> Result<(), Onli
 /// # Errors
 /// What was wrong with the bytes.
 pub fn apply_policy(algo: &mut dyn Algorithm, bytes: &[u8]) -> Result<(), OnlineError> {
-    let tensors = weights_from_bytes(bytes, None)?;
+    load_policy_tensors(algo, weights_from_bytes(bytes, None)?)
+}
+
+/// Merges `tensors` into `algo`'s state and loads it (all or nothing, see [`merge`]).
+fn load_policy_tensors(
+    algo: &mut dyn Algorithm,
+    tensors: Vec<NamedTensor>,
+) -> Result<(), OnlineError> {
     let mut state = algo.state();
     merge(&mut state, tensors)?;
     algo.load_state(&state)?;
@@ -163,10 +170,7 @@ pub fn algorithm_from_policy(bytes: &[u8]) -> Result<Box<dyn Algorithm + Send>, 
         .into_iter()
         .map(|t| t.name)
         .collect();
-    let tensors = weights_from_bytes(bytes, Some(&names))?;
-    let mut state = algo.state();
-    merge(&mut state, tensors)?;
-    algo.load_state(&state)?;
+    load_policy_tensors(algo.as_mut(), weights_from_bytes(bytes, Some(&names))?)?;
     Ok(algo)
 }
 

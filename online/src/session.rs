@@ -441,8 +441,10 @@ fn drive<'p>(
     // Onboard: the vehicles evaluate the policy themselves, from the PolicyUpdates.
     let onboard = cfg.actor.placement == ActorPlacement::Onboard;
     let mut actors = Vec::with_capacity(ids.len());
-    for id in ids.iter().filter(|_| !onboard) {
-        actors.push((id, clone_algorithm(algo.as_ref())?));
+    if !onboard {
+        for id in ids {
+            actors.push((id, clone_algorithm(algo.as_ref())?));
+        }
     }
     let learner = LearnerHandle::spawn(session, ids, algo, cfg.learner.clone(), source, resume)?;
     let actors = actors

@@ -38,7 +38,8 @@ impl Default for TakeoverConfig {
             // human took over 34% of the steps of the expert itself driving with action noise
             // 0.05 on `train` (46% at 0.1, 64% at 0.2), a floor no stochastic policy gets
             // under; with these: 0.8%, 4.5%, 16%, still at cost 0 (`hdsac sim --driver expert
-            // --scenarios train --episodes 20 --action-noise 0.1 --takeover --human-config F`).
+            // --scenarios train --episodes 20 --action-noise 0.1 --seed 1 --takeover
+            // --human-config F`).
             safety_horizon_steps: 5,
             reaction_delay_steps: 0,
             min_hold_steps: 1,

@@ -665,7 +665,8 @@ class Bridge:
                 self._episode_pub.put(start)
                 stats = EpisodeStats(episode_id=self.headers.episode_id, seed=seed)
                 obs_list = obs.tolist()  # the values of the next Observation
-                obs_f32 = np.asarray(obs, dtype=np.float32)  # and as the actor gets them
+                # and as the onboard actor gets them (float32, as on the wire)
+                obs_f32 = np.asarray(obs, dtype=np.float32) if self.policy is not None else None
                 problem = P.obs_problem(obs_list, self._obs_dim)
                 last = None
                 while problem is None:
@@ -724,7 +725,8 @@ class Bridge:
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
                     obs_list = obs.tolist()
-                    obs_f32 = np.asarray(obs, dtype=np.float32)
+                    if self.policy is not None:
+                        obs_f32 = np.asarray(obs, dtype=np.float32)
                     reward, cost = float(reward), float(info.get("cost", 0.0))
                     if s.takeover_cost != "off" and a_h is not None:
                         charged = takeover_start if s.takeover_cost == "start" else takeover
