@@ -31,6 +31,8 @@ pub struct RenderScene<'a> {
     pub actors: Vec<RenderActor>,
     /// Lidar rays as (origin, end) in world coordinates.
     pub lidar_rays: Vec<(Vec2, Vec2)>,
+    /// The ego's centre at every step driven so far, drawn as a line (empty: none).
+    pub trail: Vec<Vec2>,
 }
 
 const GROUND: RGBColor = RGBColor(196, 212, 184);
@@ -45,6 +47,7 @@ const BROKEN_CAR: RGBColor = RGBColor(120, 70, 150);
 const EGO: RGBColor = RGBColor(225, 30, 50);
 const TRAFFIC: RGBColor = RGBColor(40, 100, 210);
 const LIDAR: RGBAColor = RGBAColor(0, 220, 255, 0.35);
+const TRAIL: RGBColor = RGBColor(255, 0, 200);
 /// Painted dashes of broken lines (MetaDrive paints 3 m stripes with 3 m gaps... close enough
 /// to read lane direction changes at a glance).
 const DASH_ON: f64 = 3.0;
@@ -261,6 +264,11 @@ fn draw<DB: DrawingBackend>(
         ))
         .map_err(err)?;
     }
+    if scene.trail.len() > 1 {
+        let pts: Vec<(i32, i32)> = scene.trail.iter().map(|&p| view.px(p)).collect();
+        root.draw(&PathElement::new(pts, TRAIL.stroke_width(width.max(2))))
+            .map_err(err)?;
+    }
     for actor in &scene.actors {
         let colour = match actor.role {
             ActorRole::Ego => EGO,
@@ -361,6 +369,7 @@ mod tests {
             map: &map,
             actors: vec![ego],
             lidar_rays: vec![(p, p + Vec2::new(30.0, 10.0))],
+            trail: vec![p, p + Vec2::new(5.0, 1.0), p + Vec2::new(10.0, 3.0)],
         };
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("map.png");
@@ -421,6 +430,7 @@ mod tests {
                 map: &map,
                 actors,
                 lidar_rays,
+                trail: Vec::new(),
             };
             render_scene(&scene, &dir.join(format!("seed-{seed}.png")), 1000).unwrap();
         }

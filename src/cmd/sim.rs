@@ -113,6 +113,11 @@ pub struct RenderArgs {
     /// Who drives during --steps.
     #[arg(long, value_enum, default_value_t = DriverChoice::Expert)]
     pub driver: DriverChoice,
+    /// Drive with this checkpoint's policy (tanh of its mean) instead of --driver: a run
+    /// directory of `hdsac train`/`online` or a checkpoint directory. With `--steps 1000` the
+    /// picture shows where the policy's episode ended and the path it took there.
+    #[arg(long, conflicts_with = "driver")]
+    pub ckpt: Option<PathBuf>,
     /// Picture size in pixels along its longer side.
     #[arg(long, default_value_t = 1200, value_parser = clap::value_parser!(u32).range(64..=8192))]
     pub size: u32,
@@ -342,6 +347,20 @@ fn outcome(e: &EpisodeStats) -> &'static str {
     }
 }
 
+/// How the last step ended an episode, in `outcome`'s words.
+fn step_outcome(info: &hdsac_sim::StepInfo) -> &'static str {
+    // A crash does not end a SafeMetaDriveEnv episode; these three do.
+    if info.arrive_dest {
+        "success"
+    } else if info.out_of_road {
+        "out_of_road"
+    } else if info.max_step {
+        "horizon"
+    } else {
+        "ended"
+    }
+}
+
 fn render(args: &RenderArgs) -> anyhow::Result<()> {
     // Fail early with a clear message when the format is unknown or the file cannot be written.
     let ext = args
@@ -360,12 +379,28 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
     let mut env = make_env(1000)?;
     env.reset(args.seed)
         .with_context(|| format!("building scenario {}", args.seed))?;
-    let mut driver = args.driver.build(args.seed);
+    let mut policy = match &args.ckpt {
+        Some(path) => {
+            let dir = super::eval::checkpoint_dir(path);
+            let (algo, _) = hdsac_train::registry::from_checkpoint(&dir)
+                .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
+            Some(algo)
+        }
+        None => None,
+    };
+    let mut driver: Box<dyn rollout::Driver + '_> = match policy.as_deref_mut() {
+        Some(algo) => Box::new(crate::policy_driver::PolicyDriver::new(algo, true)?),
+        None => args.driver.build(args.seed),
+    };
     driver.reset(args.seed);
+    let mut trail = vec![env.ego().state.position];
+    let mut outcome = "";
     for _ in 0..args.steps {
         let a = driver.act(&env);
         let step = env.step(a)?;
+        trail.push(env.ego().state.position);
         if step.terminated || step.truncated {
+            outcome = step_outcome(env.info());
             break;
         }
     }
@@ -386,14 +421,20 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         map: env.map(),
         actors,
         lidar_rays: if args.lidar { scene.rays } else { Vec::new() },
+        trail: if args.steps > 0 { trail } else { Vec::new() },
     };
     render_scene(&picture, &args.output, args.size)
         .with_context(|| format!("rendering to {}", args.output.display()))?;
     eprintln!(
-        "wrote {} (seed {}, after {} steps)",
+        "wrote {} (seed {}, after {} steps{})",
         args.output.display(),
         args.seed,
-        env.info().episode_length
+        env.info().episode_length,
+        if outcome.is_empty() {
+            String::new()
+        } else {
+            format!(", episode ended: {outcome}")
+        }
     );
     Ok(())
 }
