@@ -42,12 +42,14 @@ impl Default for ActorSettings {
 /// How often a waiting node looks at its stop flag.
 pub(crate) const POLL: Duration = Duration::from_millis(20);
 
-/// Tensors a PolicyUpdate carries: the policy network only (`policy.<layer>.weight|bias`),
-/// not its target or optimiser moments, which the actor never uses.
+/// Tensors a PolicyUpdate carries: the policy network only (`policy.<layer>.weight|bias`, and
+/// `policy.obs_shift|obs_scale` of a policy that standardises its observations), not its target
+/// or optimiser moments, which the actor never uses.
 #[must_use]
 pub fn is_policy_tensor(name: &str) -> bool {
-    name.strip_prefix("policy.")
-        .is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit()))
+    name.strip_prefix("policy.").is_some_and(|rest| {
+        rest.starts_with(|c: char| c.is_ascii_digit()) || rest == "obs_shift" || rest == "obs_scale"
+    })
 }
 
 /// What the actor did.
@@ -250,6 +252,9 @@ mod tests {
     fn only_policy_layers_travel() {
         assert!(is_policy_tensor("policy.0.weight"));
         assert!(is_policy_tensor("policy.3.bias"));
+        assert!(is_policy_tensor("policy.obs_shift"));
+        assert!(is_policy_tensor("policy.obs_scale"));
+        assert!(!is_policy_tensor("policy.obs_other"));
         assert!(!is_policy_tensor("policy.adam_m"));
         assert!(!is_policy_tensor("policy_target.0.weight"));
         assert!(!is_policy_tensor("q1.0.weight"));

@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::CheckpointError;
-use crate::nn::{Activation, Adam, Mlp};
+use crate::nn::{Activation, Adam, InputNorm, Mlp};
 
 /// What one gradient step measured. `None` where the algorithm has no such quantity or did
 /// not compute it this step (e.g. the policy loss on a critic-only step).
@@ -102,6 +102,10 @@ pub trait Algorithm {
     fn batch_split(&self) -> hdsac_dataset::BatchSplit;
     /// One gradient step on `batch` (whose dims must equal [`Algorithm::dims`]).
     fn update(&mut self, batch: &Batch) -> UpdateMetrics;
+    /// Called by [`crate::train_offline`] before the first gradient step with the data there is
+    /// then (the whole table offline, the warm-up transitions live): an algorithm that
+    /// standardises its observations fixes the statistics here. Default: nothing.
+    fn prepare(&mut self, _buffers: &hdsac_dataset::ReplayBuffers) {}
     /// The policy's action for one observation, written into `action`.
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]);
     /// The stochastic action for a given standard-normal draw `eps` (`action_dim` values): what
@@ -163,6 +167,38 @@ impl AlgoState {
                 data: net.params[s.bias..s.bias + s.outputs].to_vec(),
             });
         }
+    }
+
+    /// Adds an observation map as `{prefix}.obs_shift` / `{prefix}.obs_scale` `[cols]`.
+    pub fn push_input_norm(&mut self, prefix: &str, norm: &InputNorm) {
+        for (suffix, v) in [("obs_shift", &norm.shift), ("obs_scale", &norm.scale)] {
+            self.tensors.push(NamedTensor {
+                name: format!("{prefix}.{suffix}"),
+                shape: vec![v.len()],
+                data: v.clone(),
+            });
+        }
+    }
+
+    /// Reads a map written by [`AlgoState::push_input_norm`]; `None` when the state has none.
+    ///
+    /// # Errors
+    /// Only one of the two tensors, or another shape.
+    pub fn read_input_norm(
+        &self,
+        prefix: &str,
+        cols: usize,
+    ) -> Result<Option<InputNorm>, CheckpointError> {
+        let (shift_name, scale_name) =
+            (format!("{prefix}.obs_shift"), format!("{prefix}.obs_scale"));
+        let has = |n: &str| self.tensors.iter().any(|t| t.name == n);
+        if !has(&shift_name) && !has(&scale_name) {
+            return Ok(None);
+        }
+        Ok(Some(InputNorm {
+            shift: self.tensor(&shift_name, &[cols])?.to_vec(),
+            scale: self.tensor(&scale_name, &[cols])?.to_vec(),
+        }))
     }
 
     /// Adds Adam moments as flat `{prefix}.adam_m` / `.adam_v`; the step count goes into the

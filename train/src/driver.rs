@@ -45,6 +45,9 @@ pub fn train_offline(
             model_action: md.action,
         });
     }
+    if steps > 0 && algo.steps() == 0 {
+        algo.prepare(buffers);
+    }
     let mut sampler = Sampler::new(algo.batch_split(), seed);
     let mut batch: Batch = sampler.new_batch(bd);
     for _ in 0..steps {

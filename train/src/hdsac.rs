@@ -1,6 +1,6 @@
 //! H-DSAC (and DSAC, the same learner with the environment reward and no proxy values).
 
-use hdsac_dataset::{Batch, BatchSplit, Dims};
+use hdsac_dataset::{Batch, BatchSplit, Dims, ReplayBuffers};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -10,7 +10,7 @@ use crate::algo::{
 };
 use crate::checkpoint::CheckpointError;
 use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
-use crate::nn::{Activation, Adam, Mlp, polyak};
+use crate::nn::{Activation, Adam, InputNorm, Mlp, polyak};
 
 /// Every constant of H-DSAC, with the paper's simulation defaults (`algorithms.md`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -54,6 +54,14 @@ pub struct HdsacConfig {
     /// `bc_weight * mean over takeover rows of ||tanh(mean(s)) - a_h||^2` (pvp4real's optional
     /// BC loss; 0 = the paper's H-DSAC).
     pub bc_weight: f32,
+    /// Standardise every observation feature with the mean and deviation of the data present
+    /// at the first gradient step (fixed afterwards, stored as `policy.obs_shift|obs_scale`),
+    /// in front of the policy and the critics. MetaDrive's features live in [0, 1] with very
+    /// different spreads (heading 0.04, lidar 0.2): unscaled, lane keeping is learned slowly.
+    pub normalize_obs: bool,
+    /// Smallest deviation used by `normalize_obs` (caps the gain at 1/floor for a feature that
+    /// hardly varied in the first data, e.g. a lidar ray that saw nothing yet).
+    pub obs_std_floor: f32,
     pub seed: u64,
 }
 
@@ -82,6 +90,8 @@ impl Default for HdsacConfig {
             use_reward: false,
             mask_takeover_start: true,
             bc_weight: 0.0,
+            normalize_obs: true,
+            obs_std_floor: 0.05,
             seed: 0,
         }
     }
@@ -157,6 +167,8 @@ pub struct Hdsac {
     log_alpha: f32,
     sigma_bar: [f32; 2],
     sigma_bar_init: bool,
+    /// The observation map of every network (`None`: none fitted yet, raw inputs).
+    obs_norm: Option<InputNorm>,
     steps: u64,
     rng: ChaCha8Rng,
     w: Work,
@@ -195,6 +207,7 @@ impl Hdsac {
             log_alpha: cfg.initial_log_alpha,
             sigma_bar: [0.0; 2],
             sigma_bar_init: false,
+            obs_norm: None,
             steps: 0,
             rng,
             dims,
@@ -216,6 +229,22 @@ impl Hdsac {
     #[must_use]
     pub fn sigma_bar(&self) -> [f32; 2] {
         self.sigma_bar
+    }
+
+    /// The fitted observation map, if any.
+    #[must_use]
+    pub fn obs_norm(&self) -> Option<&InputNorm> {
+        self.obs_norm.as_ref()
+    }
+
+    /// Puts `norm` in front of the policy, the critics and their targets.
+    fn set_obs_norm(&mut self, norm: Option<InputNorm>) {
+        let [q1, q2] = &mut self.q;
+        let [t1, t2] = &mut self.q_target;
+        for net in [&mut self.pi, &mut self.pi_target, q1, q2, t1, t2] {
+            net.set_input_norm(norm.clone());
+        }
+        self.obs_norm = norm;
     }
 
     /// The online critics (read-only, for inspection and tests).
@@ -554,6 +583,19 @@ impl Algorithm for Hdsac {
         m
     }
 
+    fn prepare(&mut self, buffers: &ReplayBuffers) {
+        if !self.cfg.normalize_obs || self.steps > 0 {
+            return;
+        }
+        let od = self.dims.obs;
+        let rows = [&buffers.human, &buffers.novice]
+            .into_iter()
+            .flat_map(|b| (0..b.len()).filter_map(|i| b.row(i)))
+            .map(|t| t.obs);
+        let norm = InputNorm::fit(rows, od, self.cfg.obs_std_floor);
+        self.set_obs_norm(Some(norm));
+    }
+
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
         let ad = self.dims.action;
         if deterministic {
@@ -609,6 +651,17 @@ impl Algorithm for Hdsac {
         s.push_mlp("q1_target", &self.q_target[0]);
         s.push_mlp("q2_target", &self.q_target[1]);
         s.push_mlp("policy", &self.pi);
+        if self.cfg.normalize_obs {
+            let identity;
+            let norm = match &self.obs_norm {
+                Some(n) => n,
+                None => {
+                    identity = InputNorm::identity(self.dims.obs);
+                    &identity
+                }
+            };
+            s.push_input_norm("policy", norm);
+        }
         s.push_mlp("policy_target", &self.pi_target);
         s.push_adam("q1", &self.q_opt[0]);
         s.push_adam("q2", &self.q_opt[1]);
@@ -646,6 +699,13 @@ impl Algorithm for Hdsac {
         s.read_mlp("q2_target", &mut self.q_target[1])?;
         s.read_mlp("policy", &mut self.pi)?;
         s.read_mlp("policy_target", &mut self.pi_target)?;
+        // Checkpoints from before `normalize_obs` have no map: their networks take raw inputs.
+        let norm = if cfg.normalize_obs {
+            s.read_input_norm("policy", self.dims.obs)?
+        } else {
+            None
+        };
+        self.set_obs_norm(norm);
         s.read_adam("q1", &mut self.q_opt[0])?;
         s.read_adam("q2", &mut self.q_opt[1])?;
         s.read_adam("policy", &mut self.pi_opt)?;

@@ -78,6 +78,8 @@ pub struct LayerSpec {
 pub struct Mlp {
     sizes: Vec<usize>,
     activation: Activation,
+    /// Fixed map of the leading input columns, applied before the first layer.
+    input_norm: Option<InputNorm>,
     layers: Vec<LayerSpec>,
     pub params: Vec<f32>,
     pub grads: Vec<f32>,
@@ -90,6 +92,69 @@ pub struct Mlp {
     gelu_t: Vec<Vec<f32>>,
     delta: Vec<f32>,
     delta_prev: Vec<f32>,
+}
+
+/// A fixed (untrained) affine map of the first `shift.len()` input columns,
+/// `x' = (x - shift) * scale`: observation standardisation in front of a network. Columns past
+/// it (a critic's action) pass unchanged; input gradients of mapped columns are with respect to
+/// the mapped values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InputNorm {
+    pub shift: Vec<f32>,
+    pub scale: Vec<f32>,
+}
+
+impl InputNorm {
+    /// The map that changes nothing.
+    #[must_use]
+    pub fn identity(cols: usize) -> Self {
+        Self {
+            shift: vec![0.0; cols],
+            scale: vec![1.0; cols],
+        }
+    }
+
+    /// Mean and standard deviation of each column over `rows` (each at least `cols` long), the
+    /// deviation raised to `std_floor` so that a column that barely varied in the sample is not
+    /// blown up later; no rows give the identity.
+    pub fn fit<'a>(rows: impl Iterator<Item = &'a [f32]>, cols: usize, std_floor: f32) -> Self {
+        let mut n = 0u64;
+        let mut sum = vec![0.0f64; cols];
+        let mut sq = vec![0.0f64; cols];
+        for row in rows {
+            n += 1;
+            for ((s, q), &x) in sum.iter_mut().zip(&mut sq).zip(row) {
+                let x = f64::from(x);
+                *s += x;
+                *q += x * x;
+            }
+        }
+        if n == 0 {
+            return Self::identity(cols);
+        }
+        let nf = n as f64;
+        let floor = f64::from(std_floor.max(f32::MIN_POSITIVE));
+        let (shift, scale) = sum
+            .iter()
+            .zip(&sq)
+            .map(|(&s, &q)| {
+                let mean = s / nf;
+                let var = (q / nf - mean * mean).max(0.0);
+                (mean as f32, (1.0 / var.sqrt().max(floor)) as f32)
+            })
+            .unzip();
+        Self { shift, scale }
+    }
+
+    /// Maps the leading columns of every `width`-wide row of `x` in place.
+    fn apply(&self, x: &mut [f32], width: usize) {
+        let cols = self.shift.len().min(width);
+        for row in x.chunks_exact_mut(width) {
+            for ((v, &m), &k) in row[..cols].iter_mut().zip(&self.shift).zip(&self.scale) {
+                *v = (*v - m) * k;
+            }
+        }
+    }
 }
 
 impl Mlp {
@@ -119,6 +184,7 @@ impl Mlp {
         Self {
             sizes: sizes.to_vec(),
             activation,
+            input_norm: None,
             grads: vec![0.0; n],
             params,
             layers,
@@ -129,6 +195,16 @@ impl Mlp {
             delta: Vec::new(),
             delta_prev: Vec::new(),
         }
+    }
+
+    /// Puts `norm` in front of the first layer (`None`: inputs go in as given).
+    pub fn set_input_norm(&mut self, norm: Option<InputNorm>) {
+        self.input_norm = norm;
+    }
+
+    #[must_use]
+    pub fn input_norm(&self) -> Option<&InputNorm> {
+        self.input_norm.as_ref()
     }
 
     #[must_use]
@@ -196,6 +272,10 @@ impl Mlp {
     /// Forward pass of the rows already written through [`Mlp::input_mut`].
     pub fn forward_filled(&mut self) -> &[f32] {
         let rows = self.rows;
+        if let Some(norm) = &self.input_norm {
+            let width = self.sizes[0];
+            norm.apply(&mut self.acts[0][..rows * width], width);
+        }
         let nl = self.layers.len();
         for (l, spec) in self.layers.iter().enumerate() {
             let (head, tail) = self.acts.split_at_mut(l + 1);
@@ -399,6 +479,44 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn input_norm_fit_by_hand() {
+        // Column 0: 1, 3, 5 -> mean 3, population variance (4 + 0 + 4) / 3, deviation 1.632993;
+        // column 1 never varies -> the floor 0.5; column 2 is past `cols` and not fitted.
+        let rows: [&[f32]; 3] = [&[1.0, 10.0, 7.0], &[3.0, 10.0, 8.0], &[5.0, 10.0, 9.0]];
+        let n = InputNorm::fit(rows.into_iter(), 2, 0.5);
+        assert_eq!(n.shift.len(), 2);
+        assert!((n.shift[0] - 3.0).abs() < 1e-6 && (n.shift[1] - 10.0).abs() < 1e-6);
+        assert!(
+            (n.scale[0] - 1.0 / 1.632_993).abs() < 1e-5,
+            "{}",
+            n.scale[0]
+        );
+        assert!((n.scale[1] - 2.0).abs() < 1e-6);
+        assert_eq!(
+            InputNorm::fit(std::iter::empty(), 2, 0.5),
+            InputNorm::identity(2)
+        );
+    }
+
+    #[test]
+    fn input_norm_maps_only_the_leading_columns() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut plain = Mlp::new(&[3, 4, 2], Activation::Gelu, &mut rng);
+        let mut mapped = plain.clone();
+        let norm = InputNorm {
+            shift: vec![0.5, -1.0],
+            scale: vec![2.0, 0.25],
+        };
+        mapped.set_input_norm(Some(norm));
+        let x = [1.5f32, 3.0, 0.7, -0.5, 1.0, -2.0];
+        // By hand: (1.5 - 0.5) * 2 = 2, (3 + 1) * 0.25 = 1; the third column passes.
+        let by_hand = [2.0f32, 1.0, 0.7, -2.0, 0.5, -2.0];
+        let want = plain.forward(&by_hand, 2).to_vec();
+        assert_eq!(mapped.forward(&x, 2), want.as_slice());
+        assert_ne!(plain.forward(&x, 2), want.as_slice());
+    }
 
     #[test]
     fn fast_tanh_matches_std() {

@@ -274,3 +274,94 @@ fn bc_weight_pulls_the_policy_toward_the_human() {
     assert!(logged.last().unwrap() < logged.first().unwrap());
     assert!(with < 0.5 * without, "with BC {with}, without {without}");
 }
+
+#[test]
+fn the_observation_map_is_fitted_once_from_the_first_data() {
+    let bufs = toy_buffers(300, 5, true);
+    let mut a = Hdsac::new(D, small_cfg());
+    assert!(a.obs_norm().is_none(), "nothing fitted before training");
+    train_offline(&mut a, &bufs, 1, 0, |_, _| {}).unwrap();
+    // Independently: per-column mean and population deviation of every stored observation.
+    let rows: Vec<Vec<f32>> = [&bufs.human, &bufs.novice]
+        .iter()
+        .flat_map(|b| (0..b.len()).map(|i| b.row(i).unwrap().obs.to_vec()))
+        .collect();
+    assert_eq!(rows.len(), 300);
+    let norm = a.obs_norm().unwrap().clone();
+    for c in 0..4 {
+        let mean = rows.iter().map(|r| f64::from(r[c])).sum::<f64>() / 300.0;
+        let var = rows
+            .iter()
+            .map(|r| (f64::from(r[c]) - mean).powi(2))
+            .sum::<f64>()
+            / 300.0;
+        assert!((f64::from(norm.shift[c]) - mean).abs() < 1e-5, "column {c}");
+        // uniform(-1, 1): deviation ~0.577, well above the floor
+        assert!(
+            (f64::from(norm.scale[c]) - 1.0 / var.sqrt()).abs() < 1e-4,
+            "column {c}"
+        );
+    }
+    // Later data does not move it: it is part of the function the critics have learned.
+    let other = toy_buffers(300, 6, true);
+    train_offline(&mut a, &other, 3, 0, |_, _| {}).unwrap();
+    assert_eq!(a.obs_norm(), Some(&norm));
+    // And it can be switched off.
+    let mut raw = Hdsac::new(
+        D,
+        HdsacConfig {
+            normalize_obs: false,
+            ..small_cfg()
+        },
+    );
+    train_offline(&mut raw, &bufs, 1, 0, |_, _| {}).unwrap();
+    assert!(raw.obs_norm().is_none());
+    assert!(
+        !raw.state()
+            .tensors
+            .iter()
+            .any(|t| t.name.starts_with("policy.obs_"))
+    );
+}
+
+#[test]
+fn the_observation_map_travels_with_the_policy_tensors() {
+    let bufs = toy_buffers(300, 7, true);
+    let mut a = Hdsac::new(D, small_cfg());
+    train_offline(&mut a, &bufs, 20, 0, |_, _| {}).unwrap();
+    let state = a.state();
+    let shift = state
+        .tensors
+        .iter()
+        .find(|t| t.name == "policy.obs_shift")
+        .unwrap();
+    assert_eq!(shift.data, a.obs_norm().unwrap().shift);
+    // A fresh algorithm (an actor) loading the state acts exactly as the learner.
+    let mut actor = Hdsac::new(D, small_cfg());
+    actor.load_state(&state).unwrap();
+    let obs = [0.3, -0.7, 0.9, 0.1];
+    assert_eq!(actor.act(&obs, true), a.act(&obs, true));
+    // Without the map the same weights act otherwise (the map is not the identity here).
+    let mut stripped = state.clone();
+    stripped
+        .tensors
+        .retain(|t| !t.name.starts_with("policy.obs_"));
+    let mut old = Hdsac::new(D, small_cfg());
+    old.load_state(&stripped).unwrap();
+    assert!(
+        old.obs_norm().is_none(),
+        "a checkpoint without a map takes raw inputs"
+    );
+    let (x, y) = (old.act(&obs, true), a.act(&obs, true));
+    assert!(
+        (x[0] - y[0]).abs() + (x[1] - y[1]).abs() > 1e-4,
+        "{x:?} {y:?}"
+    );
+    // Only one of the pair is a broken checkpoint.
+    let mut half = state;
+    half.tensors.retain(|t| t.name != "policy.obs_scale");
+    assert!(matches!(
+        Hdsac::new(D, small_cfg()).load_state(&half),
+        Err(CheckpointError::MissingTensor(n)) if n == "policy.obs_scale"
+    ));
+}

@@ -13,6 +13,9 @@ the head of `train/src/dist.rs`), in numpy, from the safetensors bytes hdsac pub
   - `tanh` (PVP): deterministic `tanh(u)`, stochastic `clip(tanh(u) + exploration_noise * eps,
     -1, 1)`;
   with eps standard normal. Layers are `x W^T + b`, the activation between them, the last linear.
+  A policy that standardises its observations (H-DSAC's `normalize_obs`) also has
+  `policy.obs_shift` and `policy.obs_scale` `[obs_dim]`: the network's input is then
+  `(obs - obs_shift) * obs_scale`.
 - Updates: the `safetensors` of a PolicyUpdate (tensors only). As the Rust actor: only versions
   newer than the one in use; every tensor must be one of the policy's, of the same shape and f32,
   or the whole update is refused and the weights in use stay.
@@ -36,6 +39,7 @@ FORMAT = "hdsac-policy/1"
 HEADS = ("tanh_gaussian", "tanh")
 ACTIVATIONS = ("gelu", "relu")
 _LAYER = re.compile(r"^policy\.(\d+)\.(weight|bias)$")
+_OBS_MAP = ("policy.obs_shift", "policy.obs_scale")
 #: GELU's tanh form (nn.rs): 0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3))).
 _GELU_K = np.float32(0.7978846)
 _GELU_C = np.float32(0.044715)
@@ -122,13 +126,31 @@ def write_safetensors(tensors: Dict[str, np.ndarray], metadata: Optional[Dict[st
 # The policy
 
 
+def _obs_map(tensors: Dict[str, np.ndarray]) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """`(policy.obs_shift, policy.obs_scale)`, both or neither; PolicyError otherwise."""
+    present = [n for n in _OBS_MAP if n in tensors]
+    if not present:
+        return None
+    if len(present) == 1:
+        raise PolicyError(f"{present[0]} without {_OBS_MAP[1 - _OBS_MAP.index(present[0])]}")
+    shift, scale = tensors[_OBS_MAP[0]], tensors[_OBS_MAP[1]]
+    if shift.ndim != 1 or shift.shape != scale.shape:
+        raise PolicyError(f"policy.obs_shift {list(shift.shape)} and policy.obs_scale {list(scale.shape)} do not fit")
+    return shift, scale
+
+
 def _layers(tensors: Dict[str, np.ndarray]) -> List[Tuple[np.ndarray, np.ndarray]]:
     """`policy.0..L-1` as (weight, bias), checked to chain; PolicyError otherwise."""
     found: Dict[int, Dict[str, np.ndarray]] = {}
     for name, a in tensors.items():
+        if name in _OBS_MAP:
+            continue
         m = _LAYER.match(name)
         if m is None:
-            raise PolicyError(f"unknown tensor {name} (a policy has policy.<layer>.weight|bias)")
+            raise PolicyError(
+                f"unknown tensor {name} (a policy has policy.<layer>.weight|bias and "
+                "optionally policy.obs_shift|obs_scale)"
+            )
         found.setdefault(int(m.group(1)), {})[m.group(2)] = a
     if not found or sorted(found) != list(range(len(found))):
         raise PolicyError(f"policy layers {sorted(found)}: expected 0..L-1")
@@ -150,6 +172,7 @@ class Policy:
 
     def __init__(self, tensors: Dict[str, np.ndarray], spec: dict, obs_dim: int, action_dim: int):
         self.layers = _layers(tensors)
+        self.obs_map = _obs_map(tensors)
         act = spec.get("activation")
         head = spec.get("head")
         if act not in ACTIVATIONS:
@@ -172,6 +195,8 @@ class Policy:
                 f"the network maps {self.layers[0][0].shape[1]} -> {self.layers[-1][0].shape[0]}, "
                 f"a {head} policy of obs {obs_dim} action {action_dim} maps {obs_dim} -> {out}"
             )
+        if self.obs_map is not None and self.obs_map[0].shape != (obs_dim,):
+            raise PolicyError(f"policy.obs_shift has {self.obs_map[0].shape[0]} values, the observation {obs_dim}")
         self.spec = dict(spec)
         #: Version of the weights in use: 0 = the initial ones, then the PolicyUpdate's.
         self.version = 0
@@ -209,6 +234,8 @@ class Policy:
         out = {}
         for l, (w, b) in enumerate(self.layers):
             out[f"policy.{l}.weight"], out[f"policy.{l}.bias"] = w, b
+        if self.obs_map is not None:
+            out[_OBS_MAP[0]], out[_OBS_MAP[1]] = self.obs_map
         return out
 
     def update(self, data: bytes, version: int) -> None:
@@ -226,11 +253,14 @@ class Policy:
                 raise PolicyError(f"tensor {name} has shape {list(a.shape)}, the policy {list(current[name].shape)}")
         current.update(tensors)
         self.layers = _layers(current)
+        self.obs_map = _obs_map(current)
         self.version = version
 
     def forward(self, obs: np.ndarray) -> np.ndarray:
         """The network's output for one observation (float32)."""
         x = np.asarray(obs, dtype=np.float32)
+        if self.obs_map is not None:
+            x = (x - self.obs_map[0]) * self.obs_map[1]
         last = len(self.layers) - 1
         for l, (w, b) in enumerate(self.layers):
             x = w @ x + b

@@ -79,6 +79,36 @@ def test_numpy_policy_acts_as_the_rust_actor(hdsac_bin, tmp_path, name, algo, to
     assert np.abs(det - want_sto).max() > 1e-3
 
 
+def test_the_observation_map_is_applied_as_the_rust_actor_does(hdsac_bin, tmp_path):
+    # A session's H-DSAC standardises observations with the statistics of its first data
+    # (policy.obs_shift, policy.obs_scale); a fresh policy's map is the identity, so give it a
+    # fitted-looking one and let both sides act from the same file.
+    f = rust_policy(hdsac_bin, tmp_path, "fresh", "hdsac", "[algo]\nhidden = [32, 32]\n")
+    tensors, meta = read_safetensors(f.read_bytes())
+    assert np.all(tensors["policy.obs_shift"] == 0) and np.all(tensors["policy.obs_scale"] == 1)
+    rng = np.random.default_rng(3)
+    tensors["policy.obs_shift"] = rng.uniform(0.0, 1.0, OBS_DIM).astype(np.float32)
+    tensors["policy.obs_scale"] = rng.uniform(1.0, 20.0, OBS_DIM).astype(np.float32)
+    mapped = tmp_path / "mapped.safetensors"
+    mapped.write_bytes(write_safetensors(tensors, meta))
+    obs, eps = observations()
+    want_det, want_sto = rust_actions(hdsac_bin, tmp_path, mapped, obs, eps)
+    pol = Policy.from_file(str(mapped))
+    det = np.array([pol.mean_action(o) for o in obs])
+    sto = np.array([pol.act_with_noise(o, e) for o, e in zip(obs, eps)])
+    # the map multiplies inputs by up to 20 (and the saturating half of `observations` by 40
+    # more), so the summation-order differences grow with them
+    np.testing.assert_allclose(det, want_det, rtol=0, atol=3e-5)
+    np.testing.assert_allclose(sto, want_sto, rtol=0, atol=3e-5)
+    # the map matters: without it the actions are others
+    unmapped = Policy.from_file(str(f))
+    assert np.abs(np.array([unmapped.mean_action(o) for o in obs]) - want_det).max() > 1e-3
+    # and one of the pair alone is refused
+    del tensors["policy.obs_scale"]
+    with pytest.raises(PolicyError, match="obs_shift without policy.obs_scale"):
+        Policy.from_bytes(write_safetensors(tensors, meta))
+
+
 def test_the_cases_reach_the_clamps_and_saturate(hdsac_bin, tmp_path):
     f = rust_policy(hdsac_bin, tmp_path, "relu", "hdsac", CASES[1][2])
     pol = Policy.from_file(str(f))
