@@ -133,6 +133,9 @@ pub struct Prediction {
     /// First predicted step (1-based) with a contact, and whether it is with a vehicle.
     pub collision_at: Option<usize>,
     pub collision_with_vehicle: bool,
+    /// Whether that contact is with something standing still: a map object (cone, triangle,
+    /// barrier, broken-down car), not traffic.
+    pub collision_with_static: bool,
     /// Steps simulated (stops at the first event).
     pub steps: usize,
     pub final_state: EgoState,
@@ -143,6 +146,12 @@ impl Prediction {
     #[must_use]
     pub fn is_safe(&self) -> bool {
         self.out_of_road_at.is_none() && self.collision_at.is_none()
+    }
+
+    /// The first event is a contact with a map object (not a traffic vehicle).
+    #[must_use]
+    pub fn hits_static_obstacle(&self) -> bool {
+        self.collision_at.is_some() && self.collision_with_static
     }
 }
 
@@ -606,6 +615,7 @@ impl Env {
             out_of_road_at: None,
             collision_at: None,
             collision_with_vehicle: false,
+            collision_with_static: false,
             steps: 0,
             final_state: s,
         };
@@ -642,9 +652,11 @@ impl Env {
             let t = k as f64 * ENV_DT;
             let mut hit_vehicle = false;
             let mut hit_object = false;
+            let mut hit_static = false;
             for (b, r, is_vehicle) in &statics {
                 let reach = ego_radius + r;
                 if (b.center - fp.center).norm_squared() <= reach * reach && b.overlaps_exact(&fp) {
+                    hit_static = true;
                     if *is_vehicle {
                         hit_vehicle = true;
                     } else {
@@ -665,6 +677,7 @@ impl Env {
             if hit_vehicle || hit_object {
                 out.collision_at = Some(k);
                 out.collision_with_vehicle = hit_vehicle;
+                out.collision_with_static = hit_static;
             }
             if is_out_of_road(&self.map, &fp, loc.lane) {
                 out.out_of_road_at = Some(k);

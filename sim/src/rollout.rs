@@ -214,7 +214,11 @@ impl SimulatedHuman {
             && gaussian_density(input.agent_action, gaussian.mean, gaussian.std)
                 < 1.0 - cfg.free_level;
         let agent_action_unsafe = (cfg.safety_rule && !density_triggers).then(|| {
-            let unsafe_ = !env.predict_ego(a_n, cfg.safety_horizon_steps).is_safe();
+            let unsafe_ = !env.predict_ego(a_n, cfg.safety_horizon_steps).is_safe()
+                || (cfg.obstacle_horizon_steps > cfg.safety_horizon_steps
+                    && env
+                        .predict_ego(a_n, cfg.obstacle_horizon_steps)
+                        .hits_static_obstacle());
             input.agent_action_unsafe = unsafe_;
             unsafe_
         });

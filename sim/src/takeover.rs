@@ -4,7 +4,9 @@
 //! - PVP's density rule: the expert's Gaussian density of the agent's action,
 //!   `p = prod_i N(a_i; m_i, s_i)`, falls below `1 - free_level`;
 //! - a safety rule: the agent's action, held for a short horizon, leads off the road or into
-//!   an object (the caller evaluates the prediction and passes the verdict in).
+//!   an object, or, held for a longer one, into a static obstacle (a cone, a warning triangle,
+//!   a broken-down car: what a driver sees standing in the lane from far away); the caller
+//!   evaluates the predictions and passes the verdict in.
 //!
 //! A trigger only takes effect after `reaction_delay_steps` consecutive triggered steps (a driver
 //! needs time to react), and once engaged the human holds control for at least
@@ -22,6 +24,10 @@ pub struct TakeoverConfig {
     pub safety_rule: bool,
     /// Prediction horizon of the safety rule, in env steps (0.1 s each).
     pub safety_horizon_steps: usize,
+    /// Longer horizon of the safety rule for contacts with static obstacles only (0 or not
+    /// above `safety_horizon_steps`: no separate horizon). Obstacles do not move, so this
+    /// prediction does not grow uncertain as lane drift and traffic do.
+    pub obstacle_horizon_steps: usize,
     /// Consecutive triggered steps before the human actually takes over.
     pub reaction_delay_steps: u32,
     /// Minimum number of steps the human keeps control once engaged.
@@ -41,6 +47,10 @@ impl Default for TakeoverConfig {
             // --scenarios train --episodes 20 --action-noise 0.1 --seed 1 --takeover
             // --human-config F`).
             safety_horizon_steps: 5,
+            // 1.5 s: at 0.5 s a human engaged too late to go round a car broken down in the
+            // lane (no reverse gear) and stayed stuck nose-on until the horizon; learned
+            // policies then stopped behind such cars at test time.
+            obstacle_horizon_steps: 15,
             reaction_delay_steps: 0,
             min_hold_steps: 1,
         }

@@ -489,3 +489,67 @@ fn an_ego_inside_an_overlap_can_leave_it_but_not_push_through() {
     }
     assert_eq!(env.ego().state.position, start);
 }
+
+#[test]
+fn the_human_sees_a_broken_down_car_from_further_away_than_drift() {
+    use hdsac_sim::rollout::SimulatedHuman;
+    use hdsac_sim::takeover::TakeoverConfig;
+    use hdsac_sim::{ExpertConfig, Prediction};
+    let build = || {
+        let mut map = Map::straight(300.0, MapConfig::default());
+        let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+        add_object(
+            &mut map,
+            ObjectKind::BrokenDownVehicle,
+            lane.position(60.0, 0.0),
+            (2.2, 0.9),
+        );
+        let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+        env.reset_with_map(map, 0).unwrap();
+        env
+    };
+    let mut env = build();
+    let straight_on = [0.0f32, 0.3];
+    let mut near: Option<Prediction> = None;
+    // Drive at it until 1.5 s ahead sees the contact while 0.5 s does not yet.
+    for _ in 0..200 {
+        let long = env.predict_ego(straight_on, 15);
+        if long.collision_at.is_some() {
+            assert!(
+                long.hits_static_obstacle() && long.collision_with_static,
+                "{long:?}"
+            );
+            assert!(
+                env.predict_ego(straight_on, 5).is_safe(),
+                "seen late: {long:?}"
+            );
+            near = Some(long);
+            break;
+        }
+        env.step(straight_on).unwrap();
+    }
+    assert!(near.is_some(), "never came near the car");
+    let judge = |cfg: TakeoverConfig| {
+        let mut human = SimulatedHuman::new(
+            ExpertConfig::default(),
+            TakeoverConfig {
+                density_rule: false,
+                ..cfg
+            },
+        );
+        human.judge(&env, straight_on)
+    };
+    let default = judge(TakeoverConfig::default());
+    assert_eq!(default.agent_action_unsafe, Some(true));
+    assert!(default.decision.takeover_start);
+    // Without the obstacle horizon the same human waits (the 0.5 s prediction is clear).
+    let late = judge(TakeoverConfig {
+        obstacle_horizon_steps: 0,
+        ..TakeoverConfig::default()
+    });
+    assert_eq!(late.agent_action_unsafe, Some(false));
+    assert!(!late.decision.takeover);
+    // The long horizon is for static things only: leaving the road late does not count.
+    let off = env.predict_ego([-1.0, 0.3], 15);
+    assert!(!off.hits_static_obstacle());
+}
