@@ -161,6 +161,32 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
         assert!(figures[key].is_number(), "{key} missing in {eval}");
     }
     assert!(figures["episode_length"].as_f64().unwrap() <= 30.0);
+
+    // The same policy draws its path on a map (magenta, #FF00C8); no steps, no path.
+    let picture = tmp.path().join("path.svg");
+    let p = picture.to_str().unwrap();
+    let o = hdsac(&[
+        "sim", "render", "--seed", "1000", "--ckpt", r, "--steps", "40", "-o", p,
+    ]);
+    let said = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{said}");
+    assert!(said.contains("seed 1000"), "{said}");
+    let svg = std::fs::read_to_string(&picture)
+        .unwrap()
+        .to_ascii_uppercase();
+    assert!(svg.contains("#FF00C8"), "no path drawn");
+    ok(&hdsac(&[
+        "sim", "render", "--seed", "1000", "--ckpt", r, "--steps", "0", "-o", p,
+    ]));
+    let svg = std::fs::read_to_string(&picture)
+        .unwrap()
+        .to_ascii_uppercase();
+    assert!(!svg.contains("#FF00C8"), "a path after no steps");
+    // --ckpt and --driver are one or the other
+    let o = hdsac(&[
+        "sim", "render", "--ckpt", r, "--driver", "expert", "--steps", "5", "-o", p,
+    ]);
+    assert!(!o.status.success());
 }
 
 #[test]

@@ -221,7 +221,9 @@ mod tests {
                 .map(|t| t.name)
                 .collect();
             assert!(names.iter().all(|n| is_policy_tensor(n)), "{names:?}");
-            assert_eq!(names.len(), 6, "3 layers: {names:?}");
+            // H-DSAC's policy carries its observation map as well.
+            let map = usize::from(kind == AlgoKind::Hdsac) * 2;
+            assert_eq!(names.len(), 6 + map, "3 layers: {names:?}");
             // Another seed's algorithm, given the file, acts as the first.
             let mut b = algorithm_from_policy(&bytes).unwrap();
             assert_eq!(a.act(&obs, true), b.act(&obs, true), "{kind:?}");

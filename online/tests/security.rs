@@ -505,7 +505,11 @@ key = "certs/learner.key"
     assert_eq!(toml::from_str::<SessionConfig>(&written).unwrap(), cfg);
     // Without security, nothing of it is written.
     let plain = toml::to_string(&SessionConfig::default()).unwrap();
-    assert!(!plain.contains("tls") && !plain.contains("acl"), "{plain}");
+    // (whole keys: "obstacle_horizon_steps" contains "acl")
+    assert!(
+        !plain.contains("[net.tls]") && !plain.contains("acl ="),
+        "{plain}"
+    );
     // A misspelt TLS key is refused, not ignored.
     let e = toml::from_str::<SessionConfig>(
         "[net.tls]\nca = \"a\"\ncert = \"b\"\nkey = \"c\"\nverify = false\n",
