@@ -298,7 +298,11 @@ class Publisher:
         counts.setdefault(topic, 0)
 
     def put(self, msg) -> None:
-        self._pub.put(msg.SerializeToString())
+        self.put_bytes(msg.SerializeToString())
+
+    def put_bytes(self, payload: bytes) -> None:
+        """A message already serialised (the per-step messages, see `P.packed_floats`)."""
+        self._pub.put(payload)
         self._counts[self._topic] += 1
 
     @property
@@ -664,10 +668,10 @@ class Bridge:
                 start = P.episode_start(msgs, self.headers.next("episode", 0), seed)
                 self._episode_pub.put(start)
                 stats = EpisodeStats(episode_id=self.headers.episode_id, seed=seed)
-                obs_list = obs.tolist()  # the values of the next Observation
-                # and as the onboard actor gets them (float32, as on the wire)
-                obs_f32 = np.asarray(obs, dtype=np.float32) if self.policy is not None else None
-                problem = P.obs_problem(obs_list, self._obs_dim)
+                # The values of the next Observation as on the wire (float32), which is also
+                # what an onboard actor gets.
+                obs_f32 = np.asarray(obs, dtype=np.float32)
+                problem = P.obs_problem(obs.tolist(), self._obs_dim)
                 last = None
                 while problem is None:
                     if s.clock == "realtime":
@@ -687,9 +691,9 @@ class Bridge:
                     header = self.headers.next("obs", step)
                     obs_seq = header.sequence
                     published = time.monotonic()
-                    obs_msg = msgs.Observation(header=header, values=obs_list, dims=self._obs_dim)
+                    obs_msg = P.observation_bytes(msgs, header, obs_f32)
                     if self.policy is None:
-                        self._obs_pub.put(obs_msg)
+                        self._obs_pub.put_bytes(obs_msg)
                         answer = self.wait_action(obs_seq, published + deadline)
                     else:
                         # Nobody waits for it: it goes out with the step's report, so zenoh's
@@ -721,12 +725,10 @@ class Bridge:
                         # Executed, but its next observation cannot be reported: the episode
                         # ends at the last good report.
                         if self.policy is not None:
-                            self._obs_pub.put(obs_msg)
+                            self._obs_pub.put_bytes(obs_msg)
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
-                    obs_list = obs.tolist()
-                    if self.policy is not None:
-                        obs_f32 = np.asarray(obs, dtype=np.float32)
+                    obs_f32 = np.asarray(obs, dtype=np.float32)
                     reward, cost = float(reward), float(info.get("cost", 0.0))
                     if s.takeover_cost != "off" and a_h is not None:
                         charged = takeover_start if s.takeover_cost == "start" else takeover
@@ -743,7 +745,7 @@ class Bridge:
                     rep = P.step_report(
                         msgs,
                         self.headers.next("step", step),
-                        next_obs=obs_list,
+                        next_obs=(),  # appended packed below
                         a_n=a_n,
                         a_h=a_h,
                         a_b=a_b,
@@ -757,9 +759,12 @@ class Bridge:
                         policy_version=policy_version,
                         watchdog_stop=watchdog,
                     )
+                    rep_bytes = rep.SerializeToString() + P.packed_floats(
+                        msgs.StepReport, "next_obs", obs_f32
+                    )
                     if self.policy is not None:
-                        self._obs_pub.put(obs_msg)  # back to back with the report
-                    self._step_pub.put(rep)
+                        self._obs_pub.put_bytes(obs_msg)  # back to back with the report
+                    self._step_pub.put_bytes(rep_bytes)
                     self._env_us.append(env_dt * 1e6)
                     self._other_us.append((time.monotonic() - t_step - env_dt) * 1e6)
                     last = out

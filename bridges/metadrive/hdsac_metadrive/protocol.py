@@ -293,6 +293,37 @@ def observation(msgs: Messages, header, values: Sequence[float]):
     return msgs.Observation(header=header, values=list(values), dims=len(values))
 
 
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        low = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(low | 0x80)
+        else:
+            out.append(low)
+            return bytes(out)
+
+
+def packed_floats(msg_class, field: str, values) -> bytes:
+    """The wire bytes of the repeated float `field` of `msg_class` holding `values` (packed,
+    as proto3 and prost write it): appended to the serialisation of the message without that
+    field, they give the serialisation with it (protobuf parsers accept fields in any order).
+    One numpy conversion instead of building a Python list and a repeated field from it, the
+    larger part of a step's message building for 259 values."""
+    import numpy as np
+
+    number = msg_class.DESCRIPTOR.fields_by_name[field].number
+    data = np.asarray(values, dtype="<f4").tobytes()
+    return _varint((number << 3) | 2) + _varint(len(data)) + data
+
+
+def observation_bytes(msgs: Messages, header, values) -> bytes:
+    """`observation(msgs, header, values).SerializeToString()`, built faster (packed_floats)."""
+    head = msgs.Observation(header=header, dims=len(values)).SerializeToString()
+    return head + packed_floats(msgs.Observation, "values", values)
+
+
 def step_report(
     msgs: Messages,
     header,

@@ -131,3 +131,32 @@ def test_decode_tells_garbage_apart(msgs):
     assert P.decode(msgs.ActionCommand, b"\xff\xff\xff") is None
     cmd = msgs.ActionCommand(action=[0.1, 0.2], answers_sequence=5)
     assert P.decode(msgs.ActionCommand, cmd.SerializeToString()).answers_sequence == 5
+
+
+def test_packed_float_bytes_are_the_messages_protobuf_builds(msgs):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0.0, 1.0, 259)
+    # values float32 rounds, signed zero, extremes, and lengths whose byte count needs a
+    # two-byte varint (259 * 4 = 1036)
+    obs[:6] = [1.0 / 3.0, -0.0, 1e-40, 3.4e38, -2.5, 0.1]
+    h = P.Headers(msgs, "md-0")
+    header = h.next("obs", 4)
+    built = P.observation(msgs, header, obs.tolist())
+    fast = msgs.Observation.FromString(P.observation_bytes(msgs, header, obs))
+    assert fast == built
+    assert fast.dims == 259 and len(fast.values) == 259
+    out = P.StepOutcome(success=True, route_completion=0.5)
+    kw = dict(a_n=[0.1, 0.2], a_h=[0.3, -0.4], a_b=[0.3, -0.4], takeover=True, takeover_start=True,
+              reward=1.5, cost=0.0, terminated=False, truncated=False, step_outcome=out,
+              policy_version=7, watchdog_stop=False)
+    rep = P.step_report(msgs, h.next("step", 4), next_obs=obs.tolist(), **kw)
+    empty = P.step_report(msgs, rep.header, next_obs=(), **kw)
+    fast = msgs.StepReport.FromString(
+        empty.SerializeToString() + P.packed_floats(msgs.StepReport, "next_obs", obs)
+    )
+    assert fast == rep
+    # an empty field encodes as an empty packed run, still the same message
+    assert msgs.Observation.FromString(P.observation_bytes(msgs, header, [])) == P.observation(msgs, header, [])
+    assert P._varint(300) == bytes([0xAC, 0x02]) and P._varint(0) == b"\x00"
