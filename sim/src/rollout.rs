@@ -166,6 +166,17 @@ pub struct HumanVerdict {
     pub decision: TakeoverDecision,
 }
 
+/// The safety rule's verdict on `a_n`: held for `safety_horizon_steps` it leaves the road or
+/// touches something, or held for `obstacle_horizon_steps` it touches a static object. One
+/// roll-out over the longer horizon decides both, since a roll-out stops at its first event.
+#[must_use]
+pub fn agent_action_unsafe(env: &Env, a_n: [f32; 2], cfg: &TakeoverConfig) -> bool {
+    let horizon = cfg.obstacle_horizon_steps.max(cfg.safety_horizon_steps);
+    let p = env.predict_ego(a_n, horizon);
+    let first_event = p.out_of_road_at.into_iter().chain(p.collision_at).min();
+    first_event.is_some_and(|k| k <= cfg.safety_horizon_steps || p.hits_static_obstacle())
+}
+
 /// The expert as a simulated human supervising an agent.
 #[derive(Clone, Debug)]
 pub struct SimulatedHuman {
@@ -214,11 +225,7 @@ impl SimulatedHuman {
             && gaussian_density(input.agent_action, gaussian.mean, gaussian.std)
                 < 1.0 - cfg.free_level;
         let agent_action_unsafe = (cfg.safety_rule && !density_triggers).then(|| {
-            let unsafe_ = !env.predict_ego(a_n, cfg.safety_horizon_steps).is_safe()
-                || (cfg.obstacle_horizon_steps > cfg.safety_horizon_steps
-                    && env
-                        .predict_ego(a_n, cfg.obstacle_horizon_steps)
-                        .hits_static_obstacle());
+            let unsafe_ = agent_action_unsafe(env, a_n, cfg);
             input.agent_action_unsafe = unsafe_;
             unsafe_
         });

@@ -9,10 +9,10 @@
 //! - sim step alone: the expert's recorded actions replayed without the expert (the env is
 //!   deterministic, so the trajectory is the same);
 //! - expert decision time per step, and decision + takeover check (the density rule and a
-//!   `predict_ego` roll-out of the action over the safety horizon, always evaluated).
+//!   `agent_action_unsafe` roll-out of the action, always evaluated).
 
 use crate::report::{Grid, format_float};
-use hdsac_sim::rollout::{Driver, ExpertDriver};
+use hdsac_sim::rollout::{Driver, ExpertDriver, agent_action_unsafe};
 use hdsac_sim::takeover::{TakeoverConfig, gaussian_density};
 use hdsac_sim::{Env, EnvConfig, Expert, ScenarioSet};
 use std::hint::black_box;
@@ -260,8 +260,8 @@ pub fn bench_sim(steps: u64) -> anyhow::Result<SimBench> {
     let mut cycle = Cycle::new(&mut e)?;
     let mut expert = Expert::default();
     let mut twin = Expert::default();
-    let horizon = TakeoverConfig::default().safety_horizon_steps;
-    let free = TakeoverConfig::default().free_level;
+    let human = TakeoverConfig::default();
+    let free = human.free_level;
     let (mut t_expert, mut t_both) = (0.0, 0.0);
     for a in &actions {
         let t = Instant::now();
@@ -271,7 +271,7 @@ pub fn bench_sim(steps: u64) -> anyhow::Result<SimBench> {
         let g = twin.policy(&e);
         let agent = [f64::from(a[0]), f64::from(a[1])];
         black_box(gaussian_density(agent, g.mean, g.std) < 1.0 - free);
-        black_box(e.predict_ego(*a, horizon).is_safe());
+        black_box(agent_action_unsafe(&e, *a, &human));
         t_both += t.elapsed().as_secs_f64();
         nearby += u64::from(
             e.traffic()

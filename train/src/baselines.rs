@@ -378,13 +378,7 @@ impl Algorithm for Sac {
         self.head.sample(out, eps, action, &mut [0.0]);
     }
     fn policy_spec(&self) -> PolicySpec {
-        PolicySpec {
-            activation: self.cfg.activation,
-            head: PolicyHead::TanhGaussian {
-                log_std_min: self.head.log_std_min,
-                log_std_max: self.head.log_std_max,
-            },
-        }
+        self.head.policy_spec(self.cfg.activation)
     }
     fn steps(&self) -> u64 {
         self.steps
@@ -928,13 +922,7 @@ impl Algorithm for Bc {
         self.head.sample(out, eps, action, &mut [0.0]);
     }
     fn policy_spec(&self) -> PolicySpec {
-        PolicySpec {
-            activation: self.cfg.activation,
-            head: PolicyHead::TanhGaussian {
-                log_std_min: self.head.log_std_min,
-                log_std_max: self.head.log_std_max,
-            },
-        }
+        self.head.policy_spec(self.cfg.activation)
     }
     fn steps(&self) -> u64 {
         self.steps

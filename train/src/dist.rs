@@ -1,5 +1,8 @@
 //! The tanh-squashed Gaussian policy head and the DSAC-T Gaussian critic loss term.
 
+use crate::algo::{PolicyHead, PolicySpec};
+use crate::nn::Activation;
+
 /// `log(1 + exp(x))`, stable for large |x|.
 #[inline]
 #[must_use]
@@ -30,6 +33,18 @@ pub struct TanhGaussian {
 }
 
 impl TanhGaussian {
+    /// How a policy network with this head and `activation` acts, for outside evaluators.
+    #[must_use]
+    pub fn policy_spec(&self, activation: Activation) -> PolicySpec {
+        PolicySpec {
+            activation,
+            head: PolicyHead::TanhGaussian {
+                log_std_min: self.log_std_min,
+                log_std_max: self.log_std_max,
+            },
+        }
+    }
+
     /// Network outputs per row.
     #[must_use]
     pub fn out_dim(&self) -> usize {

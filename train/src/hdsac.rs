@@ -5,9 +5,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::algo::{
-    AlgoState, Algorithm, PolicyHead, PolicySpec, RngState, UpdateMetrics, fill_obs_act,
-};
+use crate::algo::{AlgoState, Algorithm, PolicySpec, RngState, UpdateMetrics, fill_obs_act};
 use crate::checkpoint::CheckpointError;
 use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
 use crate::nn::{Activation, Adam, InputNorm, Mlp, polyak};
@@ -623,13 +621,7 @@ impl Algorithm for Hdsac {
     }
 
     fn policy_spec(&self) -> PolicySpec {
-        PolicySpec {
-            activation: self.cfg.activation,
-            head: PolicyHead::TanhGaussian {
-                log_std_min: self.head.log_std_min,
-                log_std_max: self.head.log_std_max,
-            },
-        }
+        self.head.policy_spec(self.cfg.activation)
     }
 
     fn q_values(&mut self, obs: &[f32], act: &[f32], rows: usize) -> Option<Vec<f32>> {
