@@ -51,6 +51,37 @@ fn tiny(workers: u32, steps: u64) -> SessionConfig {
     cfg
 }
 
+/// A child process killed when dropped, so that a failing assertion leaves no process behind.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A zenoh session connected to `endpoint`, retried for up to 10 s: a listener that accepts
+/// TCP may not yet complete zenoh's handshake.
+fn connect(endpoint: &str) -> zenoh::Session {
+    let net = NetConfig {
+        listen: Vec::new(),
+        connect: vec![endpoint.to_owned()],
+        ..NetConfig::default()
+    };
+    let started = Instant::now();
+    loop {
+        match open(&net) {
+            Ok(session) => return session,
+            Err(e) if started.elapsed() < Duration::from_secs(10) => {
+                eprintln!("connecting to {endpoint}: {e}; retrying");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => panic!("could not connect to {endpoint}: {e}"),
+        }
+    }
+}
+
 /// Sends `SIG<name>` to `pid` (the `kill` command, so no libc in the tests).
 fn signal(pid: u32, name: &str) {
     let ok = Command::new("kill")
@@ -79,36 +110,25 @@ fn sim_serve_announces_its_descriptor_and_ends_its_episode_on_sigterm() {
     .unwrap();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "sim",
-            "serve",
-            "--vehicle-id",
-            "s1",
-            "--no-wait-for-actor",
-            "--listen",
-        ])
-        .arg(&endpoint)
-        .arg("--config")
-        .arg(&config)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let started = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            started.elapsed() < Duration::from_secs(10),
-            "sim serve never listened"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let session = open(&NetConfig {
-        listen: Vec::new(),
-        connect: vec![endpoint],
-        ..NetConfig::default()
-    })
-    .unwrap();
+    let mut child = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_hdsac"))
+            .args([
+                "sim",
+                "serve",
+                "--vehicle-id",
+                "s1",
+                "--no-wait-for-actor",
+                "--listen",
+            ])
+            .arg(&endpoint)
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let session = connect(&endpoint);
     let id = VehicleId::new("s1").unwrap();
     let (_a, hb_rx) = subscribe(&session, Topic::Heartbeat.key_expr(&id)).unwrap();
     let (_b, step_rx) = subscribe(&session, Topic::Step.key_expr(&id)).unwrap();
@@ -120,17 +140,17 @@ fn sim_serve_announces_its_descriptor_and_ends_its_episode_on_sigterm() {
             .expect("no step reports");
         steps.push(v1::StepReport::decode(r.payload.as_slice()).unwrap());
     }
-    signal(child.id(), "TERM");
+    signal(child.0.id(), "TERM");
     let until = Instant::now() + Duration::from_secs(10);
     let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
+        if let Some(s) = child.0.try_wait().unwrap() {
             break s;
         }
         assert!(Instant::now() < until, "sim serve did not stop on SIGTERM");
         std::thread::sleep(Duration::from_millis(20));
     };
     let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    std::io::Read::read_to_string(child.0.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(status.success(), "{status}: {err}");
     std::thread::sleep(Duration::from_millis(200));
     steps.extend(
@@ -341,18 +361,20 @@ fn a_session_drives_vehicles_already_running_elsewhere() {
     let config = dir.path().join("session.toml");
     std::fs::write(&config, TINY).unwrap();
     // Two vehicles started by someone else, before the session, each good for 120 steps.
-    let vehicles: Vec<std::process::Child> = ["e1", "e2"]
+    let vehicles: Vec<KillOnDrop> = ["e1", "e2"]
         .iter()
         .map(|id| {
-            Command::new(env!("CARGO_BIN_EXE_hdsac"))
-                .args(["sim", "serve", "--vehicle-id", id, "--steps", "120"])
-                .args(["--connect", &router.endpoint])
-                .arg("--config")
-                .arg(&config)
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap()
+            KillOnDrop(
+                Command::new(env!("CARGO_BIN_EXE_hdsac"))
+                    .args(["sim", "serve", "--vehicle-id", id, "--steps", "120"])
+                    .args(["--connect", &router.endpoint])
+                    .arg("--config")
+                    .arg(&config)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .spawn()
+                    .unwrap(),
+            )
         })
         .collect();
     let run = dir.path().join("run");
@@ -373,10 +395,7 @@ fn a_session_drives_vehicles_already_running_elsewhere() {
         .arg(&run)
         .output()
         .unwrap();
-    for mut v in vehicles {
-        let _ = v.kill();
-        let _ = v.wait();
-    }
+    drop(vehicles);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let full: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
