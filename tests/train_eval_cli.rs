@@ -161,6 +161,40 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
         assert!(figures[key].is_number(), "{key} missing in {eval}");
     }
     assert!(figures["episode_length"].as_f64().unwrap() <= 30.0);
+    assert_eq!(
+        figures["takeover_rate"], 0.0,
+        "nobody watches without --takeover"
+    );
+
+    // With the simulated human watching, it takes over from this barely trained policy; with
+    // both of its rules off (its knobs file) it never does.
+    let watched = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "eval",
+            "--ckpt",
+            r,
+            "--scenarios",
+            "1000..1000",
+            "--episodes",
+            "1",
+            "--horizon",
+            "60",
+            "--json",
+            "--takeover",
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_str(ok(&hdsac(&args)).trim()).unwrap()
+    };
+    let rate = watched(&[])["takeover_rate"].as_f64().unwrap();
+    assert!(rate > 0.0, "the human never took over a 40-step policy");
+    let knobs = tmp.path().join("human.toml");
+    std::fs::write(
+        &knobs,
+        "[takeover]\ndensity_rule = false\nsafety_rule = false\n",
+    )
+    .unwrap();
+    let off = watched(&["--human-config", knobs.to_str().unwrap()]);
+    assert_eq!(off["takeover_rate"], 0.0, "{off}");
 
     // The same policy draws its path on a map (magenta, #FF00C8); no steps, no path.
     let picture = tmp.path().join("path.svg");

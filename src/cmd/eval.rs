@@ -9,7 +9,7 @@ use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::{self, RunReport};
 use hdsac_train::registry;
 
-use super::sim::{Progress, make_env, parse_scenarios, print_report};
+use super::sim::{Progress, make_env, parse_scenarios, print_report, simulated_human};
 use crate::policy_driver::PolicyDriver;
 
 /// Evaluation of a checkpoint on the native simulator.
@@ -37,6 +37,15 @@ pub struct EvalArgs {
     /// Also print one row per episode (native simulator only).
     #[arg(long)]
     pub per_episode: bool,
+    /// Drive with the simulated human in the loop (native simulator only): it takes over
+    /// whenever the policy goes wrong, as in a session, and the tables count its steps; shows
+    /// how much a human would still have to do with this policy.
+    #[arg(long)]
+    pub takeover: bool,
+    /// The simulated human's knobs for --takeover: a session file (its `[human.expert]` and
+    /// `[human.takeover]` tables) or a file with `[expert]` and `[takeover]` tables.
+    #[arg(long, value_name = "FILE.toml", requires = "takeover")]
+    pub human_config: Option<PathBuf>,
     /// Where to drive: the native simulator, or the real MetaDrive through its bridge
     /// (`scripts/setup-metadrive.sh`; `test` then means MetaDrive's held-out seeds 1000..1049
     /// and the bridge's output goes to `eval-metadrive.log` beside the checkpoint).
@@ -63,6 +72,10 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
         .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
     let steps = algo.steps();
     if args.vehicle == super::metadrive::VehicleKind::Metadrive {
+        anyhow::ensure!(
+            !args.takeover,
+            "--takeover drives the native simulator's simulated human; it is not available with --vehicle metadrive"
+        );
         let summary = super::metadrive::evaluate(
             algo,
             args.scenarios,
@@ -83,13 +96,14 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
         };
         return Ok((report, title));
     }
+    let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
     let mut env = make_env(args.horizon)?;
     let mut progress = Progress::new(args.episodes, !show_progress);
     let report = rollout::run(
         &mut env,
         &mut driver,
-        None,
+        human.as_mut(),
         args.scenarios,
         args.episodes,
         &mut progress,
@@ -97,13 +111,14 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     .context("running evaluation episodes")?;
     progress.bar.finish_and_clear();
     let title = format!(
-        "eval: {} after {} steps, x{} on {}..={}{}",
+        "eval: {} after {} steps, x{} on {}..={}{}{}",
         manifest.algorithm,
         steps,
         args.episodes,
         args.scenarios.first,
         args.scenarios.last,
-        if args.stochastic { " (stochastic)" } else { "" }
+        if args.stochastic { " (stochastic)" } else { "" },
+        if args.takeover { " + takeover" } else { "" }
     );
     Ok((report, title))
 }

@@ -208,6 +208,26 @@ fn read_human_knobs(path: &std::path::Path) -> anyhow::Result<HumanKnobs> {
         .with_context(|| format!("{}: the simulated human's knobs", path.display()))
 }
 
+/// The simulated human of `--takeover` (none without it), with `--human-config`'s knobs.
+///
+/// # Errors
+/// An unreadable or invalid knobs file.
+pub(crate) fn simulated_human(
+    takeover: bool,
+    human_config: Option<&std::path::Path>,
+) -> anyhow::Result<Option<SimulatedHuman>> {
+    if !takeover {
+        return Ok(None);
+    }
+    Ok(Some(match human_config {
+        Some(path) => {
+            let knobs = read_human_knobs(path)?;
+            SimulatedHuman::new(knobs.expert, knobs.takeover)
+        }
+        None => SimulatedHuman::default(),
+    }))
+}
+
 /// Runs the episodes of `args` and returns the report (no printing).
 ///
 /// # Errors
@@ -218,17 +238,7 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
     if args.action_noise > 0.0 {
         driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
     }
-    let mut human = if args.takeover {
-        Some(match &args.human_config {
-            Some(path) => {
-                let knobs = read_human_knobs(path)?;
-                SimulatedHuman::new(knobs.expert, knobs.takeover)
-            }
-            None => SimulatedHuman::default(),
-        })
-    } else {
-        None
-    };
+    let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut observer = Progress::new(args.episodes, !show_progress);
     let mut recorder = args
         .record
