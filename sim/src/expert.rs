@@ -50,6 +50,10 @@ const TRAFFIC_SPEED: f64 = 30.0 / 3.6;
 /// Traffic's lateral relaxation time during its lane changes (`traffic.rs`).
 const TRAFFIC_TAU_LATERAL: f64 = 0.8;
 
+/// Lateral offset from a lane's centre (m) under which the ego counts as settled in it: lane
+/// changes are decided only then, and a holding human hands back only then.
+const SETTLED_OFFSET: f64 = 0.8;
+
 /// Knobs of the expert.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -142,6 +146,16 @@ pub struct ExpertDebug {
     /// Speed limit from cruise speed and curves (m/s) and the acceleration asked for.
     pub speed_limit: f64,
     pub accel: f64,
+    /// Lateral offset of the ego from the centre of the lane it drives in or changes to (m).
+    pub lateral_offset: f64,
+}
+
+impl ExpertDebug {
+    /// Settled in its lane: no lane change under way and not drifted off its centre.
+    #[must_use]
+    pub fn settled(&self) -> bool {
+        self.lateral_offset.abs() < SETTLED_OFFSET
+    }
 }
 
 /// One lane of the path: `from..to` in lane coordinates, starting at path distance `offset`
@@ -348,6 +362,8 @@ impl Expert {
             self.next_cache.clear();
             self.cache_key = key;
         }
+        // Early returns below (off the route) leave nothing stale behind.
+        self.debug = ExpertDebug::default();
         let ego = env.ego();
         let st = ego.state;
         let p = &ego.params;
@@ -369,7 +385,7 @@ impl Expert {
         let mut blocker = self.blocker(env, &path, half_width);
 
         self.cooldown = self.cooldown.saturating_sub(1);
-        let settled = path.lat0.abs() < 0.8;
+        let settled = path.lat0.abs() < SETTLED_OFFSET;
         if settled && self.cooldown == 0 && self.wants_to_change(&path, blocker, v) {
             let current_utility = self.utility(&path, blocker);
             let mut best: Option<(f64, LaneId, Path, Option<Blocker>)> = None;
@@ -420,6 +436,7 @@ impl Expert {
             blocker: blocker.map(|b| (b.gap, b.speed)),
             speed_limit: v0,
             accel: a,
+            lateral_offset: path.lat0,
         };
         self.gaussian(steer, throttle)
     }

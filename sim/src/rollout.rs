@@ -217,6 +217,7 @@ impl SimulatedHuman {
             expert_mean: gaussian.mean,
             expert_std: gaussian.std,
             agent_action_unsafe: false,
+            settled: self.expert.debug().settled(),
         };
         let cfg = self.model.config();
         // The prediction is the expensive part; the decision is an OR, so skip it when the

@@ -32,6 +32,12 @@ pub struct TakeoverConfig {
     pub reaction_delay_steps: u32,
     /// Minimum number of steps the human keeps control once engaged.
     pub min_hold_steps: u32,
+    /// Once engaged, hand back only when the car is settled in a lane (the expert's own lane
+    /// change finished, the car back near its lane's centre), for at most this many steps from
+    /// the start of the takeover (0: off). A human who takes over to go round something drives
+    /// the manoeuvre, not only the step that was unsafe; the limit keeps a car that cannot
+    /// settle (a blocked lane change) from being driven by the human for good.
+    pub settle_hold_steps: u32,
 }
 
 impl Default for TakeoverConfig {
@@ -53,6 +59,7 @@ impl Default for TakeoverConfig {
             obstacle_horizon_steps: 15,
             reaction_delay_steps: 0,
             min_hold_steps: 1,
+            settle_hold_steps: 0,
         }
     }
 }
@@ -67,6 +74,8 @@ pub struct TakeoverInput {
     pub expert_std: [f64; 2],
     /// Whether the agent's action, held for the safety horizon, ends off road or in a crash.
     pub agent_action_unsafe: bool,
+    /// Whether the car is settled in the lane the expert drives in (no lane change under way).
+    pub settled: bool,
 }
 
 /// The human's decision for one step.
@@ -127,7 +136,8 @@ impl TakeoverModel {
         match self.engaged_for {
             Some(n) => {
                 let n = n.saturating_add(1);
-                if n >= self.config.min_hold_steps.max(1) && !triggered {
+                let holding = n < self.config.settle_hold_steps && !input.settled;
+                if n >= self.config.min_hold_steps.max(1) && !triggered && !holding {
                     self.engaged_for = None;
                     TakeoverDecision {
                         takeover: false,
@@ -181,6 +191,7 @@ mod tests {
             expert_mean: [0.0, 0.5],
             expert_std: [0.2, 0.2],
             agent_action_unsafe: unsafe_,
+            settled: true,
         }
     }
 
@@ -239,5 +250,33 @@ mod tests {
             let d = m.decide(&bad);
             assert!(d.takeover && !d.takeover_start);
         }
+    }
+
+    #[test]
+    fn holds_until_settled_for_at_most_the_settle_hold() {
+        let unsettled = |agent| TakeoverInput {
+            settled: false,
+            ..input(agent, false)
+        };
+        for limit in [0_u32, 1, 3] {
+            let mut m = TakeoverModel::new(TakeoverConfig {
+                settle_hold_steps: limit,
+                ..Default::default()
+            });
+            assert!(m.decide(&input([0.9, -1.0], false)).takeover_start);
+            // The agent is fine again but the car is not settled: held while fewer than
+            // `limit` steps have passed since the start, then handed back.
+            let held = (0..5)
+                .take_while(|_| m.decide(&unsettled([0.0, 0.5])).takeover)
+                .count();
+            assert_eq!(held, limit.saturating_sub(1) as usize, "limit {limit}");
+        }
+        // settled: handed back at once
+        let mut m = TakeoverModel::new(TakeoverConfig {
+            settle_hold_steps: 10,
+            ..Default::default()
+        });
+        assert!(m.decide(&input([0.9, -1.0], false)).takeover_start);
+        assert!(!m.decide(&input([0.0, 0.5], false)).takeover);
     }
 }
