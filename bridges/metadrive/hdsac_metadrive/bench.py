@@ -9,12 +9,15 @@ exactly the actions it was sent).
 
 `--actor onboard`: the bridge evaluates the policy itself (`--actor onboard --policy FILE`, the
 numpy policy; default FILE: a fresh H-DSAC from `hdsac policy init`, the weights a session
-starts with) with a peer subscribing every key of the vehicle (as a session's recorder does) and
-answering nothing; the raw loop acts with the same numpy policy and the same seeded draws, so
-again both drive the same trajectories and the difference is the bridge alone.
+starts with) with a peer subscribing every key of the vehicle and answering nothing; the raw
+loop acts with the same numpy policy and the same seeded draws, so again both drive the same
+trajectories and the difference is the bridge alone. The peer is `--peer recorder` (default):
+`hdsac record`, the recorder node a session runs, writing MCAP (its transitions must equal the
+bridge's steps); or `--peer sink`: `actor.py --sink`, a Python subscriber that only counts.
 
     python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --action random
     python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --actor onboard
+    python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --actor onboard --peer sink
 """
 
 from __future__ import annotations
@@ -112,36 +115,90 @@ def raw_loop(args) -> dict:
                 other_p50_us=sorted(other_us)[len(other_us) // 2])
 
 
+def free_port() -> int:
+    """A loopback TCP port nobody listens on now (for the recorder's --listen)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def hdsac_bin(args) -> str:
+    return args.hdsac or os.environ.get("HDSAC_BIN") or "hdsac"
+
+
+def start_peer(args, py: str, tmp: str, common: List[str]):
+    """The peer process and the endpoint it listens on, once it listens."""
+    if args.actor == "onboard" and args.peer == "recorder":
+        port = free_port()
+        mcap = os.path.join(tmp, "bench.mcap")
+        proc = subprocess.Popen(
+            [hdsac_bin(args), "record", "--listen", f"tcp/127.0.0.1:{port}", "-o", mcap, "--json",
+             "--keys", f"hdsac/v1/{args.vehicle_id}/**"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        # It says "recording KEYS to FILE" once its session listens and its recorder runs.
+        line = proc.stderr.readline()
+        if "recording" not in line:
+            proc.kill()
+            raise RuntimeError(f"hdsac record did not start: {line.strip()}")
+        time.sleep(0.1)
+        return proc, f"tcp/127.0.0.1:{port}"
+    ready = os.path.join(tmp, "ready.json")
+    if args.actor == "onboard":
+        # Nobody answers; a peer takes every message, as a session's recorder would.
+        peer = ["--sink"]
+    else:
+        peer = ["--action", args.action, "--seed", str(args.seed)]
+    proc = subprocess.Popen(
+        [py, os.path.join(HERE, "actor.py"), "--listen", "tcp/127.0.0.1:0", "--ready-file", ready,
+         "--report", os.path.join(tmp, "actor.json"), *peer, *common],
+        stderr=subprocess.DEVNULL,
+    )
+    until = time.monotonic() + 60
+    while not os.path.exists(ready):
+        if proc.poll() is not None or time.monotonic() > until:
+            raise RuntimeError("the actor did not start")
+        time.sleep(0.05)
+    time.sleep(0.1)
+    with open(ready) as f:
+        return proc, json.load(f)["listen"][0]
+
+
+def stop_peer(args, proc, tmp: str) -> dict:
+    """Stops the peer; what it took: per-topic counts (`step`: step reports)."""
+    proc.send_signal(signal.SIGINT if args.peer == "recorder" and args.actor == "onboard"
+                     else signal.SIGTERM)
+    if args.actor == "onboard" and args.peer == "recorder":
+        out, err = proc.communicate(timeout=60)
+        if proc.returncode != 0:
+            raise RuntimeError(f"hdsac record failed: {err.strip()}")
+        inspect = subprocess.run([hdsac_bin(args), "inspect", "--json", os.path.join(tmp, "bench.mcap")],
+                                 check=True, capture_output=True, text=True)
+        return dict(step=json.loads(inspect.stdout)["transitions"])
+    proc.wait(timeout=30)
+    with open(os.path.join(tmp, "actor.json")) as f:
+        return json.load(f)
+
+
 def bridge_round(args, py: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        ready, arep, brep = (os.path.join(tmp, f) for f in ("ready.json", "actor.json", "bridge.json"))
+        brep = os.path.join(tmp, "bridge.json")
         common = [f"--vehicle-id={args.vehicle_id}"]
         if args.descriptor_set:
             common.append(f"--descriptor-set={args.descriptor_set}")
         if args.hdsac:
             common.append(f"--hdsac={args.hdsac}")
         if args.actor == "onboard":
-            # Nobody answers; a peer takes every message, as a session's recorder would.
-            peer = ["--sink"]
             onboard = ["--actor", "onboard", "--policy", args.policy, "--seed", str(args.seed),
+                       *([f"--publish-batch-steps={args.publish_batch_steps}"]
+                         if args.publish_batch_steps else []),
                        "--no-wait-for-learner", *(["--deterministic"] if args.deterministic else [])]
         else:
-            peer = ["--action", args.action, "--seed", str(args.seed)]
             onboard = []
-        actor = subprocess.Popen(
-            [py, os.path.join(HERE, "actor.py"), "--listen", "tcp/127.0.0.1:0", "--ready-file", ready,
-             "--report", arep, *peer, *common],
-            stderr=subprocess.DEVNULL,
-        )
+        peer, ep = start_peer(args, py, tmp, common)
         try:
-            until = time.monotonic() + 60
-            while not os.path.exists(ready):
-                if actor.poll() is not None or time.monotonic() > until:
-                    raise RuntimeError("the actor did not start")
-                time.sleep(0.05)
-            time.sleep(0.1)
-            with open(ready) as f:
-                ep = json.load(f)["listen"][0]
             cmd = [py, os.path.join(HERE, "hdsac_metadrive_bridge.py"), "--connect", ep,
                    "--steps", str(args.steps), "--no-learner-pacing", "--report", brep,
                    "--scenarios", args.scenarios, "--horizon", str(args.horizon),
@@ -149,12 +206,9 @@ def bridge_round(args, py: str) -> dict:
                    "--log-level", "WARNING", *onboard, *common]
             subprocess.run(cmd, check=True, timeout=args.steps / 20 + 120)
         finally:
-            actor.send_signal(signal.SIGTERM)
-            actor.wait(timeout=30)
+            peer_counts = stop_peer(args, peer, tmp)
         with open(brep) as f:
             rep = json.load(f)
-        with open(arep) as f:
-            peer_counts = json.load(f)
     return dict(peer=peer_counts, invalid_actions=rep["invalid_actions"], policy_version=rep["policy_version"],steps=rep["steps"], seconds=rep["drive_seconds"], steps_per_second=rep["steps_per_second"],
                 env_seconds=rep["env_seconds"], env_step_p50_us=rep["env_step_p50_us"],
                 other_p50_us=rep["other_p50_us"],
@@ -185,6 +239,11 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help="--actor onboard: the initial policy (default: `hdsac policy init`, a fresh "
                    "H-DSAC of the session defaults)")
     p.add_argument("--deterministic", action="store_true", help="--actor onboard: act with the mean")
+    p.add_argument("--publish-batch-steps", type=int, metavar="N",
+                   help="--actor onboard: the bridge's --publish-batch-steps (default: the bridge's)")
+    p.add_argument("--peer", choices=["recorder", "sink"], default="recorder",
+                   help="--actor onboard: who takes the bridge's messages: `hdsac record` (the "
+                   "recorder node of a session, writing MCAP) or `actor.py --sink` (Python, counts only)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--raw-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -195,8 +254,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         if args.actor == "onboard" and not args.policy:
             args.policy = os.path.join(tmp, "initial-policy.safetensors")
-            exe = args.hdsac or os.environ.get("HDSAC_BIN") or "hdsac"
-            subprocess.run([exe, "policy", "init", "-o", args.policy], check=True, capture_output=True)
+            subprocess.run([hdsac_bin(args), "policy", "init", "-o", args.policy], check=True, capture_output=True)
         return run_rounds(args, argv, py)
 
 
@@ -226,7 +284,8 @@ def run_rounds(args, argv, py) -> int:
     delivered = (all(b["peer"].get("step", 0) == b["steps"] for b in bridges)
                  if args.actor == "onboard" else None)
     action = "onboard numpy policy" if args.actor == "onboard" else args.action
-    result = dict(actor=args.actor, action=action, human=args.human, steps=args.steps, rounds=args.rounds,
+    result = dict(publish_batch_steps=args.publish_batch_steps, actor=args.actor, peer=args.peer if args.actor == "onboard" else "actor",
+                  action=action, human=args.human, steps=args.steps, rounds=args.rounds,
                   raw_steps_per_second=raw["steps_per_second"],
                   bridge_steps_per_second=br["steps_per_second"], bridge_slower=slower,
                   goal_at_most=0.15, same_trajectories=same,
@@ -243,7 +302,8 @@ def run_rounds(args, argv, py) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"MetaDrive bridge overhead ({action} actions, actor {args.actor}, human {args.human}, "
+        peer = f", peer {result['peer']}" if args.actor == "onboard" else ""
+        print(f"MetaDrive bridge overhead ({action} actions, actor {args.actor}{peer}, human {args.human}, "
               f"{args.steps} steps x {args.rounds} rounds, best round)")
         print(f"  raw env.step loop      {raw['steps_per_second']:8.1f} steps/s")
         who = "onboard policy" if args.actor == "onboard" else "instant actor"

@@ -106,6 +106,12 @@ class BridgeSettings:
     wait_for_learner: Optional[bool] = None
     seed: int = 0
     log_every_s: float = 10.0
+    #: Onboard in lockstep: hand zenoh each step's observation and report in batches of this
+    #: many steps (sooner when the bridge would wait for the learner, and at every episode's
+    #: end). The first put after an env.step wakes zenoh's idle sender (~80 us measured, the
+    #: next 4 us), so batching pays that once per batch; nobody waits on these messages
+    #: onboard. Real time and remote actors publish every step.
+    publish_batch_steps: int = 4
 
     def deadline_s(self) -> float:
         ms = self.action_deadline_ms
@@ -133,6 +139,8 @@ class BridgeSettings:
             raise ValueError("no network: give --listen ENDPOINT and/or --connect ENDPOINT")
         if self.hz <= 0 or self.horizon <= 0 or self.num_scenarios <= 0:
             raise ValueError("hz, horizon and num_scenarios must be > 0")
+        if self.publish_batch_steps < 1:
+            raise ValueError("publish_batch_steps must be >= 1")
         for name in ("steps", "episodes", "learner_slack_steps", "action_deadline_ms", "first_sequence"):
             v = getattr(self, name)
             if v is not None and v < 0:
@@ -312,6 +320,28 @@ class Publisher:
         return bool(getattr(ms, "matching", ms))
 
 
+class PublishBatch:
+    """Per-step messages held back and handed to zenoh `steps` steps at a time, in order."""
+
+    def __init__(self, steps: int):
+        self.steps = max(1, steps)
+        self._held: List = []
+        self._steps_held = 0
+
+    def add(self, publisher: "Publisher", payload: bytes) -> None:
+        self._held.append((publisher, payload))
+
+    def end_step(self) -> None:
+        self._steps_held += 1
+        if self._steps_held >= self.steps:
+            self.flush()
+
+    def flush(self) -> None:
+        held, self._held, self._steps_held = self._held, [], 0
+        for publisher, payload in held:
+            publisher.put_bytes(payload)
+
+
 class Pacing:
     """Lockstep pacing on the learner's `trained_through` heartbeats (vehicle.rs `Pacing`)."""
 
@@ -327,6 +357,11 @@ class Pacing:
             self.trained_through = max(self.trained_through, trained_through)
             self.suspended = False
             self._cv.notify_all()
+
+    def would_wait(self, steps: int) -> bool:
+        """Whether `wait(steps)` would block now."""
+        with self._cv:
+            return not self.suspended and steps > self.trained_through + self.slack
 
     def wait(self, steps: int, stop: Optional[threading.Event] = None) -> bool:
         """Waits until the learner is within `slack` of `steps`; returns whether it timed out
@@ -638,6 +673,9 @@ class Bridge:
             self._policy_rng = np.random.default_rng(s.seed)
         run_id = s.run_id if s.run_id is not None else (time.time_ns() // 1_000_000) * 1000
         np.random.seed(s.seed)  # the shipped expert and MetaDrive's own draws use it
+        batch = PublishBatch(
+            s.publish_batch_steps if (self.policy is not None and s.clock == "lockstep") else 1
+        )
         hb_done = threading.Event()
         if s.heartbeat_period_ms > 0:
             t = threading.Thread(target=self._heartbeat_loop, args=(hb_done,), daemon=True)
@@ -682,6 +720,8 @@ class Bridge:
                         # never bunched up behind it.
                         next_tick = max(next_tick, now) + period
                     if self.pacing is not None:
+                        if self.pacing.would_wait(r.steps):
+                            batch.flush()  # the learner cannot catch up on what is not sent
                         t0 = time.monotonic()
                         r.learner_timeouts += int(self.pacing.wait(r.steps, self.stop))
                         r.learner_wait_seconds += time.monotonic() - t0
@@ -696,8 +736,8 @@ class Bridge:
                         self._obs_pub.put_bytes(obs_msg)
                         answer = self.wait_action(obs_seq, published + deadline)
                     else:
-                        # Nobody waits for it: it goes out with the step's report, so zenoh's
-                        # idle sender is woken once per step, not twice (~25 us a wake-up).
+                        # Nobody waits for it: it goes out with the step's report, in the
+                        # step batches of `publish_batch_steps`.
                         answer = self.onboard_action(obs_f32)
                     if answer is None:
                         a_n, policy_version, watchdog = P.BRAKE, 0, True
@@ -725,7 +765,7 @@ class Bridge:
                         # Executed, but its next observation cannot be reported: the episode
                         # ends at the last good report.
                         if self.policy is not None:
-                            self._obs_pub.put_bytes(obs_msg)
+                            batch.add(self._obs_pub, obs_msg)
                         problem = P.obs_problem(obs.tolist(), self._obs_dim)
                         break
                     obs_f32 = np.asarray(obs, dtype=np.float32)
@@ -763,8 +803,9 @@ class Bridge:
                         msgs.StepReport, "next_obs", obs_f32
                     )
                     if self.policy is not None:
-                        self._obs_pub.put_bytes(obs_msg)  # back to back with the report
-                    self._step_pub.put_bytes(rep_bytes)
+                        batch.add(self._obs_pub, obs_msg)
+                    batch.add(self._step_pub, rep_bytes)
+                    batch.end_step()
                     self._env_us.append(env_dt * 1e6)
                     self._other_us.append((time.monotonic() - t_step - env_dt) * 1e6)
                     last = out
@@ -811,6 +852,7 @@ class Bridge:
                     total_cost=stats.episodic_cost,
                     last=last,
                 )
+                batch.flush()
                 self._episode_pub.put(end)
                 r.episodes.append(stats)
                 log.info(
@@ -827,6 +869,10 @@ class Bridge:
                 )
                 episode += 1
         finally:
+            try:
+                batch.flush()
+            except Exception as e:  # the session is closing; the episode is cut anyway
+                log.debug("last batch not sent: %s", e)
             hb_done.set()
             for t in self._threads:
                 t.join(timeout=2.0)

@@ -154,6 +154,15 @@ def parser() -> argparse.ArgumentParser:
         help="header sequences of every topic start here (default 0); a bridge restarted under "
         "the same vehicle id must start above its predecessor's",
     )
+    g.add_argument(
+        "--publish-batch-steps",
+        type=int,
+        default=None,
+        help="onboard in lockstep: publish observations and step reports this many steps at a "
+        "time (sooner before waiting for the learner and at episode ends; the first zenoh put "
+        f"after an env.step costs ~80 us, the next ones ~4) (default {d.publish_batch_steps}; "
+        "real time and remote actors publish every step)",
+    )
     g = p.add_argument_group("actor (who computes the policy's action a_n)")
     g.add_argument(
         "--actor",

@@ -64,8 +64,8 @@ class Net:
         import zenoh
 
         s = BridgeSettings(listen=["tcp/127.0.0.1:0"], run_id=1000, wait_for_peer_s=5.0,
-                           learner_slack_steps=None, heartbeat_period_ms=50,
-                           **{"human": "none", **settings})
+                           heartbeat_period_ms=50,
+                           **{"human": "none", "learner_slack_steps": None, **settings})
         self.bridge = Bridge(s, msgs, env=env, human=sim_human, policy=policy)
         self.bridge.open()
         self.session = zenoh.open(zenoh_config([], s.listen))
@@ -454,3 +454,58 @@ def test_onboard_needs_a_policy(msgs):
             b.run()
     finally:
         b.close()
+
+
+def test_publish_batch_hands_messages_over_in_order_every_n_steps():
+    from hdsac_metadrive.bridge import PublishBatch
+
+    sent = []
+
+    class Pub:
+        def __init__(self, name):
+            self.name = name
+
+        def put_bytes(self, payload):
+            sent.append((self.name, payload))
+
+    obs, step = Pub("obs"), Pub("step")
+    batch = PublishBatch(3)
+    for i in range(5):
+        batch.add(obs, b"o%d" % i)
+        batch.add(step, b"s%d" % i)
+        batch.end_step()
+        # held until the third step, then all six at once, in the order added
+        assert len(sent) == (6 if i >= 2 else 0)
+    batch.flush()
+    assert sent == [(n, b"%s%d" % (n[0].encode(), i)) for i in range(5) for n in ("obs", "step")]
+    batch.flush()  # nothing held: nothing sent
+    assert len(sent) == 10
+
+
+def test_onboard_lockstep_batches_yet_a_pacing_learner_never_starves(msgs):
+    """Batches of 4 steps with a learner 1 step of slack behind: before every wait the bridge
+    sends what it holds, so a learner that trains only on the reports it received keeps up;
+    every message arrives, in order, observation before the report of its step."""
+    env = FakeEnv(length=7)
+    net = Net(msgs, env, policy=small_policy(), actor="onboard", wait_for_learner=False, steps=20,
+              learner_slack_steps=1, learner_timeout_ms=3000, publish_batch_steps=4)
+    hb = net.session.declare_publisher("hdsac/v1/metadrive-0/heartbeat")
+    order = []
+
+    def learner(sample):
+        key = str(sample.key_expr)
+        if key.endswith("/obs") or key.endswith("/step"):
+            order.append(key.rsplit("/", 1)[1])
+        if key.endswith("/step"):
+            h = msgs.Heartbeat(header=msgs.Header(vehicle_id="metadrive-0"), role=P.LEARNER_ROLE,
+                               trained_through=order.count("step"))
+            hb.put(h.SerializeToString())
+
+    sub = net.session.declare_subscriber("hdsac/v1/metadrive-0/*", learner)
+    r = net.run()
+    del sub
+    assert (r.steps, r.learner_timeouts, r.watchdog_stops) == (20, 0, 0)
+    assert order == ["obs", "step"] * 20
+    steps = net.of("step")
+    assert [s.header.sequence for s in steps] == list(range(20))
+    assert [e.kind for e in net.of("episode")].count(msgs.KIND_END) == 3
