@@ -166,6 +166,10 @@ pub struct HumanVerdict {
     pub decision: TakeoverDecision,
 }
 
+/// Below this speed (m/s) a blocker counts as standing (the expert's IDM uses its standstill
+/// gap then).
+const STANDING_SPEED: f64 = 1.0;
+
 /// The safety rule's verdict on `a_n`: held for `safety_horizon_steps` it leaves the road or
 /// touches something, or held for `obstacle_horizon_steps` it touches a static object. One
 /// roll-out over the longer horizon decides both, since a roll-out stops at its first event.
@@ -225,8 +229,16 @@ impl SimulatedHuman {
         let density_triggers = cfg.density_rule
             && gaussian_density(input.agent_action, gaussian.mean, gaussian.std)
                 < 1.0 - cfg.free_level;
+        let closing_in = cfg.standstill_gap_rule && {
+            let static_gap = self.expert.config().static_gap;
+            self.expert
+                .debug()
+                .blocker
+                .is_some_and(|(gap, speed)| speed < STANDING_SPEED && gap < static_gap)
+                && f64::from(a_n[1]) > gaussian.mean[1].max(0.0)
+        };
         let agent_action_unsafe = (cfg.safety_rule && !density_triggers).then(|| {
-            let unsafe_ = agent_action_unsafe(env, a_n, cfg);
+            let unsafe_ = closing_in || agent_action_unsafe(env, a_n, cfg);
             input.agent_action_unsafe = unsafe_;
             unsafe_
         });

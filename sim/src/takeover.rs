@@ -28,6 +28,12 @@ pub struct TakeoverConfig {
     /// above `safety_horizon_steps`: no separate horizon). Obstacles do not move, so this
     /// prediction does not grow uncertain as lane drift and traffic do.
     pub obstacle_horizon_steps: usize,
+    /// Also unsafe: inside the expert's standstill gap (`ExpertConfig::static_gap`) behind
+    /// something standing in its path, the agent asks for more throttle than the expert (or
+    /// any throttle where the expert brakes). Creeping up to an obstacle is safe by the
+    /// roll-out until the last metre, and from there the expert (no reverse gear) cannot steer
+    /// round it any more.
+    pub standstill_gap_rule: bool,
     /// Consecutive triggered steps before the human actually takes over.
     pub reaction_delay_steps: u32,
     /// Minimum number of steps the human keeps control once engaged.
@@ -57,6 +63,7 @@ impl Default for TakeoverConfig {
             // lane (no reverse gear) and stayed stuck nose-on until the horizon; learned
             // policies then stopped behind such cars at test time.
             obstacle_horizon_steps: 15,
+            standstill_gap_rule: false,
             reaction_delay_steps: 0,
             min_hold_steps: 1,
             settle_hold_steps: 0,

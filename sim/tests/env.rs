@@ -553,3 +553,48 @@ fn the_human_sees_a_broken_down_car_from_further_away_than_drift() {
     let off = env.predict_ego([-1.0, 0.3], 15);
     assert!(!off.hits_static_obstacle());
 }
+
+#[test]
+fn the_standstill_gap_rule_stops_a_car_creeping_up_to_what_blocks_the_road() {
+    use hdsac_sim::ExpertConfig;
+    use hdsac_sim::rollout::SimulatedHuman;
+    use hdsac_sim::takeover::TakeoverConfig;
+    // A barrier across the whole road 9 m ahead of the ego's centre: about 6.2 m from its
+    // bumper, inside the expert's 7 m standstill gap; the ego stands still.
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    let spawn = lane.position(map.spawn_longitudinal, 0.0);
+    add_object(
+        &mut map,
+        ObjectKind::Barrier,
+        spawn + Vec2::new(9.0, 0.0),
+        (1.0, 30.0),
+    );
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    let creep = [0.0f32, 0.2];
+    // Held for 1.5 s, creeping reaches nothing: the roll-out alone lets it go on.
+    assert!(env.predict_ego(creep, 15).is_safe());
+    let judge = |rule: bool, a_n: [f32; 2]| {
+        let mut human = SimulatedHuman::new(
+            ExpertConfig::default(),
+            TakeoverConfig {
+                density_rule: false,
+                standstill_gap_rule: rule,
+                ..TakeoverConfig::default()
+            },
+        );
+        human.judge(&env, a_n)
+    };
+    let watched = judge(true, creep);
+    assert_eq!(watched.agent_action_unsafe, Some(true));
+    assert!(watched.decision.takeover_start);
+    // the expert itself brakes there
+    assert!(watched.gaussian.mean[1] <= 0.0, "{:?}", watched.gaussian);
+    let off = judge(false, creep);
+    assert_eq!(off.agent_action_unsafe, Some(false));
+    assert!(!off.decision.takeover);
+    // braking (or standing) is what the expert does: no takeover with the rule on
+    let braking = judge(true, [0.0, -0.5]);
+    assert_eq!(braking.agent_action_unsafe, Some(false));
+}
