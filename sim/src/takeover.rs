@@ -28,7 +28,7 @@ pub struct TakeoverConfig {
     /// above `safety_horizon_steps`: no separate horizon). Obstacles do not move, so this
     /// prediction does not grow uncertain as lane drift and traffic do.
     pub obstacle_horizon_steps: usize,
-    /// Also unsafe: inside the expert's standstill gap (`ExpertConfig::static_gap`) behind
+    /// Also unsafe (default on): inside the expert's standstill gap (`ExpertConfig::static_gap`) behind
     /// something standing in its path, the agent asks for more throttle than the expert (or
     /// any throttle where the expert brakes). Creeping up to an obstacle is safe by the
     /// roll-out until the last metre, and from there the expert (no reverse gear) cannot steer
@@ -63,7 +63,9 @@ impl Default for TakeoverConfig {
             // lane (no reverse gear) and stayed stuck nose-on until the horizon; learned
             // policies then stopped behind such cars at test time.
             obstacle_horizon_steps: 15,
-            standstill_gap_rule: false,
+            // On: 50k-step sessions (bc50, seeds 0/1) reached 0.62/0.62 success on 100
+            // held-out maps against 0.51/0.61 without, for about 0.7K more human steps.
+            standstill_gap_rule: true,
             reaction_delay_steps: 0,
             min_hold_steps: 1,
             settle_hold_steps: 0,
