@@ -63,8 +63,9 @@ impl Default for TakeoverConfig {
             // lane (no reverse gear) and stayed stuck nose-on until the horizon; learned
             // policies then stopped behind such cars at test time.
             obstacle_horizon_steps: 15,
-            // On: 50k-step sessions (bc50, seeds 0/1) reached 0.62/0.62 success on 100
-            // held-out maps against 0.51/0.61 without, for about 0.7K more human steps.
+            // On, as a human would stop a car creeping at an obstacle it must go round; measured
+            // effect within noise: 50k-step sessions (bc50) reached 0.62/0.62/0.47 success on
+            // 100 held-out maps (seeds 0/1/2) against 0.51/0.61 without (seeds 0/1).
             standstill_gap_rule: true,
             reaction_delay_steps: 0,
             min_hold_steps: 1,
