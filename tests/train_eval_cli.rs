@@ -136,18 +136,22 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
     assert_eq!(summary["steps"], 60);
     assert_eq!(summary["steps_this_run"], 20);
 
-    let eval = ok(&hdsac(&[
-        "eval",
-        "--ckpt",
-        r,
-        "--scenarios",
-        "1000..1000",
-        "--episodes",
-        "1",
-        "--horizon",
-        "30",
-        "--json",
-    ]));
+    // One episode on test seed 1000, the figures as JSON.
+    let eval_one = |extra: &[&str]| -> String {
+        let mut args = vec![
+            "eval",
+            "--ckpt",
+            r,
+            "--scenarios",
+            "1000..1000",
+            "--episodes",
+            "1",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        ok(&hdsac(&args))
+    };
+    let eval = eval_one(&["--horizon", "30"]);
     let figures: serde_json::Value = serde_json::from_str(eval.trim()).unwrap();
     for key in [
         "success_rate",
@@ -169,21 +173,8 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
     // With the simulated human watching, it takes over from this barely trained policy; with
     // both of its rules off (its knobs file) it never does.
     let watched = |extra: &[&str]| -> serde_json::Value {
-        let mut args = vec![
-            "eval",
-            "--ckpt",
-            r,
-            "--scenarios",
-            "1000..1000",
-            "--episodes",
-            "1",
-            "--horizon",
-            "60",
-            "--json",
-            "--takeover",
-        ];
-        args.extend_from_slice(extra);
-        serde_json::from_str(ok(&hdsac(&args)).trim()).unwrap()
+        let args = [&["--horizon", "60", "--takeover"], extra].concat();
+        serde_json::from_str(eval_one(&args).trim()).unwrap()
     };
     let rate = watched(&[])["takeover_rate"].as_f64().unwrap();
     assert!(rate > 0.0, "the human never took over a 40-step policy");
