@@ -320,7 +320,7 @@ fn zenohd() -> PathBuf {
 
 /// A `zenohd` on a free loopback port, killed when dropped.
 struct Router {
-    child: std::process::Child,
+    _child: KillOnDrop,
     endpoint: String,
 }
 
@@ -328,29 +328,29 @@ impl Router {
     fn start() -> Self {
         let port = free_port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let child = Command::new(zenohd())
-            .args(["--listen", &endpoint, "--no-multicast-scouting"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut router = Self { child, endpoint };
+        let child = KillOnDrop(
+            Command::new(zenohd())
+                .args(["--listen", &endpoint, "--no-multicast-scouting"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        let router = Self {
+            _child: child,
+            endpoint,
+        };
         let started = Instant::now();
         while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-            if started.elapsed() > Duration::from_secs(10) {
-                let _ = router.child.kill();
-                panic!("zenohd never listened on {}", router.endpoint);
-            }
+            // (a panic drops the router, which kills it)
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "zenohd never listened on {}",
+                router.endpoint
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
         router
-    }
-}
-
-impl Drop for Router {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

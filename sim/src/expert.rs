@@ -50,6 +50,10 @@ const TRAFFIC_SPEED: f64 = 30.0 / 3.6;
 /// Traffic's lateral relaxation time during its lane changes (`traffic.rs`).
 const TRAFFIC_TAU_LATERAL: f64 = 0.8;
 
+/// Below this speed (m/s) a blocker counts as standing: IDM keeps the standstill gap
+/// (`ExpertConfig::static_gap`) from it, and the simulated human's standstill-gap rule applies.
+pub const STANDING_SPEED: f64 = 1.0;
+
 /// Lateral offset from a lane's centre (m) under which the ego counts as settled in it: lane
 /// changes are decided only then, and a holding human hands back only then.
 const SETTLED_OFFSET: f64 = 0.8;
@@ -743,7 +747,7 @@ impl Expert {
         let mut a = cfg.accel * (1.0 - (v / v0).powi(4));
         if let Some(b) = blocker {
             let dv = v - b.speed;
-            let s0 = if b.speed < 1.0 {
+            let s0 = if b.speed < STANDING_SPEED {
                 cfg.static_gap
             } else {
                 cfg.min_gap

@@ -10,7 +10,7 @@
 
 use crate::env::{Env, Step};
 use crate::error::SimError;
-use crate::expert::{Expert, ExpertAction, ExpertConfig};
+use crate::expert::{Expert, ExpertAction, ExpertConfig, STANDING_SPEED};
 use crate::observation::Observation;
 use crate::scenario::ScenarioSet;
 use crate::takeover::{
@@ -166,19 +166,39 @@ pub struct HumanVerdict {
     pub decision: TakeoverDecision,
 }
 
-/// Below this speed (m/s) a blocker counts as standing (the expert's IDM uses its standstill
-/// gap then).
-const STANDING_SPEED: f64 = 1.0;
-
-/// The safety rule's verdict on `a_n`: held for `safety_horizon_steps` it leaves the road or
-/// touches something, or held for `obstacle_horizon_steps` it touches a static object. One
-/// roll-out over the longer horizon decides both, since a roll-out stops at its first event.
+/// The safety rule's verdict on `a_n`, given the expert's plan for this step (`expert` after
+/// its `policy` call, whose mean throttle is `expert_throttle`): held for
+/// `safety_horizon_steps` it leaves the road or touches something; held for
+/// `obstacle_horizon_steps` it touches a static object (one roll-out over the longer horizon
+/// decides both, since a roll-out stops at its first event); or, with `standstill_gap_rule`,
+/// it closes in on something standing in the expert's path (`closes_in_on_standing`), which
+/// needs no roll-out.
 #[must_use]
-pub fn agent_action_unsafe(env: &Env, a_n: [f32; 2], cfg: &TakeoverConfig) -> bool {
+pub fn agent_action_unsafe(
+    env: &Env,
+    a_n: [f32; 2],
+    cfg: &TakeoverConfig,
+    expert: &Expert,
+    expert_throttle: f64,
+) -> bool {
+    if cfg.standstill_gap_rule && closes_in_on_standing(expert, a_n, expert_throttle) {
+        return true;
+    }
     let horizon = cfg.obstacle_horizon_steps.max(cfg.safety_horizon_steps);
     let p = env.predict_ego(a_n, horizon);
     let first_event = p.out_of_road_at.into_iter().chain(p.collision_at).min();
     first_event.is_some_and(|k| k <= cfg.safety_horizon_steps || p.hits_static_obstacle())
+}
+
+/// Inside the expert's standstill gap behind something standing in its path, `a_n` asks for
+/// more throttle than the expert (any throttle where the expert brakes).
+fn closes_in_on_standing(expert: &Expert, a_n: [f32; 2], expert_throttle: f64) -> bool {
+    let static_gap = expert.config().static_gap;
+    expert
+        .debug()
+        .blocker
+        .is_some_and(|(gap, speed)| speed < STANDING_SPEED && gap < static_gap)
+        && f64::from(a_n[1]) > expert_throttle.max(0.0)
 }
 
 /// The expert as a simulated human supervising an agent.
@@ -229,16 +249,8 @@ impl SimulatedHuman {
         let density_triggers = cfg.density_rule
             && gaussian_density(input.agent_action, gaussian.mean, gaussian.std)
                 < 1.0 - cfg.free_level;
-        let closing_in = cfg.standstill_gap_rule && {
-            let static_gap = self.expert.config().static_gap;
-            self.expert
-                .debug()
-                .blocker
-                .is_some_and(|(gap, speed)| speed < STANDING_SPEED && gap < static_gap)
-                && f64::from(a_n[1]) > gaussian.mean[1].max(0.0)
-        };
         let agent_action_unsafe = (cfg.safety_rule && !density_triggers).then(|| {
-            let unsafe_ = closing_in || agent_action_unsafe(env, a_n, cfg);
+            let unsafe_ = agent_action_unsafe(env, a_n, cfg, &self.expert, gaussian.mean[1]);
             input.agent_action_unsafe = unsafe_;
             unsafe_
         });

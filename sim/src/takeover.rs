@@ -28,11 +28,11 @@ pub struct TakeoverConfig {
     /// above `safety_horizon_steps`: no separate horizon). Obstacles do not move, so this
     /// prediction does not grow uncertain as lane drift and traffic do.
     pub obstacle_horizon_steps: usize,
-    /// Also unsafe (default on): inside the expert's standstill gap (`ExpertConfig::static_gap`) behind
-    /// something standing in its path, the agent asks for more throttle than the expert (or
-    /// any throttle where the expert brakes). Creeping up to an obstacle is safe by the
-    /// roll-out until the last metre, and from there the expert (no reverse gear) cannot steer
-    /// round it any more.
+    /// Also unsafe (default on): inside the expert's standstill gap
+    /// (`ExpertConfig::static_gap`) behind something standing in its path, the agent asks for
+    /// more throttle than the expert (or any throttle where the expert brakes). Creeping up to
+    /// an obstacle is safe by the roll-out until the last metre, and from there the expert (no
+    /// reverse gear) cannot steer round it any more.
     pub standstill_gap_rule: bool,
     /// Consecutive triggered steps before the human actually takes over.
     pub reaction_delay_steps: u32,
@@ -82,7 +82,7 @@ pub struct TakeoverInput {
     /// The expert's Gaussian over its action.
     pub expert_mean: [f64; 2],
     pub expert_std: [f64; 2],
-    /// Whether the agent's action, held for the safety horizon, ends off road or in a crash.
+    /// The safety rule's verdict on the agent's action (`rollout::agent_action_unsafe`).
     pub agent_action_unsafe: bool,
     /// Whether the car is settled in the lane the expert drives in (no lane change under way).
     pub settled: bool,

@@ -1,7 +1,7 @@
 //! Environment-level behaviour: observation layout, reward/cost/termination, determinism.
 
 use hdsac_sim::geom::{OrientedBox, Vec2, wrap_angle};
-use hdsac_sim::map::{Map, MapConfig, ObjectKind, StaticObject};
+use hdsac_sim::map::{Lane, Map, MapConfig, ObjectKind, StaticObject};
 use hdsac_sim::{Env, EnvConfig, SimError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -38,6 +38,20 @@ fn add_object(map: &mut Map, kind: ObjectKind, center: Vec2, size: (f64, f64)) {
         kind,
         footprint: OrientedBox::new(center, 0.0, size.0, size.1),
     });
+}
+
+/// A quiet env on a straight 300 m road holding one `kind` object of `size` (length, width),
+/// centred where `place` puts it given the spawn lane and the spawn point.
+// Runs inside tests: a failure here is a test failure.
+#[allow(clippy::unwrap_used)]
+fn road_with(kind: ObjectKind, size: (f64, f64), place: impl FnOnce(&Lane, Vec2) -> Vec2) -> Env {
+    let mut map = Map::straight(300.0, MapConfig::default());
+    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
+    let spawn = lane.position(map.spawn_longitudinal, 0.0);
+    add_object(&mut map, kind, place(&lane, spawn), size);
+    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
+    env.reset_with_map(map, 0).unwrap();
+    env
 }
 
 #[test]
@@ -171,16 +185,9 @@ fn touching_the_centre_line_is_out_of_road() {
 
 #[test]
 fn hitting_a_cone_is_crash_object_cost_not_terminal() {
-    let mut map = Map::straight(300.0, MapConfig::default());
-    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-    add_object(
-        &mut map,
-        ObjectKind::Cone,
-        lane.position(30.0, 0.0),
-        (0.4, 0.4),
-    );
-    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-    env.reset_with_map(map, 0).unwrap();
+    let mut env = road_with(ObjectKind::Cone, (0.4, 0.4), |lane, _| {
+        lane.position(30.0, 0.0)
+    });
     let mut crash = None;
     for _ in 0..200 {
         let a = lane_follow(&env, 30.0);
@@ -202,16 +209,9 @@ fn hitting_a_cone_is_crash_object_cost_not_terminal() {
 
 #[test]
 fn broken_down_vehicle_counts_as_vehicle_crash() {
-    let mut map = Map::straight(300.0, MapConfig::default());
-    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-    add_object(
-        &mut map,
-        ObjectKind::BrokenDownVehicle,
-        lane.position(30.0, 0.0),
-        (4.5, 1.8),
-    );
-    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-    env.reset_with_map(map, 0).unwrap();
+    let mut env = road_with(ObjectKind::BrokenDownVehicle, (4.5, 1.8), |lane, _| {
+        lane.position(30.0, 0.0)
+    });
     let crashed = (0..200).any(|_| {
         let a = lane_follow(&env, 30.0);
         env.step(a).unwrap().info.crash_vehicle
@@ -360,16 +360,8 @@ fn observations_stay_finite_and_in_range_under_random_actions() {
 
 #[test]
 fn predict_ego_foresees_a_cone_without_touching_state() {
-    let mut map = Map::straight(300.0, MapConfig::default());
-    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-    add_object(
-        &mut map,
-        ObjectKind::Cone,
-        lane.position(25.0, 0.0),
-        (0.4, 0.4),
-    );
-    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-    env.reset_with_map(map, 0).unwrap();
+    let cone_at = |lane: &Lane, _| lane.position(25.0, 0.0);
+    let mut env = road_with(ObjectKind::Cone, (0.4, 0.4), cone_at);
     for _ in 0..20 {
         env.step([0.0, 0.5]).unwrap();
     }
@@ -386,15 +378,7 @@ fn predict_ego_foresees_a_cone_without_touching_state() {
     assert!(off.out_of_road_at.is_some());
     assert_eq!((env.ego(), *env.observation(), *env.info()), before);
     // and the environment continues exactly as without the queries
-    let mut twin = Env::straight(quiet_config(), 300.0).unwrap();
-    let mut map2 = Map::straight(300.0, MapConfig::default());
-    add_object(
-        &mut map2,
-        ObjectKind::Cone,
-        lane.position(25.0, 0.0),
-        (0.4, 0.4),
-    );
-    twin.reset_with_map(map2, 0).unwrap();
+    let mut twin = road_with(ObjectKind::Cone, (0.4, 0.4), cone_at);
     for _ in 0..20 {
         twin.step([0.0, 0.5]).unwrap();
     }
@@ -450,17 +434,11 @@ fn generated_maps_run_clean_under_random_and_lane_following_drivers() {
 fn an_ego_inside_an_overlap_can_leave_it_but_not_push_through() {
     // A barrier placed over the ego's rear (as when traffic creeps into a standing ego): the
     // old rule froze the ego for ever; now driving forward, away from the box, is allowed.
-    let mut map = Map::straight(300.0, MapConfig::default());
-    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-    let spawn = lane.position(map.spawn_longitudinal, 0.0);
-    add_object(
-        &mut map,
-        ObjectKind::Barrier,
-        spawn - Vec2::new(2.5, 0.0),
-        (1.0, 3.0),
-    );
-    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-    env.reset_with_map(map, 0).unwrap();
+    let mut spawn = Vec2::new(0.0, 0.0);
+    let mut env = road_with(ObjectKind::Barrier, (1.0, 3.0), |_, at| {
+        spawn = at;
+        at - Vec2::new(2.5, 0.0)
+    });
     let start = env.ego().state.position;
     let mut left_it = false;
     for _ in 0..30 {
@@ -495,20 +473,9 @@ fn the_human_sees_a_broken_down_car_from_further_away_than_drift() {
     use hdsac_sim::rollout::SimulatedHuman;
     use hdsac_sim::takeover::TakeoverConfig;
     use hdsac_sim::{ExpertConfig, Prediction};
-    let build = || {
-        let mut map = Map::straight(300.0, MapConfig::default());
-        let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-        add_object(
-            &mut map,
-            ObjectKind::BrokenDownVehicle,
-            lane.position(60.0, 0.0),
-            (2.2, 0.9),
-        );
-        let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-        env.reset_with_map(map, 0).unwrap();
-        env
-    };
-    let mut env = build();
+    let mut env = road_with(ObjectKind::BrokenDownVehicle, (2.2, 0.9), |lane, _| {
+        lane.position(60.0, 0.0)
+    });
     let straight_on = [0.0f32, 0.3];
     let mut near: Option<Prediction> = None;
     // Drive at it until 1.5 s ahead sees the contact while 0.5 s does not yet.
@@ -561,17 +528,9 @@ fn the_standstill_gap_rule_stops_a_car_creeping_up_to_what_blocks_the_road() {
     use hdsac_sim::takeover::TakeoverConfig;
     // A barrier across the whole road 9 m ahead of the ego's centre: about 6.2 m from its
     // bumper, inside the expert's 7 m standstill gap; the ego stands still.
-    let mut map = Map::straight(300.0, MapConfig::default());
-    let lane = map.network.lane(map.spawn_lane).unwrap().clone();
-    let spawn = lane.position(map.spawn_longitudinal, 0.0);
-    add_object(
-        &mut map,
-        ObjectKind::Barrier,
-        spawn + Vec2::new(9.0, 0.0),
-        (1.0, 30.0),
-    );
-    let mut env = Env::straight(quiet_config(), 300.0).unwrap();
-    env.reset_with_map(map, 0).unwrap();
+    let env = road_with(ObjectKind::Barrier, (1.0, 30.0), |_, spawn| {
+        spawn + Vec2::new(9.0, 0.0)
+    });
     let creep = [0.0f32, 0.2];
     // Held for 1.5 s, creeping reaches nothing: the roll-out alone lets it go on.
     assert!(env.predict_ego(creep, 15).is_safe());

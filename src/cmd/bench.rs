@@ -8,8 +8,8 @@
 //! - expert-driven steps/s: the expert decides every step and the env steps;
 //! - sim step alone: the expert's recorded actions replayed without the expert (the env is
 //!   deterministic, so the trajectory is the same);
-//! - expert decision time per step, and decision + takeover check (the density rule and a
-//!   `agent_action_unsafe` roll-out of the action, always evaluated).
+//! - expert decision time per step, and decision + takeover check (the density rule and the
+//!   safety rule's `agent_action_unsafe`, always evaluated).
 
 use crate::report::{Grid, format_float};
 use hdsac_sim::rollout::{Driver, ExpertDriver, agent_action_unsafe};
@@ -271,7 +271,7 @@ pub fn bench_sim(steps: u64) -> anyhow::Result<SimBench> {
         let g = twin.policy(&e);
         let agent = [f64::from(a[0]), f64::from(a[1])];
         black_box(gaussian_density(agent, g.mean, g.std) < 1.0 - free);
-        black_box(agent_action_unsafe(&e, *a, &human));
+        black_box(agent_action_unsafe(&e, *a, &human, &twin, g.mean[1]));
         t_both += t.elapsed().as_secs_f64();
         nearby += u64::from(
             e.traffic()

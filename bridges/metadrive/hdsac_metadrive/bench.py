@@ -125,12 +125,19 @@ def free_port() -> int:
 
 
 def hdsac_bin(args) -> str:
-    return args.hdsac or os.environ.get("HDSAC_BIN") or "hdsac"
+    from .protocol import hdsac_exe
+
+    return hdsac_exe(args.hdsac) or "hdsac"
+
+
+def peer_kind(args) -> str:
+    """Who takes the bridge's messages: "recorder", "sink" (onboard) or "actor" (remote)."""
+    return args.peer if args.actor == "onboard" else "actor"
 
 
 def start_peer(args, py: str, tmp: str, common: List[str]):
     """The peer process and the endpoint it listens on, once it listens."""
-    if args.actor == "onboard" and args.peer == "recorder":
+    if peer_kind(args) == "recorder":
         port = free_port()
         mcap = os.path.join(tmp, "bench.mcap")
         proc = subprocess.Popen(
@@ -146,7 +153,7 @@ def start_peer(args, py: str, tmp: str, common: List[str]):
         time.sleep(0.1)
         return proc, f"tcp/127.0.0.1:{port}"
     ready = os.path.join(tmp, "ready.json")
-    if args.actor == "onboard":
+    if peer_kind(args) == "sink":
         # Nobody answers; a peer takes every message, as a session's recorder would.
         peer = ["--sink"]
     else:
@@ -168,15 +175,15 @@ def start_peer(args, py: str, tmp: str, common: List[str]):
 
 def stop_peer(args, proc, tmp: str) -> dict:
     """Stops the peer; what it took: per-topic counts (`step`: step reports)."""
-    proc.send_signal(signal.SIGINT if args.peer == "recorder" and args.actor == "onboard"
-                     else signal.SIGTERM)
-    if args.actor == "onboard" and args.peer == "recorder":
-        out, err = proc.communicate(timeout=60)
+    if peer_kind(args) == "recorder":
+        proc.send_signal(signal.SIGINT)  # its Ctrl-C: finish the MCAP, print the summary
+        _, err = proc.communicate(timeout=60)
         if proc.returncode != 0:
             raise RuntimeError(f"hdsac record failed: {err.strip()}")
         inspect = subprocess.run([hdsac_bin(args), "inspect", "--json", os.path.join(tmp, "bench.mcap")],
                                  check=True, capture_output=True, text=True)
         return dict(step=json.loads(inspect.stdout)["transitions"])
+    proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=30)
     with open(os.path.join(tmp, "actor.json")) as f:
         return json.load(f)
@@ -284,7 +291,7 @@ def run_rounds(args, argv, py) -> int:
     delivered = (all(b["peer"].get("step", 0) == b["steps"] for b in bridges)
                  if args.actor == "onboard" else None)
     action = "onboard numpy policy" if args.actor == "onboard" else args.action
-    result = dict(publish_batch_steps=args.publish_batch_steps, actor=args.actor, peer=args.peer if args.actor == "onboard" else "actor",
+    result = dict(publish_batch_steps=args.publish_batch_steps, actor=args.actor, peer=peer_kind(args),
                   action=action, human=args.human, steps=args.steps, rounds=args.rounds,
                   raw_steps_per_second=raw["steps_per_second"],
                   bridge_steps_per_second=br["steps_per_second"], bridge_slower=slower,

@@ -358,17 +358,21 @@ class Pacing:
             self.suspended = False
             self._cv.notify_all()
 
+    def _behind(self, steps: int) -> bool:
+        # under self._cv
+        return not self.suspended and steps > self.trained_through + self.slack
+
     def would_wait(self, steps: int) -> bool:
         """Whether `wait(steps)` would block now."""
         with self._cv:
-            return not self.suspended and steps > self.trained_through + self.slack
+            return self._behind(steps)
 
     def wait(self, steps: int, stop: Optional[threading.Event] = None) -> bool:
         """Waits until the learner is within `slack` of `steps`; returns whether it timed out
         (then drives on without pacing until the learner is heard again)."""
         until = time.monotonic() + self.timeout_s
         with self._cv:
-            while not self.suspended and steps > self.trained_through + self.slack:
+            while self._behind(steps):
                 if stop is not None and stop.is_set():
                     return False
                 left = until - time.monotonic()

@@ -110,6 +110,12 @@ def now_ns() -> int:
 # Descriptor set -> message classes
 
 
+def hdsac_exe(explicit: Optional[str] = None) -> Optional[str]:
+    """The hdsac binary to run: `explicit`, else `$HDSAC_BIN`, else `hdsac` on PATH (None if
+    there is none)."""
+    return explicit or os.environ.get("HDSAC_BIN") or shutil.which("hdsac")
+
+
 def descriptor_set_bytes(
     descriptor_set: Optional[str] = None, hdsac_bin: Optional[str] = None
 ) -> bytes:
@@ -125,7 +131,7 @@ def descriptor_set_bytes(
                 return f.read()
         except OSError as e:
             raise ProtocolError(f"cannot read the descriptor set {path}: {e}") from e
-    exe = hdsac_bin or os.environ.get("HDSAC_BIN") or shutil.which("hdsac")
+    exe = hdsac_exe(hdsac_bin)
     if not exe:
         raise ProtocolError(
             "no hdsac schemas: give --descriptor-set FILE (written by "

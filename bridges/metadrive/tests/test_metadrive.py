@@ -13,7 +13,6 @@ then stops the bridge, which must close its episode (truncated report, END event
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ import pytest
 
 from hdsac_metadrive import protocol as P
 from hdsac_metadrive.actor import Actor
+from hdsac_metadrive.bench import free_port
 from hdsac_metadrive.bridge import zenoh_config
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -30,12 +30,6 @@ VID = "md-it"
 STEPS_BEFORE_STALL = 150
 STALL_S = 1.5
 STEPS_BEFORE_STOP = 320
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(cond, timeout, what, proc=None):
