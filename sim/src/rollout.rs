@@ -242,6 +242,7 @@ impl SimulatedHuman {
             expert_std: gaussian.std,
             agent_action_unsafe: false,
             settled: self.expert.debug().settled(),
+            stalled: env.ego().state.speed() < STANDING_SPEED && gaussian.mean[1] > 0.0,
         };
         let cfg = self.model.config();
         // The prediction is the expensive part; the decision is an OR, so skip it when the

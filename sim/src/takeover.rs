@@ -8,6 +8,9 @@
 //!   a broken-down car: what a driver sees standing in the lane from far away); the caller
 //!   evaluates the predictions and passes the verdict in.
 //!
+//! - a stall rule (optional): the car has stood for `stall_steps` consecutive steps while the
+//!   expert would drive off (a driver does not watch the car wait behind a barrier for good).
+//!
 //! A trigger only takes effect after `reaction_delay_steps` consecutive triggered steps (a driver
 //! needs time to react), and once engaged the human holds control for at least
 //! `min_hold_steps`; control returns when neither rule has triggered for the rest of the hold.
@@ -44,6 +47,11 @@ pub struct TakeoverConfig {
     /// the manoeuvre, not only the step that was unsafe; the limit keeps a car that cannot
     /// settle (a blocked lane change) from being driven by the human for good.
     pub settle_hold_steps: u32,
+    /// Take over once the car has stood (speed under `expert::STANDING_SPEED`) for this many
+    /// consecutive steps while the expert would drive off (its mean throttle above 0), however
+    /// the agent acts (0: off). Standing is safe by every other rule, so without it a policy
+    /// that stops behind an obstacle it should go round is never shown how to get going again.
+    pub stall_steps: u32,
 }
 
 impl Default for TakeoverConfig {
@@ -70,6 +78,7 @@ impl Default for TakeoverConfig {
             reaction_delay_steps: 0,
             min_hold_steps: 1,
             settle_hold_steps: 0,
+            stall_steps: 0,
         }
     }
 }
@@ -86,6 +95,8 @@ pub struct TakeoverInput {
     pub agent_action_unsafe: bool,
     /// Whether the car is settled in the lane the expert drives in (no lane change under way).
     pub settled: bool,
+    /// Whether the car stands while the expert would drive off (the stall rule counts these).
+    pub stalled: bool,
 }
 
 /// The human's decision for one step.
@@ -103,6 +114,8 @@ pub struct TakeoverModel {
     config: TakeoverConfig,
     triggered_for: u32,
     engaged_for: Option<u32>,
+    /// Consecutive steps with `TakeoverInput::stalled`.
+    stalled_for: u32,
 }
 
 impl TakeoverModel {
@@ -112,6 +125,7 @@ impl TakeoverModel {
             config,
             triggered_for: 0,
             engaged_for: None,
+            stalled_for: 0,
         }
     }
 
@@ -123,9 +137,11 @@ impl TakeoverModel {
     pub fn reset(&mut self) {
         self.triggered_for = 0;
         self.engaged_for = None;
+        self.stalled_for = 0;
     }
 
-    /// Whether either enabled rule triggers on this input.
+    /// Whether the density or the safety rule triggers on this input (the stall rule also
+    /// needs the steps before it: [`TakeoverModel::decide`]).
     #[must_use]
     pub fn triggers(&self, input: &TakeoverInput) -> bool {
         let density = self.config.density_rule
@@ -137,7 +153,13 @@ impl TakeoverModel {
 
     /// Advances one step and decides who drives.
     pub fn decide(&mut self, input: &TakeoverInput) -> TakeoverDecision {
-        let triggered = self.triggers(input);
+        self.stalled_for = if input.stalled {
+            self.stalled_for.saturating_add(1)
+        } else {
+            0
+        };
+        let stall = self.config.stall_steps > 0 && self.stalled_for >= self.config.stall_steps;
+        let triggered = self.triggers(input) || stall;
         self.triggered_for = if triggered {
             self.triggered_for.saturating_add(1)
         } else {
@@ -202,6 +224,7 @@ mod tests {
             expert_std: [0.2, 0.2],
             agent_action_unsafe: unsafe_,
             settled: true,
+            stalled: false,
         }
     }
 
@@ -288,5 +311,33 @@ mod tests {
         });
         assert!(m.decide(&input([0.9, -1.0], false)).takeover_start);
         assert!(!m.decide(&input([0.0, 0.5], false)).takeover);
+    }
+
+    #[test]
+    fn stall_rule_takes_over_after_its_steps_and_hands_back_once_moving() {
+        let stalled = TakeoverInput {
+            stalled: true,
+            ..input([0.0, 0.5], false)
+        };
+        let moving = input([0.0, 0.5], false);
+        // off by default: standing with an agreeable action never triggers
+        let mut off = TakeoverModel::new(TakeoverConfig::default());
+        assert!((0..50).all(|_| !off.decide(&stalled).takeover));
+        let mut m = TakeoverModel::new(TakeoverConfig {
+            stall_steps: 3,
+            ..Default::default()
+        });
+        assert!(!m.decide(&stalled).takeover);
+        assert!(!m.decide(&stalled).takeover);
+        let d = m.decide(&stalled);
+        assert!(d.takeover && d.takeover_start);
+        assert!(m.decide(&stalled).takeover, "still standing: held");
+        assert!(!m.decide(&moving).takeover, "moving again: handed back");
+        // the count starts again after any step that is not stalled
+        assert!(!m.decide(&stalled).takeover);
+        assert!(!m.decide(&stalled).takeover);
+        assert!(m.decide(&stalled).takeover_start);
+        m.reset();
+        assert!(!m.decide(&stalled).takeover, "reset clears the count");
     }
 }
