@@ -30,6 +30,10 @@ warmup = 40
 updates_per_step = 0.5
 publish_every = 25
 log_every = 10
+snapshot_every = 20
+
+[validation]
+episodes = 2
 
 [algo]
 hidden = [32, 32]
@@ -51,10 +55,42 @@ batch = { human = 16, novice = 16 }
     let text = String::from_utf8_lossy(&o.stdout);
     let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
     let obj = v.as_object().unwrap();
-    assert_eq!(obj.len(), KEYS.len(), "{text}");
+    assert_eq!(obj.len(), KEYS.len() + 3, "{text}");
     for k in KEYS {
         assert!(obj[k].is_number(), "{k} missing in {text}");
     }
+    // Validation: snapshots at updates 20, 40, 60 and the final policy (80 updates, also a
+    // snapshot point) drove 2 validation episodes each; the best one was evaluated on `test`.
+    let validation = std::fs::read_to_string(out.join("validation.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = validation
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(
+        rows.iter().map(|r| r[1]).collect::<Vec<_>>(),
+        ["20", "40", "60", "80"],
+        "{validation}"
+    );
+    assert_eq!(
+        rows.iter().map(|r| r[2]).collect::<Vec<_>>(),
+        ["false", "false", "false", "true"]
+    );
+    let best: Vec<&Vec<&str>> = rows.iter().filter(|r| r[3] == "true").collect();
+    assert_eq!(best.len(), 1, "{validation}");
+    assert_eq!(obj["policy_updates"].to_string(), best[0][1]);
+    let best_success: f64 = best[0][4].parse().unwrap();
+    assert_eq!(obj["validation_success_rate"].as_f64(), Some(best_success));
+    let chose_a_snapshot = best[0][2] == "false";
+    assert_eq!(
+        out.join("checkpoint-best/manifest.json").exists(),
+        chose_a_snapshot
+    );
+    assert_eq!(
+        obj["final_success_rate"].is_number(),
+        chose_a_snapshot,
+        "{text}"
+    );
     assert_eq!(obj["total_steps"], 200);
     let human = obj["human_steps"].as_u64().unwrap();
     assert!(human > 0 && human <= 200);
@@ -69,6 +105,7 @@ batch = { human = 16, novice = 16 }
         "metrics.parquet",
         "fig5.png",
         "fig5.svg",
+        "validation.png",
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }

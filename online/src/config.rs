@@ -118,6 +118,9 @@ pub struct LearnerConfig {
     /// Average the update metrics (proxy values, losses) over this many updates per logged
     /// point.
     pub log_every: u64,
+    /// Keep a copy of the policy every this many updates (0: none), for `[validation]` to
+    /// choose from after the session.
+    pub snapshot_every: u64,
 }
 
 impl Default for LearnerConfig {
@@ -131,6 +134,7 @@ impl Default for LearnerConfig {
             catch_up: true,
             seed: 0,
             log_every: 500,
+            snapshot_every: 2500,
         }
     }
 }
@@ -243,6 +247,33 @@ impl Default for FleetConfig {
     }
 }
 
+/// Choosing the policy to keep: after the session every snapshot of the learner
+/// (`learner.snapshot_every`) and the final policy drive `episodes` episodes on `scenarios`
+/// (native simulator, no human, the policy's mean action), and the best (highest success
+/// rate, then return; the later one on a tie) is evaluated on `test` when `select` is on.
+/// The default scenarios are held-out maps of neither `train` (100..=119) nor `test`
+/// (1000..=1009), so choosing on them tells nothing of `test`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ValidationConfig {
+    pub scenarios: ScenarioSet,
+    /// Episodes per policy (0: no validation).
+    pub episodes: u64,
+    /// Evaluate the best policy on `test` (and report the final one beside it) instead of the
+    /// final one alone.
+    pub select: bool,
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        Self {
+            scenarios: ScenarioSet::VALIDATION,
+            episodes: 50,
+            select: true,
+        }
+    }
+}
+
 /// Everything a session needs.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -265,6 +296,7 @@ pub struct SessionConfig {
     pub learner: LearnerConfig,
     pub net: NetConfig,
     pub fleet: FleetConfig,
+    pub validation: ValidationConfig,
     /// Overrides of the H-DSAC config (e.g. `hidden = [64, 64]`); unknown keys are refused.
     pub algo: serde_json::Map<String, serde_json::Value>,
 }
@@ -284,6 +316,7 @@ impl Default for SessionConfig {
             learner: LearnerConfig::default(),
             net: NetConfig::default(),
             fleet: FleetConfig::default(),
+            validation: ValidationConfig::default(),
             algo: serde_json::Map::new(),
         }
     }

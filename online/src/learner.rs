@@ -46,6 +46,18 @@ pub struct LearnerResult {
     /// Window means of the update metrics every `log_every` updates, at the number of
     /// transitions (environment steps, all sessions) received by then.
     pub metrics: MetricLog,
+    /// The policy every `snapshot_every` updates of this session, oldest first.
+    pub snapshots: Vec<PolicySnapshot>,
+}
+
+/// The policy as it was at one point of a session (the tensors of a PolicyUpdate).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySnapshot {
+    /// Transitions received (all sessions) and updates taken (all sessions) by then.
+    pub transitions: u64,
+    pub updates: u64,
+    /// `policy::update_bytes` of the algorithm then; `policy::apply_policy` puts it back.
+    pub policy: Vec<u8>,
 }
 
 impl std::fmt::Debug for LearnerResult {
@@ -53,6 +65,7 @@ impl std::fmt::Debug for LearnerResult {
         f.debug_struct("LearnerResult")
             .field("report", &self.report)
             .field("live_rows", &self.live.len())
+            .field("snapshots", &self.snapshots.len())
             .finish_non_exhaustive()
     }
 }
@@ -112,6 +125,7 @@ struct Learner {
     transitions_before: u64,
     updates_before: u64,
     metrics: MetricLog,
+    snapshots: Vec<PolicySnapshot>,
 }
 
 impl Learner {
@@ -230,6 +244,13 @@ impl Learner {
         if self.cfg.publish_every > 0 && this_session.is_multiple_of(self.cfg.publish_every) {
             self.publish()?;
         }
+        if self.cfg.snapshot_every > 0 && this_session.is_multiple_of(self.cfg.snapshot_every) {
+            self.snapshots.push(PolicySnapshot {
+                transitions: self.transitions_before + self.report.transitions,
+                updates: self.updates,
+                policy: crate::policy::update_bytes(self.algo.as_ref())?,
+            });
+        }
         Ok(())
     }
 
@@ -297,6 +318,7 @@ impl Learner {
             .close_window(self.transitions_before + self.report.transitions);
         Ok(LearnerResult {
             metrics: self.metrics,
+            snapshots: self.snapshots,
             algo: self.algo,
             buffers: self.buffers,
             live: self.live,
@@ -371,6 +393,7 @@ impl LearnerHandle {
             transitions_before: resume.previous.len() as u64,
             updates_before: resume.updates_before,
             metrics: MetricLog::new(),
+            snapshots: Vec::new(),
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

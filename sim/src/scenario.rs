@@ -20,6 +20,11 @@ impl ScenarioSet {
         first: 1000,
         last: 1009,
     };
+    /// Held-out seeds for choosing among policies (in neither `TRAIN` nor `TEST`).
+    pub const VALIDATION: Self = Self {
+        first: 1010,
+        last: 1059,
+    };
 
     /// Parses `"train"`, `"test"`, or an inclusive range `"A..B"` (A <= B).
     ///

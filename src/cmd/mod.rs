@@ -18,6 +18,7 @@ pub mod serve;
 pub mod sim;
 pub mod sim_record;
 pub mod train;
+pub mod validation;
 pub mod view;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};

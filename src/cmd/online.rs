@@ -124,6 +124,39 @@ pub struct OnlineSummary {
     pub success_rate: f64,
     pub episodic_return: f64,
     pub episodic_cost: f64,
+    /// Updates the evaluated policy had taken: the final policy's, or the snapshot's that
+    /// `[validation]` chose.
+    #[serde(default)]
+    pub policy_updates: u64,
+    /// That policy's success rate on the validation scenarios (none without validation).
+    #[serde(default)]
+    pub validation_success_rate: Option<f64>,
+    /// The final policy's `test` success rate, when validation chose another one.
+    #[serde(default)]
+    pub final_success_rate: Option<f64>,
+}
+
+/// Where a session keeps the checkpoint whose policy `[validation]` chose (the final critics
+/// and optimiser, for evaluation; `--resume` and `--init` take `checkpoint/`).
+pub const BEST_CHECKPOINT: &str = "checkpoint-best";
+
+/// The deterministic policy of `algo` on `test` (native simulator, no human).
+fn evaluate_on_test(
+    algo: &mut (dyn hdsac_train::Algorithm + Send),
+    env: &hdsac_sim::EnvConfig,
+    episodes: u64,
+) -> Result<RunSummary> {
+    let mut env = Env::generated(env.clone())?;
+    let mut driver = PolicyDriver::new(algo, true)?;
+    let r = run(
+        &mut env,
+        &mut driver,
+        None,
+        ScenarioSet::TEST,
+        episodes,
+        &mut NoObserver,
+    )?;
+    Ok(r.summary)
 }
 
 /// `runs/online-<unix seconds>`.
@@ -427,6 +460,46 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         &session.vehicle.curve,
         &session.learner.metrics,
     )?;
+
+    // Choosing the policy on held-out maps of the native simulator (a MetaDrive session's
+    // policy is judged on MetaDrive alone).
+    let validation = if cfg.validation.episodes > 0 && args.vehicle == VehicleKind::Native {
+        let at = (
+            steps_before + session.learner.report.transitions,
+            session.learner.report.updates_total,
+        );
+        let v = super::validation::validate(
+            session.learner.algo.as_mut(),
+            at,
+            &session.learner.snapshots,
+            &cfg.env,
+            &cfg.validation,
+        )?;
+        super::validation::write(out, &v, &cfg.validation)?;
+        Some(v)
+    } else {
+        None
+    };
+    let mut selected = match (&validation, cfg.validation.select) {
+        (Some(v), true) => super::validation::best_algorithm(
+            session.learner.algo.as_ref(),
+            v,
+            &session.learner.snapshots,
+        )?,
+        _ => None,
+    };
+    if let (Some(algo), Some(point)) = (&selected, validation.as_ref().and_then(|v| v.best_point()))
+    {
+        let mut why = provenance.clone();
+        why.push(format!(
+            "policy: the snapshot of update {} ({} transitions), best on validation {}..={}",
+            point.updates,
+            point.transitions,
+            cfg.validation.scenarios.first,
+            cfg.validation.scenarios.last
+        ));
+        save_checkpoint(&out.join(BEST_CHECKPOINT), algo.as_ref(), None, &why)?;
+    }
     let wall_seconds = started.elapsed().as_secs_f64();
 
     let eval = if args.eval_episodes > 0 && args.vehicle == VehicleKind::Metadrive {
@@ -440,20 +513,30 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
             &out.join("eval-metadrive.log"),
         )?)
     } else if args.eval_episodes > 0 {
-        let mut env = Env::generated(cfg.env.clone())?;
-        let mut driver = PolicyDriver::new(session.learner.algo.as_mut(), true)?;
-        let r = run(
-            &mut env,
-            &mut driver,
-            None,
-            ScenarioSet::TEST,
-            args.eval_episodes,
-            &mut NoObserver,
-        )?;
-        Some(r.summary)
+        let algo = match selected.as_mut() {
+            Some(b) => b.as_mut(),
+            None => session.learner.algo.as_mut(),
+        };
+        Some(evaluate_on_test(algo, &cfg.env, args.eval_episodes)?)
     } else {
         None
     };
+    // The final policy on `test` too when another one was chosen, so both are on record.
+    let final_eval = match (&selected, args.eval_episodes) {
+        (Some(_), n) if n > 0 => Some(evaluate_on_test(
+            session.learner.algo.as_mut(),
+            &cfg.env,
+            n,
+        )?),
+        _ => None,
+    };
+    let evaluated = validation.as_ref().and_then(|v| {
+        if selected.is_some() {
+            v.best_point()
+        } else {
+            v.points.last()
+        }
+    });
     let v = &session.vehicle;
     let e = eval.unwrap_or_default();
     let before = prev.map(|p| p.summary).unwrap_or_default();
@@ -470,6 +553,9 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         success_rate: e.success_rate,
         episodic_return: e.episodic_return,
         episodic_cost: e.episodic_cost,
+        policy_updates: evaluated.map_or(session.learner.report.updates_total, |p| p.updates),
+        validation_success_rate: evaluated.map(|p| p.summary.success_rate),
+        final_success_rate: final_eval.map(|f| f.success_rate),
     };
     let full = serde_json::json!({
         "summary": summary,
@@ -480,6 +566,8 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         "assembly": session.learner.assembly,
         "recorder": session.recorder,
         "eval": eval,
+        "final_eval": final_eval,
+        "validation": validation,
         "actor_latency_p50_us": v.latency_quantile_us(0.5),
         "actor_latency_p99_us": v.latency_quantile_us(0.99),
         "locators": session.locators,
@@ -567,10 +655,28 @@ pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
             format!("{p50:.0} / {p99:.0}"),
         );
     }
+    if let Some(v) = s0.validation_success_rate {
+        s.row(
+            "policy evaluated",
+            match s0.final_success_rate {
+                Some(_) => format!(
+                    "update {} (best on validation: success {v:.2})",
+                    s0.policy_updates
+                ),
+                None => format!(
+                    "final, update {} (validation success {v:.2})",
+                    s0.policy_updates
+                ),
+            },
+        );
+    }
     if r.eval.is_some() {
         s.float("test success rate", s0.success_rate)
             .float("test episodic return", s0.episodic_return)
             .float("test episodic cost", s0.episodic_cost);
+        if let Some(f) = s0.final_success_rate {
+            s.float("test success rate, final policy", f);
+        }
     }
     s.float("wall seconds", s0.wall_seconds)
         .row("results", r.out.display());

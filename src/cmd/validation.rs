@@ -1,0 +1,283 @@
+//! Choosing a session's policy on held-out maps (`[validation]`): every snapshot the learner
+//! kept (`learner.snapshot_every`) and the final policy drive the validation scenarios alone
+//! (native simulator, no human, the policy's mean action); the best is the one `test` then
+//! judges. Written next to the results as `validation.csv` and `validation.png/.svg`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use hdsac_online::config::ValidationConfig;
+use hdsac_online::learner::PolicySnapshot;
+use hdsac_online::policy::apply_policy;
+use hdsac_online::session::clone_algorithm;
+use hdsac_sim::rollout::{NoObserver, RunSummary, run};
+use hdsac_sim::{Env, EnvConfig};
+use hdsac_train::Algorithm;
+
+use crate::plot::{Panel, plot_panels};
+use crate::policy_driver::PolicyDriver;
+
+/// One policy's validation.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ValidationPoint {
+    /// Transitions received and updates taken (all sessions) when the policy was taken.
+    pub transitions: u64,
+    pub updates: u64,
+    /// The session's final policy (not a snapshot).
+    pub is_final: bool,
+    pub summary: RunSummary,
+}
+
+/// Every policy's validation, oldest first, and which one is best.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Validation {
+    pub points: Vec<ValidationPoint>,
+    pub best: usize,
+}
+
+impl Validation {
+    #[must_use]
+    pub fn best_point(&self) -> Option<&ValidationPoint> {
+        self.points.get(self.best)
+    }
+}
+
+/// Index of the best point: highest success rate, then highest return; the later one on a tie
+/// (it has trained on more).
+fn best_index(points: &[ValidationPoint]) -> usize {
+    let mut best = 0;
+    for (i, p) in points.iter().enumerate() {
+        let b = &points[best].summary;
+        let s = &p.summary;
+        if (s.success_rate, s.episodic_return) >= (b.success_rate, b.episodic_return) {
+            best = i;
+        }
+    }
+    best
+}
+
+fn drive(
+    algo: &mut (dyn Algorithm + Send),
+    env: &mut Env,
+    cfg: &ValidationConfig,
+) -> Result<RunSummary> {
+    let mut driver = PolicyDriver::new(algo, true)?;
+    let r = run(
+        env,
+        &mut driver,
+        None,
+        cfg.scenarios,
+        cfg.episodes,
+        &mut NoObserver,
+    )
+    .context("running validation episodes")?;
+    Ok(r.summary)
+}
+
+/// Validates `snapshots` (each put into a copy of `last`) and then `last` itself, taken at
+/// `last_at` (transitions, updates).
+///
+/// # Errors
+/// A snapshot that does not fit the algorithm, env failures.
+pub fn validate(
+    last: &mut (dyn Algorithm + Send),
+    last_at: (u64, u64),
+    snapshots: &[PolicySnapshot],
+    env: &EnvConfig,
+    cfg: &ValidationConfig,
+) -> Result<Validation> {
+    let mut env = Env::generated(env.clone())?;
+    let mut points = Vec::with_capacity(snapshots.len() + 1);
+    let mut copy = clone_algorithm(last)?;
+    for s in snapshots {
+        apply_policy(copy.as_mut(), &s.policy)
+            .with_context(|| format!("loading the policy snapshot of update {}", s.updates))?;
+        points.push(ValidationPoint {
+            transitions: s.transitions,
+            updates: s.updates,
+            is_final: false,
+            summary: drive(copy.as_mut(), &mut env, cfg)?,
+        });
+    }
+    // The last snapshot may be the final policy itself (updates a multiple of the interval).
+    if points.last().is_none_or(|p| p.updates != last_at.1) {
+        points.push(ValidationPoint {
+            transitions: last_at.0,
+            updates: last_at.1,
+            is_final: true,
+            summary: drive(last, &mut env, cfg)?,
+        });
+    } else if let Some(p) = points.last_mut() {
+        p.is_final = true;
+    }
+    let best = best_index(&points);
+    Ok(Validation { points, best })
+}
+
+/// A copy of `last` driving with the best point's policy (`None`: the final policy is best).
+///
+/// # Errors
+/// As [`apply_policy`].
+pub fn best_algorithm(
+    last: &(dyn Algorithm + Send),
+    validation: &Validation,
+    snapshots: &[PolicySnapshot],
+) -> Result<Option<Box<dyn Algorithm + Send>>> {
+    let Some(best) = validation.best_point().filter(|p| !p.is_final) else {
+        return Ok(None);
+    };
+    let Some(snapshot) = snapshots.iter().find(|s| s.updates == best.updates) else {
+        return Ok(None);
+    };
+    let mut copy = clone_algorithm(last)?;
+    apply_policy(copy.as_mut(), &snapshot.policy)?;
+    Ok(Some(copy))
+}
+
+const HEADER: &str =
+    "transitions,updates,final,best,success_rate,episodic_return,episodic_cost,route_completion";
+
+/// Writes `validation.csv` and draws `validation.png/.svg` in `out`.
+///
+/// # Errors
+/// IO or drawing failures.
+pub fn write(out: &Path, v: &Validation, cfg: &ValidationConfig) -> Result<()> {
+    let mut text = String::from(HEADER);
+    text.push('\n');
+    for (i, p) in v.points.iter().enumerate() {
+        let s = &p.summary;
+        text.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            p.transitions,
+            p.updates,
+            p.is_final,
+            i == v.best,
+            s.success_rate,
+            s.episodic_return,
+            s.episodic_cost,
+            s.route_completion
+        ));
+    }
+    hdsac_train::checkpoint::write_atomic(&out.join("validation.csv"), text.as_bytes())?;
+    let x = |p: &ValidationPoint| p.transitions as f64;
+    let series = |f: fn(&RunSummary) -> f64| -> Vec<(f64, f64)> {
+        v.points.iter().map(|p| (x(p), f(&p.summary))).collect()
+    };
+    let panels = vec![
+        Panel::new("success rate", "environment step")
+            .line("success", series(|s| s.success_rate))
+            .line("route completion", series(|s| s.route_completion)),
+        Panel::new("episodic cost", "environment step").line("cost", series(|s| s.episodic_cost)),
+    ];
+    let title = format!(
+        "the policy alone on {}..={} ({} episodes) over training",
+        cfg.scenarios.first, cfg.scenarios.last, cfg.episodes
+    );
+    for ext in ["png", "svg"] {
+        plot_panels(&out.join(format!("validation.{ext}")), &title, &panels, 2)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(updates: u64, success_rate: f64, episodic_return: f64) -> ValidationPoint {
+        ValidationPoint {
+            transitions: updates,
+            updates,
+            is_final: false,
+            summary: RunSummary {
+                success_rate,
+                episodic_return,
+                ..RunSummary::default()
+            },
+        }
+    }
+
+    fn tiny(seed: u64) -> Box<dyn Algorithm + Send> {
+        use hdsac_train::{AlgoKind, registry};
+        let overrides = serde_json::json!({"hidden": [8, 8], "seed": seed});
+        let config = registry::resolve_config(AlgoKind::Hdsac, Some(&overrides)).unwrap();
+        let dims = hdsac_dataset::Dims {
+            obs: hdsac_sim::observation::OBS_DIM,
+            action: 2,
+        };
+        registry::build(AlgoKind::Hdsac, dims, &config).unwrap()
+    }
+
+    #[test]
+    fn the_chosen_snapshot_is_the_policy_of_the_best_algorithm() {
+        let early = tiny(1);
+        let last = tiny(2);
+        let bytes = |a: &dyn Algorithm| hdsac_online::policy::update_bytes(a).unwrap();
+        assert_ne!(bytes(early.as_ref()), bytes(last.as_ref()));
+        let snapshots = vec![PolicySnapshot {
+            transitions: 10,
+            updates: 5,
+            policy: bytes(early.as_ref()),
+        }];
+        let mut final_point = point(9, 0.0, 0.0);
+        final_point.is_final = true;
+        let v = Validation {
+            points: vec![point(5, 0.5, 0.0), final_point.clone()],
+            best: 0,
+        };
+        let best = best_algorithm(last.as_ref(), &v, &snapshots)
+            .unwrap()
+            .unwrap();
+        assert_eq!(bytes(best.as_ref()), snapshots[0].policy);
+        // The final policy best: nothing to copy.
+        let v = Validation {
+            points: vec![point(5, 0.5, 0.0), final_point],
+            best: 1,
+        };
+        assert!(
+            best_algorithm(last.as_ref(), &v, &snapshots)
+                .unwrap()
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn validate_drives_every_snapshot_and_the_final_policy_once() {
+        let mut last = tiny(2);
+        let snapshots = [5, 10].map(|u| PolicySnapshot {
+            transitions: 2 * u,
+            updates: u,
+            policy: hdsac_online::policy::update_bytes(tiny(u).as_ref()).unwrap(),
+        });
+        let env = EnvConfig {
+            horizon: Some(20),
+            ..EnvConfig::default()
+        };
+        let cfg = ValidationConfig {
+            episodes: 2,
+            ..ValidationConfig::default()
+        };
+        let v = validate(last.as_mut(), (30, 12), &snapshots, &env, &cfg).unwrap();
+        let at: Vec<_> = v.points.iter().map(|p| (p.updates, p.is_final)).collect();
+        assert_eq!(at, [(5, false), (10, false), (12, true)]);
+        assert!(v.points.iter().all(|p| p.summary.episode_length > 0.0));
+        // the final policy taken at a snapshot point is that point, marked final
+        let v = validate(last.as_mut(), (20, 10), &snapshots, &env, &cfg).unwrap();
+        let at: Vec<_> = v.points.iter().map(|p| (p.updates, p.is_final)).collect();
+        assert_eq!(at, [(5, false), (10, true)]);
+    }
+
+    #[test]
+    fn best_is_highest_success_then_return_then_latest() {
+        let p = [
+            point(1, 0.5, 10.0),
+            point(2, 0.7, 5.0),
+            point(3, 0.7, 9.0),
+            point(4, 0.6, 99.0),
+            point(5, 0.7, 9.0),
+        ];
+        assert_eq!(best_index(&p), 4);
+        assert_eq!(best_index(&p[..4]), 2);
+        assert_eq!(best_index(&p[..2]), 1);
+        assert_eq!(best_index(&p[..1]), 0);
+    }
+}
