@@ -2,7 +2,7 @@
 //! one with probability `accident_prob`, in the second half of one of its main route roads:
 //! - 1/3: a cone zone on the outermost lane, 10 m long, a cone every 2 m in three rows;
 //! - else 1/2: a broken-down vehicle with a warning triangle 10 m behind it, on a random lane;
-//! - else 1/2: a barrier across one random lane.
+//! - else 1/2: a barrier (2 m wide, at the lane's centre) across one random lane.
 //!
 //! A scene occupies one lane, and only roads with at least two lanes get one, so the route is
 //! never closed.
@@ -12,9 +12,15 @@ use super::{BlockKind, ObjectKind, StaticObject};
 use crate::geom::OrientedBox;
 use rand::Rng;
 
-pub(crate) const CONE_SIZE: f64 = 0.5;
-pub(crate) const TRIANGLE_SIZE: f64 = 0.5;
-pub(crate) const BARRIER_DEPTH: f64 = 0.8;
+/// Square footprints of MetaDrive's cylinders (component/static_object/traffic_object.py):
+/// `TrafficCone.RADIUS` 0.2 and `TrafficWarning.RADIUS` 0.5, so 0.4 m and 1.0 m across, what
+/// the lidar sees of them head-on.
+pub(crate) const CONE_SIZE: f64 = 0.4;
+pub(crate) const TRIANGLE_SIZE: f64 = 1.0;
+/// MetaDrive's `TrafficBarrier` box: 0.3 m along the lane, 2.0 m across it (its `LENGTH` lies
+/// along the object's panda y axis, which a heading of 0 points across the lane), centred.
+pub(crate) const BARRIER_DEPTH: f64 = 0.3;
+pub(crate) const BARRIER_WIDTH: f64 = 2.0;
 pub(crate) const BROKEN_VEHICLE_LENGTH: f64 = 4.5;
 pub(crate) const BROKEN_VEHICLE_WIDTH: f64 = 1.9;
 const CONE_ZONE_LENGTH: f64 = 10.0;
@@ -105,7 +111,7 @@ fn object(
     let (length, width) = match kind {
         ObjectKind::Cone => (CONE_SIZE, CONE_SIZE),
         ObjectKind::WarningTriangle => (TRIANGLE_SIZE, TRIANGLE_SIZE),
-        ObjectKind::Barrier => (BARRIER_DEPTH, l.width),
+        ObjectKind::Barrier => (BARRIER_DEPTH, BARRIER_WIDTH.min(l.width)),
         ObjectKind::BrokenDownVehicle => (BROKEN_VEHICLE_LENGTH, BROKEN_VEHICLE_WIDTH),
     };
     Some(StaticObject {
