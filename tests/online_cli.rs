@@ -129,6 +129,15 @@ batch = { human = 16, novice = 16 }
     assert_eq!(back.learner.warmup, 40);
     assert_eq!(back.algo["hidden"], serde_json::json!([32, 32]));
     assert!(back.algo.contains_key("proxy_bound"), "{used}");
+    // ... with the values the session trained with, the live defaults included (a rerun from
+    // this file trains the same way).
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("checkpoint/manifest.json")).unwrap())
+            .unwrap();
+    for lr_alpha in [&back.algo["lr_alpha"], &manifest["config"]["lr_alpha"]] {
+        let a = lr_alpha.as_f64().unwrap();
+        assert!((a - 5e-3).abs() < 1e-8, "{a}: {used}");
+    }
     let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
     assert_eq!(cols.len(), 200);
     assert_eq!(info.recordings.len(), 1);

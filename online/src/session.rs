@@ -96,7 +96,23 @@ impl std::fmt::Debug for SessionAlgo {
     }
 }
 
-/// A fresh H-DSAC of `dims`: [`LIVE_ALGO_DEFAULTS`], then the session's `[algo]` overrides.
+/// The full config of a fresh session's H-DSAC: [`LIVE_ALGO_DEFAULTS`], then the session's
+/// `[algo]` overrides (what [`build_algorithm`] builds, and what the session file next to the
+/// results records).
+///
+/// # Errors
+/// Unknown override keys or values of the wrong type.
+pub fn fresh_algo_config(cfg: &SessionConfig) -> Result<serde_json::Value, OnlineError> {
+    let mut merged: serde_json::Map<String, serde_json::Value> = LIVE_ALGO_DEFAULTS
+        .iter()
+        .map(|&(k, v)| (k.to_owned(), serde_json::json!(v)))
+        .collect();
+    merged.extend(cfg.algo.clone());
+    let overrides = serde_json::Value::Object(merged);
+    Ok(registry::resolve_config(AlgoKind::Hdsac, Some(&overrides))?)
+}
+
+/// A fresh H-DSAC of `dims` with [`fresh_algo_config`].
 ///
 /// # Errors
 /// Unknown override keys or values of the wrong type.
@@ -104,13 +120,7 @@ pub fn build_algorithm(
     cfg: &SessionConfig,
     dims: Dims,
 ) -> Result<Box<dyn Algorithm + Send>, OnlineError> {
-    let mut merged: serde_json::Map<String, serde_json::Value> = LIVE_ALGO_DEFAULTS
-        .iter()
-        .map(|&(k, v)| (k.to_owned(), serde_json::json!(v)))
-        .collect();
-    merged.extend(cfg.algo.clone());
-    let overrides = serde_json::Value::Object(merged);
-    let config = registry::resolve_config(AlgoKind::Hdsac, Some(&overrides))?;
+    let config = fresh_algo_config(cfg)?;
     Ok(registry::build(AlgoKind::Hdsac, dims, &config)?)
 }
 

@@ -18,7 +18,6 @@ use hdsac_online::session::SessionResult;
 use hdsac_online::{SessionAlgo, SessionConfig, run_session};
 use hdsac_sim::rollout::{NoObserver, RunSummary, run};
 use hdsac_sim::{Env, ScenarioSet};
-use hdsac_train::AlgoKind;
 use hdsac_train::{registry, save_checkpoint};
 
 use super::metadrive::{Bridge, VehicleKind};
@@ -382,10 +381,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     };
     let algo_config = match &algo {
         SessionAlgo::Loaded { algo, .. } => algo.state().config,
-        SessionAlgo::Fresh => registry::resolve_config(
-            AlgoKind::Hdsac,
-            Some(&serde_json::Value::Object(cfg.algo.clone())),
-        )?,
+        SessionAlgo::Fresh => hdsac_online::session::fresh_algo_config(&cfg)?,
     };
     hdsac_train::checkpoint::write_atomic(
         &out.join("config.toml"),
