@@ -16,12 +16,11 @@ use hdsac_online::fleet::WorkerSpec;
 use hdsac_online::learner::Resume;
 use hdsac_online::session::SessionResult;
 use hdsac_online::{SessionAlgo, SessionConfig, run_session};
-use hdsac_sim::rollout::{NoObserver, RunSummary, run};
+use hdsac_sim::rollout::RunSummary;
 use hdsac_sim::{Env, ScenarioSet};
 use hdsac_train::{registry, save_checkpoint};
 
 use super::metadrive::{Bridge, VehicleKind};
-use crate::policy_driver::PolicyDriver;
 use crate::report::{Summary, progress};
 
 /// A live session on the `train` scenarios with the simulated human.
@@ -146,16 +145,7 @@ fn evaluate_on_test(
     episodes: u64,
 ) -> Result<RunSummary> {
     let mut env = Env::generated(env.clone())?;
-    let mut driver = PolicyDriver::new(algo, true)?;
-    let r = run(
-        &mut env,
-        &mut driver,
-        None,
-        ScenarioSet::TEST,
-        episodes,
-        &mut NoObserver,
-    )?;
-    Ok(r.summary)
+    super::validation::drive_alone(algo, &mut env, ScenarioSet::TEST, episodes)
 }
 
 /// `runs/online-<unix seconds>`.

@@ -11,7 +11,7 @@ use hdsac_online::learner::PolicySnapshot;
 use hdsac_online::policy::apply_policy;
 use hdsac_online::session::clone_algorithm;
 use hdsac_sim::rollout::{NoObserver, RunSummary, run};
-use hdsac_sim::{Env, EnvConfig};
+use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use hdsac_train::Algorithm;
 
 use crate::plot::{Panel, plot_panels};
@@ -56,21 +56,24 @@ fn best_index(points: &[ValidationPoint]) -> usize {
     best
 }
 
-fn drive(
+/// `episodes` episodes of `algo`'s deterministic policy alone (no human) on `scenarios`.
+///
+/// # Errors
+/// A policy that does not fit the simulator, env failures.
+pub fn drive_alone(
     algo: &mut (dyn Algorithm + Send),
     env: &mut Env,
-    cfg: &ValidationConfig,
+    scenarios: ScenarioSet,
+    episodes: u64,
 ) -> Result<RunSummary> {
     let mut driver = PolicyDriver::new(algo, true)?;
-    let r = run(
-        env,
-        &mut driver,
-        None,
-        cfg.scenarios,
-        cfg.episodes,
-        &mut NoObserver,
-    )
-    .context("running validation episodes")?;
+    let r =
+        run(env, &mut driver, None, scenarios, episodes, &mut NoObserver).with_context(|| {
+            format!(
+                "running episodes on {}..={}",
+                scenarios.first, scenarios.last
+            )
+        })?;
     Ok(r.summary)
 }
 
@@ -96,7 +99,7 @@ pub fn validate(
             transitions: s.transitions,
             updates: s.updates,
             is_final: false,
-            summary: drive(copy.as_mut(), &mut env, cfg)?,
+            summary: drive_alone(copy.as_mut(), &mut env, cfg.scenarios, cfg.episodes)?,
         });
     }
     // The last snapshot may be the final policy itself (updates a multiple of the interval).
@@ -105,7 +108,7 @@ pub fn validate(
             transitions: last_at.0,
             updates: last_at.1,
             is_final: true,
-            summary: drive(last, &mut env, cfg)?,
+            summary: drive_alone(last, &mut env, cfg.scenarios, cfg.episodes)?,
         });
     } else if let Some(p) = points.last_mut() {
         p.is_final = true;
