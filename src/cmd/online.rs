@@ -21,6 +21,7 @@ use hdsac_sim::{Env, ScenarioSet};
 use hdsac_train::{registry, save_checkpoint};
 
 use super::metadrive::{Bridge, VehicleKind};
+use super::validation::drive_alone;
 use crate::report::{Summary, progress};
 
 /// A live session on the `train` scenarios with the simulated human.
@@ -137,16 +138,6 @@ pub struct OnlineSummary {
 /// Where a session keeps the checkpoint whose policy `[validation]` chose (the final critics
 /// and optimiser, for evaluation; `--resume` and `--init` take `checkpoint/`).
 pub const BEST_CHECKPOINT: &str = "checkpoint-best";
-
-/// The deterministic policy of `algo` on `test` (native simulator, no human).
-fn evaluate_on_test(
-    algo: &mut (dyn hdsac_train::Algorithm + Send),
-    env: &hdsac_sim::EnvConfig,
-    episodes: u64,
-) -> Result<RunSummary> {
-    let mut env = Env::generated(env.clone())?;
-    super::validation::drive_alone(algo, &mut env, ScenarioSet::TEST, episodes)
-}
 
 /// `runs/online-<unix seconds>`.
 fn default_out() -> PathBuf {
@@ -278,6 +269,8 @@ pub struct OnlineRun {
     pub summary: OnlineSummary,
     pub session: SessionResult,
     pub eval: Option<RunSummary>,
+    /// `[validation]` chose a snapshot over the final policy (`summary.policy_updates` is its).
+    pub chose_snapshot: bool,
     pub out: PathBuf,
 }
 
@@ -488,6 +481,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     }
     let wall_seconds = started.elapsed().as_secs_f64();
 
+    let mut test_env = None;
     let eval = if args.eval_episodes > 0 && args.vehicle == VehicleKind::Metadrive {
         let policy = hdsac_online::session::clone_algorithm(session.learner.algo.as_ref())?;
         Some(super::metadrive::evaluate(
@@ -503,21 +497,30 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
             Some(b) => b.as_mut(),
             None => session.learner.algo.as_mut(),
         };
-        Some(evaluate_on_test(algo, &cfg.env, args.eval_episodes)?)
+        let env = test_env.insert(Env::generated(cfg.env.clone())?);
+        Some(drive_alone(
+            algo,
+            env,
+            ScenarioSet::TEST,
+            args.eval_episodes,
+        )?)
     } else {
         None
     };
-    // The final policy on `test` too when another one was chosen, so both are on record.
-    let final_eval = match (&selected, args.eval_episodes) {
-        (Some(_), n) if n > 0 => Some(evaluate_on_test(
+    // The final policy on `test` too when another one was chosen, so both are on record (on
+    // the same env: each episode resets it from its seed).
+    let final_eval = match (&selected, test_env.as_mut()) {
+        (Some(_), Some(env)) => Some(drive_alone(
             session.learner.algo.as_mut(),
-            &cfg.env,
-            n,
+            env,
+            ScenarioSet::TEST,
+            args.eval_episodes,
         )?),
         _ => None,
     };
+    let chose_snapshot = selected.is_some();
     let evaluated = validation.as_ref().and_then(|v| {
-        if selected.is_some() {
+        if chose_snapshot {
             v.best_point()
         } else {
             v.points.last()
@@ -568,6 +571,7 @@ pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
         summary,
         session,
         eval,
+        chose_snapshot,
         out: out.clone(),
     })
 }
@@ -644,15 +648,16 @@ pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
     if let Some(v) = s0.validation_success_rate {
         s.row(
             "policy evaluated",
-            match s0.final_success_rate {
-                Some(_) => format!(
+            if r.chose_snapshot {
+                format!(
                     "update {} (best on validation: success {v:.2})",
                     s0.policy_updates
-                ),
-                None => format!(
+                )
+            } else {
+                format!(
                     "final, update {} (validation success {v:.2})",
                     s0.policy_updates
-                ),
+                )
             },
         );
     }
