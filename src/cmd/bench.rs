@@ -48,8 +48,8 @@ pub struct BenchTrainArgs {
     /// Side of the square reference matmul (n x n x n, single thread).
     #[arg(long, default_value_t = 1024)]
     pub matmul_n: usize,
-    /// Print one JSON object (grad_steps_per_second, step_gflops, matmul_gflops, inference_us,
-    /// ...) instead of the table.
+    /// Print one JSON object (grad_steps_per_second, serial_grad_steps_per_second,
+    /// parallel_speedup, step_gflops, matmul_gflops, inference_us, ...) instead of the table.
     #[arg(long)]
     pub json: bool,
 }
@@ -124,8 +124,23 @@ fn bench_train(args: &BenchTrainArgs) -> anyhow::Result<()> {
         format_float(r.matmul_gflops),
     ]);
     g.push([
-        "H-DSAC gradient steps/s".to_owned(),
+        "H-DSAC gradient steps/s, critics one after the other (baseline)".to_owned(),
+        format_float(r.serial_grad_steps_per_second),
+    ]);
+    g.push([
+        format!(
+            "H-DSAC gradient steps/s, {} (the learner's default)",
+            if r.parallel_critics {
+                "twin critics on 2 threads"
+            } else {
+                "one core: critics one after the other"
+            }
+        ),
         format_float(r.grad_steps_per_second),
+    ]);
+    g.push([
+        "speed-up over the baseline".to_owned(),
+        format!("{:.2}", r.parallel_speedup),
     ]);
     g.push([
         "H-DSAC step (GFLOP/s)".to_owned(),

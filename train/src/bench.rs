@@ -53,6 +53,14 @@ pub struct BenchReport {
     pub flops_per_step: f64,
     /// step_gflops / matmul_gflops.
     pub fraction_of_matmul: f64,
+    /// Whether `grad_steps_per_second` ran the twin critics on two threads (the learner's
+    /// default where the machine has two cores).
+    pub parallel_critics: bool,
+    /// The same step with the twin critics one after the other, measured in the same
+    /// interleaved rounds (the single-thread baseline).
+    pub serial_grad_steps_per_second: f64,
+    /// grad_steps_per_second / serial_grad_steps_per_second.
+    pub parallel_speedup: f64,
     pub formula: String,
 }
 
@@ -130,11 +138,15 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
     let buffers = synthetic_buffers(dims, 4096, 1);
     let mut algo = Hdsac::new(dims, cfg);
     train_offline(&mut algo, &buffers, opt.warmup_steps, 7, |_, _| {})?;
+    let parallel = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
+    algo.set_parallel(parallel);
+    let mut serial = algo.clone();
+    serial.set_parallel(false);
     // The machine is shared: the step and the matmul baseline are measured in interleaved
     // rounds, and each rate is its best round, so both see the same conditions.
     let rounds = 5_u64.min(opt.steps.max(1));
     let per_round = opt.steps.div_ceil(rounds).max(1);
-    let (mut total_steps, mut total_secs) = (0_u64, 0.0_f64);
+    let (mut total_steps, mut total_secs, mut serial_secs) = (0_u64, 0.0_f64, 0.0_f64);
     let (mut best_sps, mut mm) = (0.0_f64, 0.0_f64);
     for _ in 0..rounds {
         mm = mm.max(matmul_gflops(opt.matmul_n));
@@ -144,8 +156,12 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
         best_sps = best_sps.max(per_round as f64 / secs);
         total_steps += per_round;
         total_secs += secs;
+        let t = Instant::now();
+        train_offline(&mut serial, &buffers, per_round, 7, |_, _| {})?;
+        serial_secs += t.elapsed().as_secs_f64();
     }
     let sps = total_steps as f64 / total_secs;
+    let serial_sps = total_steps as f64 / serial_secs;
     let f_crit = algo.step_flops(rows, false) as f64;
     let f_pol = algo.step_flops(rows, true) as f64;
     let flops = f_crit + (f_pol - f_crit) / delay;
@@ -177,6 +193,9 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
         inference_us,
         flops_per_step: flops,
         fraction_of_matmul: step_gflops / mm,
+        parallel_critics: parallel,
+        serial_grad_steps_per_second: serial_sps,
+        parallel_speedup: sps / serial_sps,
         formula,
     })
 }

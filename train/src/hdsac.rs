@@ -137,7 +137,8 @@ struct Work {
     y: Vec<f32>,
     y_hat: Vec<f32>,
     td_mask: Vec<f32>,
-    d_out: Vec<f32>,
+    /// Each critic's output gradient.
+    d_out: [Vec<f32>; 2],
     pi_out: Vec<f32>,
     act: Vec<f32>,
     logp: Vec<f32>,
@@ -169,6 +170,9 @@ pub struct Hdsac {
     obs_norm: Option<InputNorm>,
     steps: u64,
     rng: ChaCha8Rng,
+    /// The twin critics' halves of each step run on two threads (a compute setting, not part
+    /// of the method: the results are bit-identical either way).
+    parallel: bool,
     w: Work,
 }
 
@@ -208,6 +212,9 @@ impl Hdsac {
             obs_norm: None,
             steps: 0,
             rng,
+            // Two threads pay on any machine with a second core: each half is ~20 ms of
+            // matmuls at the paper's sizes against ~20 us to start a scoped thread.
+            parallel: std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2),
             dims,
             cfg,
             w: Work::default(),
@@ -243,6 +250,12 @@ impl Hdsac {
             net.set_input_norm(norm.clone());
         }
         self.obs_norm = norm;
+    }
+
+    /// Runs the twin critics' halves of each step on two threads (`true`, the default where
+    /// the machine has two cores) or one after the other.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
     }
 
     /// The online critics (read-only, for inspection and tests).
@@ -307,8 +320,8 @@ impl Hdsac {
             w.next_sigma[k].resize(n, 0.0);
             w.q_pi[k].resize(n, 0.0);
             w.dx[k].resize(n * (self.dims.obs + ad), 0.0);
+            w.d_out[k].resize(2 * n * 2, 0.0);
         }
-        w.d_out.resize(2 * n * 2, 0.0);
         w.pi_out.resize(n * 2 * ad, 0.0);
         w.d_pi.resize(n * 2 * ad, 0.0);
     }
@@ -333,20 +346,23 @@ impl Hdsac {
             &mut self.w.next_act,
             &mut self.w.next_logp,
         );
-        for k in 0..2 {
-            fill_obs_act(
-                self.q_target[k].input_mut(n),
-                &b.next_obs,
-                &self.w.next_act,
-                od,
-                ad,
-            );
-            let o = self.q_target[k].forward_filled();
+        let next_act = &self.w.next_act;
+        let target_critic = |q: &mut Mlp, mu: &mut [f32], sigma: &mut [f32]| {
+            fill_obs_act(q.input_mut(n), &b.next_obs, next_act, od, ad);
+            let o = q.forward_filled();
             for r in 0..n {
-                self.w.next_mu[k][r] = o[2 * r];
-                self.w.next_sigma[k][r] = softplus(o[2 * r + 1]);
+                mu[r] = o[2 * r];
+                sigma[r] = softplus(o[2 * r + 1]);
             }
-        }
+        };
+        let [t0, t1] = &mut self.q_target;
+        let [mu0, mu1] = &mut self.w.next_mu;
+        let [s0, s1] = &mut self.w.next_sigma;
+        both(
+            self.parallel,
+            || target_critic(t0, mu0, s0),
+            || target_critic(t1, mu1, s1),
+        );
         Self::fill_normal(&mut self.rng, &mut self.w.eps_z);
         let c = self.cfg.eps_clip;
         for r in 0..n {
@@ -370,93 +386,36 @@ impl Hdsac {
         }
     }
 
-    /// Critic `k`'s loss on the batch; leaves its gradient in `q[k].grads`.
-    /// Rows `0..n` hold `(s, a_b)` (TD and PV human), rows `n..2n` `(s, a_n)` (PV novice).
-    fn critic_step(&mut self, k: usize, b: &Batch, m: &mut UpdateMetrics) {
-        let n = b.len;
-        let (od, ad) = (self.dims.obs, self.dims.action);
-        let pv = self.cfg.proxy_values;
-        let rows = if pv { 2 * n } else { n };
-        {
-            let inp = self.q[k].input_mut(rows);
-            let w = od + ad;
-            fill_obs_act(&mut inp[..n * w], &b.obs, &b.action_behavior, od, ad);
-            if pv {
-                fill_obs_act(&mut inp[n * w..], &b.obs, &b.action_novice, od, ad);
-            }
-        }
-        let out = self.q[k].forward_filled();
-        let mean_std = (0..n)
-            .map(|r| f64::from(softplus(out[2 * r + 1])))
-            .sum::<f64>() as f32
-            / n as f32;
-        // sigma_bar: EMA of the batch-mean std (detached), initialised by the first batch.
-        self.sigma_bar[k] = if self.sigma_bar_init {
-            (1.0 - self.cfg.tau) * self.sigma_bar[k] + self.cfg.tau * mean_std
-        } else {
-            mean_std
+    /// Both critics' losses on the batch (each on its own thread when `parallel`); leaves
+    /// their gradients in `q[k].grads` and their metrics in `m` (critic 1's statistics, both
+    /// critics' losses summed).
+    fn critic_steps(&mut self, b: &Batch, m: &mut UpdateMetrics) {
+        let shared = SharedCriticInputs {
+            cfg: &self.cfg,
+            dims: self.dims,
+            sigma_bar_init: self.sigma_bar_init,
+            y: &self.w.y,
+            y_hat: &self.w.y_hat,
+            td_mask: &self.w.td_mask,
         };
-        let p = CriticLossParams {
-            sigma_bar: self.sigma_bar[k],
-            b: self.cfg.variance_b,
-            clip: self.cfg.target_clip_sigmas,
-            ratio_clamp: (self.cfg.variance_ratio_clamp > 0.0).then(|| {
-                let c = self.cfg.variance_ratio_clamp.max(1.0);
-                (1.0 / c, c)
-            }),
-        };
-        let d_out = &mut self.w.d_out[..rows * 2];
-        d_out.iter_mut().for_each(|g| *g = 0.0);
-        // The one critic loss, applied per (action rows, target, mask).
-        let td = dsac_critic_term(
-            &out[..2 * n],
-            Target::Samples {
-                mean: &self.w.y,
-                sample: &self.w.y_hat,
-            },
-            &self.w.td_mask,
-            p,
-            n,
-            &mut d_out[..2 * n],
+        let [q0, q1] = &mut self.q;
+        let [sb0, sb1] = &mut self.sigma_bar;
+        let [d0, d1] = &mut self.w.d_out;
+        let (first, second) = both(
+            self.parallel,
+            || critic_step(q0, sb0, d0, b, &shared),
+            || critic_step(q1, sb1, d1, b, &shared),
         );
-        let mut pv_loss = 0.0;
-        if pv {
-            let bound = self.cfg.proxy_bound;
-            let (d_h, d_n) = d_out.split_at_mut(2 * n);
-            pv_loss += dsac_critic_term(
-                &out[..2 * n],
-                Target::Constant(bound),
-                &b.intervention,
-                p,
-                n,
-                d_h,
-            );
-            pv_loss += dsac_critic_term(
-                &out[2 * n..],
-                Target::Constant(-bound),
-                &b.intervention,
-                p,
-                n,
-                d_n,
-            );
-        }
-        if k == 0 {
-            m.mean_std = Some(mean_std);
-            let n_int: f32 = b.intervention.iter().sum();
-            if pv && n_int > 0.0 {
-                let qh: f32 = (0..n).map(|r| b.intervention[r] * out[2 * r]).sum();
-                let qn: f32 = (0..n).map(|r| b.intervention[r] * out[2 * (n + r)]).sum();
-                m.q_human = Some(qh / n_int);
-                m.q_novice = Some(qn / n_int);
+        m.mean_std = Some(first.mean_std);
+        m.q_human = first.q_human;
+        m.q_novice = first.q_novice;
+        for out in [first, second] {
+            *m.td_loss.get_or_insert(0.0) += out.td;
+            if self.cfg.proxy_values {
+                *m.pv_loss.get_or_insert(0.0) += out.pv;
             }
+            *m.critic_loss.get_or_insert(0.0) += out.td + out.pv;
         }
-        *m.td_loss.get_or_insert(0.0) += td;
-        if pv {
-            *m.pv_loss.get_or_insert(0.0) += pv_loss;
-        }
-        *m.critic_loss.get_or_insert(0.0) += td + pv_loss;
-        self.q[k].zero_grad();
-        self.q[k].backward(&self.w.d_out[..rows * 2], true, None);
     }
 
     /// Policy loss `mean(alpha log pi - min(mu1, mu2))` with critics frozen; leaves the
@@ -474,24 +433,41 @@ impl Hdsac {
             &mut self.w.act,
             &mut self.w.logp,
         );
-        for k in 0..2 {
-            fill_obs_act(self.q[k].input_mut(n), &b.obs, &self.w.act, od, ad);
-            let o = self.q[k].forward_filled();
+        let act = &self.w.act;
+        let q_of_policy_action = |q: &mut Mlp, q_pi: &mut [f32]| {
+            fill_obs_act(q.input_mut(n), &b.obs, act, od, ad);
+            let o = q.forward_filled();
             for r in 0..n {
-                self.w.q_pi[k][r] = o[2 * r];
+                q_pi[r] = o[2 * r];
             }
-        }
+        };
+        let [q0, q1] = &mut self.q;
+        let [qp0, qp1] = &mut self.w.q_pi;
+        both(
+            self.parallel,
+            || q_of_policy_action(q0, qp0),
+            || q_of_policy_action(q1, qp1),
+        );
         let inv = 1.0 / n as f32;
-        let mut loss = 0.0f64;
-        for k in 0..2 {
-            let d = &mut self.w.d_out[..2 * n];
+        // dQ/da through the critic with the lower mean at each row (critic k gets -1/n there).
+        let q_pi = &self.w.q_pi;
+        let grad_through = |k: usize, q: &mut Mlp, d: &mut [f32], dx: &mut [f32]| {
+            let d = &mut d[..2 * n];
             for r in 0..n {
-                let lower = usize::from(self.w.q_pi[1][r] < self.w.q_pi[0][r]);
+                let lower = usize::from(q_pi[1][r] < q_pi[0][r]);
                 d[2 * r] = if lower == k { -inv } else { 0.0 };
                 d[2 * r + 1] = 0.0;
             }
-            self.q[k].backward(&self.w.d_out[..2 * n], false, Some(&mut self.w.dx[k]));
-        }
+            q.backward(d, false, Some(dx));
+        };
+        let [d0, d1] = &mut self.w.d_out;
+        let [dx0, dx1] = &mut self.w.dx;
+        both(
+            self.parallel,
+            || grad_through(0, q0, d0, dx0),
+            || grad_through(1, q1, d1, dx1),
+        );
+        let mut loss = 0.0f64;
         for r in 0..n {
             let q = self.w.q_pi[0][r].min(self.w.q_pi[1][r]);
             loss += f64::from(alpha * self.w.logp[r] - q);
@@ -529,6 +505,143 @@ impl Hdsac {
     }
 }
 
+/// What both critics' steps read: the targets from `compute_targets` and the constants.
+struct SharedCriticInputs<'a> {
+    cfg: &'a HdsacConfig,
+    dims: Dims,
+    sigma_bar_init: bool,
+    y: &'a [f32],
+    y_hat: &'a [f32],
+    td_mask: &'a [f32],
+}
+
+/// One critic's losses and batch statistics from [`critic_step`].
+struct CriticStepOut {
+    td: f32,
+    pv: f32,
+    mean_std: f32,
+    q_human: Option<f32>,
+    q_novice: Option<f32>,
+}
+
+/// Critic `q`'s loss on the batch; leaves its gradient in `q.grads` and updates its
+/// `sigma_bar`. Rows `0..n` hold `(s, a_b)` (TD and PV human), rows `n..2n` `(s, a_n)` (PV
+/// novice); `d_out` is this critic's own output-gradient buffer (`4n` long).
+fn critic_step(
+    q: &mut Mlp,
+    sigma_bar: &mut f32,
+    d_out: &mut [f32],
+    b: &Batch,
+    s: &SharedCriticInputs<'_>,
+) -> CriticStepOut {
+    let n = b.len;
+    let (od, ad) = (s.dims.obs, s.dims.action);
+    let cfg = s.cfg;
+    let pv = cfg.proxy_values;
+    let rows = if pv { 2 * n } else { n };
+    {
+        let inp = q.input_mut(rows);
+        let w = od + ad;
+        fill_obs_act(&mut inp[..n * w], &b.obs, &b.action_behavior, od, ad);
+        if pv {
+            fill_obs_act(&mut inp[n * w..], &b.obs, &b.action_novice, od, ad);
+        }
+    }
+    let out = q.forward_filled();
+    let mean_std = (0..n)
+        .map(|r| f64::from(softplus(out[2 * r + 1])))
+        .sum::<f64>() as f32
+        / n as f32;
+    // sigma_bar: EMA of the batch-mean std (detached), initialised by the first batch.
+    *sigma_bar = if s.sigma_bar_init {
+        (1.0 - cfg.tau) * *sigma_bar + cfg.tau * mean_std
+    } else {
+        mean_std
+    };
+    let p = CriticLossParams {
+        sigma_bar: *sigma_bar,
+        b: cfg.variance_b,
+        clip: cfg.target_clip_sigmas,
+        ratio_clamp: (cfg.variance_ratio_clamp > 0.0).then(|| {
+            let c = cfg.variance_ratio_clamp.max(1.0);
+            (1.0 / c, c)
+        }),
+    };
+    let d_out = &mut d_out[..rows * 2];
+    d_out.iter_mut().for_each(|g| *g = 0.0);
+    // The one critic loss, applied per (action rows, target, mask).
+    let td = dsac_critic_term(
+        &out[..2 * n],
+        Target::Samples {
+            mean: s.y,
+            sample: s.y_hat,
+        },
+        s.td_mask,
+        p,
+        n,
+        &mut d_out[..2 * n],
+    );
+    let mut result = CriticStepOut {
+        td,
+        pv: 0.0,
+        mean_std,
+        q_human: None,
+        q_novice: None,
+    };
+    if pv {
+        let bound = cfg.proxy_bound;
+        let (d_h, d_n) = d_out.split_at_mut(2 * n);
+        result.pv += dsac_critic_term(
+            &out[..2 * n],
+            Target::Constant(bound),
+            &b.intervention,
+            p,
+            n,
+            d_h,
+        );
+        result.pv += dsac_critic_term(
+            &out[2 * n..],
+            Target::Constant(-bound),
+            &b.intervention,
+            p,
+            n,
+            d_n,
+        );
+        let n_int: f32 = b.intervention.iter().sum();
+        if n_int > 0.0 {
+            let qh: f32 = (0..n).map(|r| b.intervention[r] * out[2 * r]).sum();
+            let qn: f32 = (0..n).map(|r| b.intervention[r] * out[2 * (n + r)]).sum();
+            result.q_human = Some(qh / n_int);
+            result.q_novice = Some(qn / n_int);
+        }
+    }
+    q.zero_grad();
+    q.backward(d_out, true, None);
+    result
+}
+
+/// Runs `a` and `b`, `b` on a second thread when `parallel`. The twin critics' work is two
+/// independent halves of every step; each half runs the same arithmetic on its own buffers
+/// either way, so the results are bit-identical to running them one after the other.
+fn both<A: Send, B: Send>(
+    parallel: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if !parallel {
+        return (a(), b());
+    }
+    std::thread::scope(|scope| {
+        let second = scope.spawn(b);
+        let first = a();
+        match second.join() {
+            Ok(second) => (first, second),
+            // A panic in `b` (a bug) is re-raised here as it would be without the thread.
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+    })
+}
+
 impl Algorithm for Hdsac {
     fn name(&self) -> &'static str {
         if self.cfg.proxy_values {
@@ -550,8 +663,7 @@ impl Algorithm for Hdsac {
         let mut m = UpdateMetrics::default();
         self.resize_work(b.len);
         self.compute_targets(b);
-        self.critic_step(0, b, &mut m);
-        self.critic_step(1, b, &mut m);
+        self.critic_steps(b, &mut m);
         self.sigma_bar_init = true;
         let policy = self.steps.is_multiple_of(self.cfg.policy_delay.max(1));
         if policy {

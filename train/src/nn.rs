@@ -3,7 +3,8 @@
 //! Why not candle: `reference/stack.md` measured candle-nn at 110-180 steps/s for a small MLP
 //! against ~480 for a faer forward/backward on this machine; candle allocates per op and its
 //! CPU backward kernels dominate. Here every buffer is preallocated and reused, matmuls run
-//! single-threaded (one thread beats two for these sizes), and the layout is row-major
+//! single-threaded (faer splitting one matmul of these sizes over two threads loses; H-DSAC
+//! instead runs its two critics side by side, `hdsac::both`), and the layout is row-major
 //! `[rows, features]` with weights `[out, in]` (the PyTorch/candle convention, so the
 //! safetensors checkpoints load into candle `Linear` layers unchanged).
 

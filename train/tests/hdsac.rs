@@ -152,6 +152,36 @@ fn resume_is_bit_exact() {
 }
 
 #[test]
+fn twin_critics_on_two_threads_match_one_thread_bit_for_bit() {
+    let bufs = toy_buffers(300, 4, true);
+    let cfg = HdsacConfig {
+        bc_weight: 5.0,
+        ..small_cfg()
+    };
+    let mut runs = Vec::new();
+    for parallel in [false, true] {
+        let mut a = Hdsac::new(D, cfg.clone());
+        a.set_parallel(parallel);
+        let mut metrics = Vec::new();
+        train_offline(&mut a, &bufs, 13, 5, |t, m| metrics.push((t, m.clone()))).unwrap();
+        runs.push((params(&a), metrics, a.sigma_bar(), a.alpha()));
+    }
+    let (serial, parallel) = (&runs[0], &runs[1]);
+    // The runs moved the networks (so equality below is not two untouched copies).
+    assert_ne!(serial.0, params(&Hdsac::new(D, cfg)));
+    assert!(
+        serial
+            .1
+            .iter()
+            .all(|(_, m)| m.td_loss.is_some() && m.pv_loss.is_some())
+    );
+    assert_eq!(parallel.0, serial.0);
+    assert_eq!(parallel.1, serial.1);
+    assert_eq!(parallel.2, serial.2);
+    assert_eq!(parallel.3, serial.3);
+}
+
+#[test]
 fn load_refuses_other_dims_algorithm_and_architecture() {
     let dir = tempfile::tempdir().unwrap();
     let a = Hdsac::new(D, small_cfg());
