@@ -170,6 +170,21 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
         "nobody watches without --takeover"
     );
 
+    // The same drive recorded: one episode, one transition per step it reported.
+    let mcap = tmp.path().join("eval.mcap");
+    let recorded = eval_one(&["--horizon", "30", "--record", mcap.to_str().unwrap()]);
+    let again: serde_json::Value = serde_json::from_str(recorded.trim()).unwrap();
+    assert_eq!(again["episode_length"], figures["episode_length"]);
+    let rec: serde_json::Value =
+        serde_json::from_str(ok(&hdsac(&["inspect", mcap.to_str().unwrap(), "--json"])).trim())
+            .unwrap();
+    assert_eq!(rec["episodes"], 1, "{rec}");
+    assert_eq!(
+        rec["transitions"].as_f64(),
+        figures["episode_length"].as_f64(),
+        "{rec}"
+    );
+
     // With the simulated human watching, it takes over from this barely trained policy; with
     // both of its rules off (its knobs file) it never does.
     let watched = |extra: &[&str]| -> serde_json::Value {

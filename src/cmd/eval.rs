@@ -6,10 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use hdsac_sim::ScenarioSet;
-use hdsac_sim::rollout::{self, RunReport};
+use hdsac_sim::rollout::RunReport;
 use hdsac_train::registry;
 
-use super::sim::{Progress, make_env, parse_scenarios, print_report, simulated_human};
+use super::sim::{
+    Progress, make_env, parse_scenarios, print_report, run_recorded, simulated_human,
+};
 use crate::policy_driver::PolicyDriver;
 
 /// Evaluation of a checkpoint on the native simulator.
@@ -51,6 +53,11 @@ pub struct EvalArgs {
     /// and the bridge's output goes to `eval-metadrive.log` beside the checkpoint).
     #[arg(long, value_enum, default_value_t = super::metadrive::VehicleKind::Native)]
     pub vehicle: super::metadrive::VehicleKind,
+    /// Record the drive to this MCAP file (native simulator only): the messages a live vehicle
+    /// publishes plus a foxglove.SceneUpdate top-down view, to watch the policy's failures in
+    /// Foxglove or turn them into a table with `hdsac ingest`.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// The checkpoint directory behind `path`: itself when it holds a manifest, else `path/checkpoint`.
@@ -76,6 +83,10 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
             !args.takeover,
             "--takeover drives the native simulator's simulated human; it is not available with --vehicle metadrive"
         );
+        anyhow::ensure!(
+            args.record.is_none(),
+            "--record writes the native simulator's drive; with --vehicle metadrive the bridge's output is in eval-metadrive.log"
+        );
         let summary = super::metadrive::evaluate(
             algo,
             args.scenarios,
@@ -100,13 +111,14 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
     let mut env = make_env(args.horizon)?;
     let mut progress = Progress::new(args.episodes, !show_progress);
-    let report = rollout::run(
+    let report = run_recorded(
         &mut env,
         &mut driver,
         human.as_mut(),
         args.scenarios,
         args.episodes,
         &mut progress,
+        args.record.as_deref(),
     )
     .context("running evaluation episodes")?;
     progress.bar.finish_and_clear();

@@ -6,10 +6,10 @@ use crate::render::{ActorRole, RenderActor, RenderScene, render_scene};
 use crate::report::{Grid, Summary, format_float, progress};
 use anyhow::Context;
 use hdsac_sim::rollout::{
-    self, EpisodeStats, NoisyDriver, RunReport, SimulatedHuman, StepObserver,
+    self, Driver, EpisodeStats, NoisyDriver, RunReport, SimulatedHuman, StepObserver,
 };
 use hdsac_sim::{Env, EnvConfig, ScenarioSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// `hdsac sim [OPTIONS]` runs episodes; `hdsac sim render ...` draws a scenario.
 #[derive(Debug, clap::Args)]
@@ -190,7 +190,7 @@ struct HumanKnobs {
 }
 
 /// Reads `[human.expert]`/`[human.takeover]` of a session file, or `[expert]`/`[takeover]`.
-fn read_human_knobs(path: &std::path::Path) -> anyhow::Result<HumanKnobs> {
+fn read_human_knobs(path: &Path) -> anyhow::Result<HumanKnobs> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut doc: toml::Table =
@@ -214,7 +214,7 @@ fn read_human_knobs(path: &std::path::Path) -> anyhow::Result<HumanKnobs> {
 /// An unreadable or invalid knobs file.
 pub(crate) fn simulated_human(
     takeover: bool,
-    human_config: Option<&std::path::Path>,
+    human_config: Option<&Path>,
 ) -> anyhow::Result<Option<SimulatedHuman>> {
     if !takeover {
         return Ok(None);
@@ -240,35 +240,50 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
     }
     let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut observer = Progress::new(args.episodes, !show_progress);
-    let mut recorder = args
-        .record
-        .as_deref()
-        .map(super::sim_record::SimRecorder::create)
-        .transpose()?;
-    let report = match recorder.as_mut() {
-        Some(r) => rollout::run(
-            &mut env,
-            driver.as_mut(),
-            human.as_mut(),
-            args.scenarios,
-            args.episodes,
-            &mut super::sim_record::Pair(&mut observer, r),
-        ),
-        None => rollout::run(
-            &mut env,
-            driver.as_mut(),
-            human.as_mut(),
-            args.scenarios,
-            args.episodes,
-            &mut observer,
-        ),
-    }
+    let report = run_recorded(
+        &mut env,
+        driver.as_mut(),
+        human.as_mut(),
+        args.scenarios,
+        args.episodes,
+        &mut observer,
+        args.record.as_deref(),
+    )
     .context("running episodes")?;
     observer.bar.finish_and_clear();
-    if let (Some(r), Some(path)) = (recorder, &args.record) {
-        let n = r.finish()?;
-        eprintln!("recorded {n} messages to {}", path.display());
-    }
+    Ok(report)
+}
+
+/// [`rollout::run`], also recording every step to `record` (MCAP, the messages a live vehicle
+/// publishes plus a top-down view) when given.
+///
+/// # Errors
+/// Env failures, an MCAP file that cannot be created or finished.
+pub(crate) fn run_recorded(
+    env: &mut Env,
+    driver: &mut dyn Driver,
+    human: Option<&mut SimulatedHuman>,
+    scenarios: ScenarioSet,
+    episodes: u64,
+    observer: &mut Progress,
+    record: Option<&Path>,
+) -> anyhow::Result<RunReport> {
+    let Some(path) = record else {
+        return Ok(rollout::run(
+            env, driver, human, scenarios, episodes, observer,
+        )?);
+    };
+    let mut recorder = super::sim_record::SimRecorder::create(path)?;
+    let report = rollout::run(
+        env,
+        driver,
+        human,
+        scenarios,
+        episodes,
+        &mut super::sim_record::Pair(observer, &mut recorder),
+    )?;
+    let n = recorder.finish()?;
+    eprintln!("recorded {n} messages to {}", path.display());
     Ok(report)
 }
 
@@ -398,7 +413,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let mut driver: Box<dyn rollout::Driver + '_> = match policy.as_deref_mut() {
+    let mut driver: Box<dyn Driver + '_> = match policy.as_deref_mut() {
         Some(algo) => Box::new(crate::policy_driver::PolicyDriver::new(algo, true)?),
         None => args.driver.build(args.seed),
     };
