@@ -138,8 +138,8 @@ pub fn bench_train(opt: &BenchOptions) -> Result<BenchReport, TrainError> {
     let buffers = synthetic_buffers(dims, 4096, 1);
     let mut algo = Hdsac::new(dims, cfg);
     train_offline(&mut algo, &buffers, opt.warmup_steps, 7, |_, _| {})?;
-    let parallel = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
-    algo.set_parallel(parallel);
+    // The learner's own default (two threads where there are two cores) against serial.
+    let parallel = algo.parallel();
     let mut serial = algo.clone();
     serial.set_parallel(false);
     // The machine is shared: the step and the matmul baseline are measured in interleaved

@@ -212,8 +212,8 @@ impl Hdsac {
             obs_norm: None,
             steps: 0,
             rng,
-            // Two threads pay on any machine with a second core: each half is ~20 ms of
-            // matmuls at the paper's sizes against ~20 us to start a scoped thread.
+            // Two threads pay on any machine with a second core: a scoped thread's spawn and
+            // join took ~40 us here, against ~20 ms for one step at the paper's sizes.
             parallel: std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2),
             dims,
             cfg,
@@ -256,6 +256,12 @@ impl Hdsac {
     /// the machine has two cores) or one after the other.
     pub fn set_parallel(&mut self, parallel: bool) {
         self.parallel = parallel;
+    }
+
+    /// Whether the twin critics' halves run on two threads.
+    #[must_use]
+    pub fn parallel(&self) -> bool {
+        self.parallel
     }
 
     /// The online critics (read-only, for inspection and tests).
@@ -387,8 +393,8 @@ impl Hdsac {
     }
 
     /// Both critics' losses on the batch (each on its own thread when `parallel`); leaves
-    /// their gradients in `q[k].grads` and their metrics in `m` (critic 1's statistics, both
-    /// critics' losses summed).
+    /// their gradients in `q[k].grads` and their metrics in `m` (the first critic's (`q1`)
+    /// batch statistics, both critics' losses summed).
     fn critic_steps(&mut self, b: &Batch, m: &mut UpdateMetrics) {
         let shared = SharedCriticInputs {
             cfg: &self.cfg,
