@@ -312,4 +312,28 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
         "{}",
         String::from_utf8_lossy(&native.stderr)
     );
+
+    // The MetaDrive bridge is told the horizon alone: other [env] values are refused before
+    // any bridge starts (no MetaDrive needed to see it).
+    let capped = dir.path().join("capped.toml");
+    std::fs::write(&capped, "[env]\nhorizon = 50\nmax_speed_kmh = 35.0\n").unwrap();
+    let refused = Command::new(hdsac)
+        .args([
+            "online",
+            "--vehicle",
+            "metadrive",
+            "--steps",
+            "10",
+            "--config",
+        ])
+        .arg(&capped)
+        .arg("-o")
+        .arg(dir.path().join("md"))
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && said.contains("only `horizon`"),
+        "{said}"
+    );
 }

@@ -139,6 +139,74 @@ fn human_config_sets_the_simulated_humans_knobs() {
     assert!(!o.status.success() && stderr(&o).contains("--takeover"));
 }
 
+/// `hdsac sim --json` of the expert on scenario 1000 for one episode, with `extra` flags.
+// A test helper: a reply that is not JSON is a test failure.
+#[allow(clippy::unwrap_used)]
+fn expert_run(extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "sim",
+        "--scenarios",
+        "1000..1000",
+        "--episodes",
+        "1",
+        "--driver",
+        "expert",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let o = hdsac(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    serde_json::from_str(stdout(&o).trim()).unwrap()
+}
+
+#[test]
+fn env_config_sets_the_environment() {
+    let dir = tempfile::tempdir().unwrap();
+    // a session file's [env] table: 15 km/h and a 150-step horizon
+    let slow = dir.path().join("session.toml");
+    std::fs::write(
+        &slow,
+        "steps = 10\n[env]\nmax_speed_kmh = 15.0\nhorizon = 150\n",
+    )
+    .unwrap();
+    // a file of [env] keys alone
+    let default_speed = dir.path().join("env.toml");
+    std::fs::write(&default_speed, "horizon = 150\n").unwrap();
+    let at_80 = expert_run(&["--env-config", default_speed.to_str().unwrap()]);
+    let at_15 = expert_run(&["--env-config", slow.to_str().unwrap()]);
+    assert_eq!(at_80["episode_length"], 150.0, "{at_80}");
+    assert_eq!(at_15["episode_length"], 150.0, "{at_15}");
+    // in 15 s the capped car covers at most 15 s x 15 km/h = 62.5 m; the expert goes faster
+    let (fast, capped) = (
+        at_80["route_completion"].as_f64().unwrap(),
+        at_15["route_completion"].as_f64().unwrap(),
+    );
+    assert!(
+        fast > 1.3 * capped && capped > 0.0,
+        "80 km/h {fast}, 15 km/h {capped}"
+    );
+    // --horizon overrides the file's
+    let shorter = expert_run(&["--env-config", slow.to_str().unwrap(), "--horizon", "25"]);
+    assert_eq!(shorter["episode_length"], 25.0, "{shorter}");
+    // a session file without [env] drives the defaults
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(&plain, "steps = 10\n").unwrap();
+    let default = expert_run(&["--env-config", plain.to_str().unwrap(), "--horizon", "150"]);
+    for k in ["route_completion", "episodic_return", "episode_length"] {
+        assert_eq!(default[k], at_80[k], "{k}: {default} vs {at_80}");
+    }
+
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[env]\nmax_speed = 35.0\n").unwrap();
+    let o = hdsac(&["sim", "--env-config", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bad.toml") && stderr(&o).contains("unknown field `max_speed`"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 #[test]
 fn sim_table_lists_the_figures() {
     let o = hdsac(&[

@@ -185,6 +185,31 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
         "{rec}"
     );
 
+    // The environment of a session file: its horizon (no --horizon) decides the length.
+    let env_file = tmp.path().join("env.toml");
+    std::fs::write(&env_file, "[env]\nhorizon = 30\nmax_speed_kmh = 35.0\n").unwrap();
+    let capped: serde_json::Value =
+        serde_json::from_str(eval_one(&["--env-config", env_file.to_str().unwrap()]).trim())
+            .unwrap();
+    assert_eq!(
+        capped["episode_length"], figures["episode_length"],
+        "{capped}"
+    );
+    let o = hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--vehicle",
+        "metadrive",
+        "--env-config",
+        env_file.to_str().unwrap(),
+    ]);
+    let said = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(
+        !o.status.success() && said.contains("only --horizon"),
+        "{said}"
+    );
+
     // With the simulated human watching, it takes over from this barely trained policy; with
     // both of its rules off (its knobs file) it never does.
     let watched = |extra: &[&str]| -> serde_json::Value {

@@ -30,9 +30,10 @@ const MAP_CACHE_LIMIT: usize = 256;
 /// Distance to the destination lane end that counts as arrived (MetaDrive: 5 m).
 const ARRIVE_DISTANCE: f64 = 5.0;
 
-/// Environment configuration; defaults are `SafeMetaDriveEnv`'s.
+/// Environment configuration; defaults are `SafeMetaDriveEnv`'s. Unknown keys are refused, so
+/// a misspelt `[env]` key in a session file is an error instead of a silent default.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
     /// Map: 3 blocks, 3 lanes of 3.5 m, accident_prob 0.8.
     pub map: MapConfig,

@@ -9,9 +9,7 @@ use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::RunReport;
 use hdsac_train::registry;
 
-use super::sim::{
-    Progress, make_env, parse_scenarios, print_report, run_recorded, simulated_human,
-};
+use super::sim::{EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human};
 use crate::policy_driver::PolicyDriver;
 
 /// Evaluation of a checkpoint on the native simulator.
@@ -27,9 +25,8 @@ pub struct EvalArgs {
     /// Number of episodes (cycling through the scenarios in order).
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: u64,
-    /// Steps after which an episode is truncated (SafeMetaDriveEnv's default is 1000).
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
-    pub horizon: u32,
+    #[command(flatten)]
+    pub env: EnvArgs,
     /// Sample actions from the policy instead of acting with its mean (tanh of the mean).
     #[arg(long)]
     pub stochastic: bool,
@@ -87,11 +84,15 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
             args.record.is_none(),
             "--record writes the native simulator's drive; with --vehicle metadrive the bridge's output is in eval-metadrive.log"
         );
+        anyhow::ensure!(
+            args.env.env_config.is_none(),
+            "--env-config sets the native simulator's environment; the MetaDrive bridge takes only --horizon"
+        );
         let summary = super::metadrive::evaluate(
             algo,
             args.scenarios,
             args.episodes,
-            args.horizon,
+            args.env.horizon()?,
             args.stochastic,
             &dir.join("eval-metadrive.log"),
         )?;
@@ -109,7 +110,7 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     }
     let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
-    let mut env = make_env(args.horizon)?;
+    let mut env = args.env.build()?;
     let mut progress = Progress::new(args.episodes, !show_progress);
     let report = run_recorded(
         &mut env,

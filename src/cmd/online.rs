@@ -182,6 +182,18 @@ fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
         if !args.vehicles.is_empty() {
             bail!("--vehicle metadrive starts its bridges itself; --vehicles names running ones");
         }
+        // The bridge is told the horizon alone; any other [env] value would be silently the
+        // native simulator's only.
+        let told = hdsac_sim::EnvConfig {
+            horizon: cfg.env.horizon,
+            ..hdsac_sim::EnvConfig::default()
+        };
+        if cfg.env != told {
+            bail!(
+                "--vehicle metadrive: the bridge takes only `horizon` of [env]; the other [env] \
+                 keys set the native simulator (remove them, or drive the native vehicle)"
+            );
+        }
         // MetaDrive's engine is a singleton: one bridge process per env, at least one.
         cfg.fleet.workers = cfg.fleet.workers.max(1);
         cfg.fleet.vehicles.clear();

@@ -74,9 +74,8 @@ pub struct RunArgs {
     /// route_completion, episode_length, steps_per_second, takeover_rate) instead of tables.
     #[arg(long)]
     pub json: bool,
-    /// Steps after which an episode is truncated (SafeMetaDriveEnv's default is 1000).
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
-    pub horizon: u32,
+    #[command(flatten)]
+    pub env: EnvArgs,
     /// Gaussian noise (standard deviation per action component) added to the driver's action,
     /// clipped to [-1, 1]; expert drives with noise visit the states just off its path, which
     /// imitation needs to learn recovering (DART). Seeded by --seed.
@@ -135,16 +134,80 @@ pub fn run(cmd: &SimCommand) -> anyhow::Result<()> {
     }
 }
 
-/// The env of `hdsac sim`: SafeMetaDriveEnv defaults on generated maps.
-///
-/// # Errors
-/// When the first map cannot be built.
-pub fn make_env(horizon: u32) -> anyhow::Result<Env> {
-    let config = EnvConfig {
-        horizon: Some(horizon),
-        ..EnvConfig::default()
+/// The environment options of `hdsac sim` and `hdsac eval`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct EnvArgs {
+    /// Steps after which an episode is truncated [default: 1000 (SafeMetaDriveEnv's), or the
+    /// --env-config file's `horizon`].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub horizon: Option<u32>,
+    /// The environment's settings from TOML (native simulator only): a session file's `[env]`
+    /// table, e.g. a run's config.toml to drive in the environment its policy was trained in,
+    /// or a file of `[env]` keys alone (max_speed_kmh, traffic_density, horizon, crash_*_done,
+    /// [map] ...). Keys not given keep SafeMetaDriveEnv's defaults; unknown keys are refused.
+    #[arg(long, value_name = "FILE.toml")]
+    pub env_config: Option<PathBuf>,
+}
+
+impl EnvArgs {
+    /// The configuration these options describe.
+    ///
+    /// # Errors
+    /// An unreadable or invalid --env-config file.
+    pub fn config(&self) -> anyhow::Result<EnvConfig> {
+        let mut config = match &self.env_config {
+            Some(path) => read_env_config(path)?,
+            None => EnvConfig::default(),
+        };
+        if let Some(h) = self.horizon {
+            config.horizon = Some(h);
+        }
+        Ok(config)
+    }
+
+    /// The episode horizon these options give (the MetaDrive bridge takes only this).
+    ///
+    /// # Errors
+    /// As [`EnvArgs::config`].
+    pub fn horizon(&self) -> anyhow::Result<u32> {
+        Ok(self.config()?.horizon.unwrap_or(DEFAULT_HORIZON))
+    }
+
+    /// The native simulator on generated maps with these options.
+    ///
+    /// # Errors
+    /// As [`EnvArgs::config`], or when the first map cannot be built.
+    pub fn build(&self) -> anyhow::Result<Env> {
+        Env::generated(self.config()?).context("building the simulator")
+    }
+}
+
+/// SafeMetaDriveEnv's horizon, used where a config leaves it unset.
+const DEFAULT_HORIZON: u32 = 1000;
+
+/// Reads the `[env]` table of a session file, or a file whose top level is that table.
+fn read_env_config(path: &Path) -> anyhow::Result<EnvConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut doc: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let table = match doc.remove("env") {
+        Some(toml::Value::Table(env)) => env,
+        Some(_) => anyhow::bail!("{}: `env` is not a table", path.display()),
+        // A session file that leaves `[env]` out drives SafeMetaDriveEnv's defaults; anything
+        // else must be the env table itself (and its unknown keys are refused below).
+        None if doc
+            .clone()
+            .try_into::<hdsac_online::config::SessionConfig>()
+            .is_ok() =>
+        {
+            toml::Table::new()
+        }
+        None => doc,
     };
-    Env::generated(config).context("building the simulator")
+    table
+        .try_into()
+        .with_context(|| format!("{}: the environment's settings", path.display()))
 }
 
 /// A progress bar over episodes that shows the running success rate and cost.
@@ -233,7 +296,7 @@ pub(crate) fn simulated_human(
 /// # Errors
 /// Env failures.
 pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport> {
-    let mut env = make_env(args.horizon)?;
+    let mut env = args.env.build()?;
     let mut driver = args.driver.build(args.seed);
     if args.action_noise > 0.0 {
         driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
@@ -401,7 +464,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
     }
     std::fs::File::create(&args.output)
         .with_context(|| format!("cannot write {}", args.output.display()))?;
-    let mut env = make_env(1000)?;
+    let mut env = EnvArgs::default().build()?;
     env.reset(args.seed)
         .with_context(|| format!("building scenario {}", args.seed))?;
     let mut policy = match &args.ckpt {

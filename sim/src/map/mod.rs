@@ -74,8 +74,10 @@ pub struct StaticObject {
     pub footprint: OrientedBox,
 }
 
-/// Map generation parameters (MetaDrive's `map_config` plus `accident_prob`).
+/// Map generation parameters (MetaDrive's `map_config` plus `accident_prob`); keys not given
+/// keep their defaults, unknown keys are refused.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MapConfig {
     /// Blocks after the first block.
     pub blocks: usize,
