@@ -60,6 +60,14 @@ pub struct HdsacConfig {
     /// Smallest deviation used by `normalize_obs` (caps the gain at 1/floor for a feature that
     /// hardly varied in the first data, e.g. a lidar ray that saw nothing yet).
     pub obs_std_floor: f32,
+    /// With `normalize_obs`: the last this many observation features are the rays of one
+    /// lidar (MetaDrive's layout: 240) and share one mean and deviation, so an object moves the
+    /// input equally on whichever ray it appears; 0 = every feature its own.
+    pub obs_shared_tail: usize,
+    /// Gaussian noise added to every batch observation (not the next one) before each step, in
+    /// units of each feature's fitted deviation (of the raw value without `normalize_obs`): a
+    /// regulariser against fitting the exact positions of a few training maps; 0 = off.
+    pub obs_noise: f32,
     pub seed: u64,
 }
 
@@ -90,6 +98,8 @@ impl Default for HdsacConfig {
             bc_weight: 0.0,
             normalize_obs: true,
             obs_std_floor: 0.05,
+            obs_shared_tail: 0,
+            obs_noise: 0.0,
             seed: 0,
         }
     }
@@ -392,6 +402,22 @@ impl Hdsac {
         }
     }
 
+    /// `b` with `obs_noise` deviations of Gaussian noise on its observations.
+    pub fn with_obs_noise(&mut self, b: &Batch) -> Batch {
+        let mut noisy = b.clone();
+        let od = self.dims.obs;
+        let scale = self.obs_norm.as_ref().map(|n| n.scale.as_slice());
+        for row in noisy.obs.chunks_exact_mut(od) {
+            for (j, x) in row.iter_mut().enumerate() {
+                // The fitted map multiplies by 1/deviation: noise of one deviation is 1/scale.
+                let dev = scale.and_then(|s| s.get(j)).map_or(1.0, |&k| 1.0 / k);
+                let e: f32 = self.rng.sample(StandardNormal);
+                *x += self.cfg.obs_noise * dev * e;
+            }
+        }
+        noisy
+    }
+
     /// Both critics' losses on the batch (each on its own thread when `parallel`); leaves
     /// their gradients in `q[k].grads` and their metrics in `m` (the first critic's (`q1`)
     /// batch statistics, both critics' losses summed).
@@ -666,6 +692,13 @@ impl Algorithm for Hdsac {
     }
 
     fn update(&mut self, b: &Batch) -> UpdateMetrics {
+        let noisy;
+        let b = if self.cfg.obs_noise > 0.0 {
+            noisy = self.with_obs_noise(b);
+            &noisy
+        } else {
+            b
+        };
         let mut m = UpdateMetrics::default();
         self.resize_work(b.len);
         self.compute_targets(b);
@@ -708,7 +741,8 @@ impl Algorithm for Hdsac {
             .into_iter()
             .flat_map(|b| (0..b.len()).filter_map(|i| b.row(i)))
             .map(|t| t.obs);
-        let norm = InputNorm::fit(rows, od, self.cfg.obs_std_floor);
+        let norm =
+            InputNorm::fit_sharing_tail(rows, od, self.cfg.obs_std_floor, self.cfg.obs_shared_tail);
         self.set_obs_norm(Some(norm));
     }
 

@@ -119,6 +119,20 @@ impl InputNorm {
     /// deviation raised to `std_floor` so that a column that barely varied in the sample is not
     /// blown up later; no rows give the identity.
     pub fn fit<'a>(rows: impl Iterator<Item = &'a [f32]>, cols: usize, std_floor: f32) -> Self {
+        Self::fit_sharing_tail(rows, cols, std_floor, 0)
+    }
+
+    /// As [`InputNorm::fit`], but the last `shared_tail` of the `cols` columns (all of them if
+    /// fewer) get one mean and deviation: those of every value in them, as if they were one
+    /// column. For the rays of one lidar: each ray keeps the sensor's scale, so an object gives
+    /// the same input change on whichever ray it appears, however rarely that ray saw one in
+    /// the sample.
+    pub fn fit_sharing_tail<'a>(
+        rows: impl Iterator<Item = &'a [f32]>,
+        cols: usize,
+        std_floor: f32,
+        shared_tail: usize,
+    ) -> Self {
         let mut n = 0u64;
         let mut sum = vec![0.0f64; cols];
         let mut sq = vec![0.0f64; cols];
@@ -132,6 +146,17 @@ impl InputNorm {
         }
         if n == 0 {
             return Self::identity(cols);
+        }
+        let first_shared = cols - shared_tail.min(cols);
+        if first_shared < cols {
+            // One column of n * width values: every shared column holds the totals.
+            let width = (cols - first_shared) as f64;
+            let (s, q) = (
+                sum[first_shared..].iter().sum::<f64>() / width,
+                sq[first_shared..].iter().sum::<f64>() / width,
+            );
+            sum[first_shared..].fill(s);
+            sq[first_shared..].fill(q);
         }
         let nf = n as f64;
         let floor = f64::from(std_floor.max(f32::MIN_POSITIVE));
@@ -498,6 +523,27 @@ mod tests {
         assert_eq!(
             InputNorm::fit(std::iter::empty(), 2, 0.5),
             InputNorm::identity(2)
+        );
+    }
+
+    #[test]
+    fn input_norm_shared_tail_by_hand() {
+        // Columns 1 and 2 shared: values 10, 10, 10, 7, 8, 9 -> mean 9, population variance
+        // (1 + 1 + 1 + 4 + 1 + 0) / 6 = 4/3, deviation 1.154701; column 0 as alone (above).
+        let rows: [&[f32]; 3] = [&[1.0, 10.0, 7.0], &[3.0, 10.0, 8.0], &[5.0, 10.0, 9.0]];
+        let n = InputNorm::fit_sharing_tail(rows.into_iter(), 3, 0.5, 2);
+        assert!((n.shift[0] - 3.0).abs() < 1e-6);
+        assert!((n.scale[0] - 1.0 / 1.632_993).abs() < 1e-5);
+        for c in 1..3 {
+            assert!((n.shift[c] - 9.0).abs() < 1e-6, "{:?}", n.shift);
+            assert!((n.scale[c] - 1.0 / 1.154_701).abs() < 1e-5, "{:?}", n.scale);
+        }
+        // A tail longer than the columns shares them all; none is `fit`.
+        let all = InputNorm::fit_sharing_tail(rows.into_iter(), 2, 0.5, 9);
+        assert_eq!(all.shift, vec![6.5, 6.5]);
+        assert_eq!(
+            InputNorm::fit_sharing_tail(rows.into_iter(), 3, 0.5, 0),
+            InputNorm::fit(rows.into_iter(), 3, 0.5)
         );
     }
 

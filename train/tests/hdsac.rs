@@ -395,3 +395,88 @@ fn the_observation_map_travels_with_the_policy_tensors() {
         Err(CheckpointError::MissingTensor(n)) if n == "policy.obs_scale"
     ));
 }
+
+#[test]
+fn shared_tail_columns_get_one_mean_and_deviation() {
+    let bufs = toy_buffers(300, 5, true);
+    let mut a = Hdsac::new(
+        D,
+        HdsacConfig {
+            obs_shared_tail: 2,
+            ..small_cfg()
+        },
+    );
+    train_offline(&mut a, &bufs, 1, 0, |_, _| {}).unwrap();
+    // Independently: columns 2 and 3 as one column of 600 values.
+    let values: Vec<f64> = [&bufs.human, &bufs.novice]
+        .iter()
+        .flat_map(|b| (0..b.len()).map(|i| b.row(i).unwrap().obs.to_vec()))
+        .flat_map(|r| [f64::from(r[2]), f64::from(r[3])])
+        .collect();
+    assert_eq!(values.len(), 600);
+    let mean = values.iter().sum::<f64>() / 600.0;
+    let dev = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 600.0).sqrt();
+    let norm = a.obs_norm().unwrap();
+    for c in 2..4 {
+        assert!((f64::from(norm.shift[c]) - mean).abs() < 1e-5, "{norm:?}");
+        assert!(
+            (f64::from(norm.scale[c]) - 1.0 / dev).abs() < 1e-4,
+            "{norm:?}"
+        );
+    }
+    // The leading columns keep their own.
+    let mut own = Hdsac::new(D, small_cfg());
+    train_offline(&mut own, &bufs, 1, 0, |_, _| {}).unwrap();
+    let plain = own.obs_norm().unwrap();
+    assert_eq!(norm.shift[..2], plain.shift[..2]);
+    assert_eq!(norm.scale[..2], plain.scale[..2]);
+    assert_ne!(norm.shift[2..], plain.shift[2..]);
+}
+
+#[test]
+fn obs_noise_perturbs_observations_by_their_fitted_deviation() {
+    let bufs = toy_buffers(300, 5, true);
+    let cfg = HdsacConfig {
+        obs_noise: 0.3,
+        ..small_cfg()
+    };
+    let mut a = Hdsac::new(D, cfg.clone());
+    train_offline(&mut a, &bufs, 1, 0, |_, _| {}).unwrap();
+    let scale = a.obs_norm().unwrap().scale.clone();
+    let batch = batch_of(
+        &bufs,
+        BatchSplit {
+            human: 150,
+            novice: 150,
+        },
+        3,
+    );
+    let noisy = a.with_obs_noise(&batch);
+    assert_eq!(
+        noisy.next_obs, batch.next_obs,
+        "next observations stay clean"
+    );
+    assert_eq!(noisy.action_human, batch.action_human);
+    // Per column, the noise in deviations of that column: mean ~0, deviation ~0.3
+    // (300 draws: the sample deviation is within 15% of 0.3 far beyond 3 sigma).
+    for c in 0..4 {
+        let z: Vec<f64> = noisy
+            .obs
+            .chunks_exact(4)
+            .zip(batch.obs.chunks_exact(4))
+            .map(|(n, o)| f64::from((n[c] - o[c]) * scale[c]))
+            .collect();
+        let mean = z.iter().sum::<f64>() / z.len() as f64;
+        let dev = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / z.len() as f64).sqrt();
+        assert!(mean.abs() < 0.06, "column {c}: mean {mean}");
+        assert!((dev - 0.3).abs() < 0.045, "column {c}: deviation {dev}");
+    }
+    // Training with it differs from training without, and repeats exactly from a seed.
+    let run = |cfg: &HdsacConfig| {
+        let mut a = Hdsac::new(D, cfg.clone());
+        train_offline(&mut a, &bufs, 5, 0, |_, _| {}).unwrap();
+        params(&a)
+    };
+    assert_eq!(run(&cfg), run(&cfg));
+    assert_ne!(run(&cfg), run(&small_cfg()));
+}
