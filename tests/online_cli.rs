@@ -2,6 +2,30 @@
 
 use std::process::Command;
 
+/// The scenario seeds of the episodes a recording starts, in order.
+// A test helper: an unreadable recording is a test failure.
+#[allow(clippy::unwrap_used)]
+fn episode_seeds(recording: &std::path::Path) -> Vec<u64> {
+    use hdsac_ingest::{DecoderRegistry, ReadLimits, StreamMessage, scan};
+    use hdsac_schemas::v1;
+    let bytes = std::fs::read(recording).unwrap();
+    let registry = DecoderRegistry::hdsac();
+    let mut seeds = Vec::new();
+    let report = scan(&bytes, &ReadLimits::default(), |m| {
+        let Some(schema) = m.channel.schema.as_ref() else {
+            return;
+        };
+        if let Ok(Some(StreamMessage::Episode(e))) =
+            registry.decode(&m.channel.message_encoding, &schema.name, m.data)
+            && e.kind == v1::episode_event::Kind::Start as i32
+        {
+            seeds.push(e.seed);
+        }
+    });
+    assert!(report.complete, "{report:?}");
+    seeds
+}
+
 const KEYS: [&str; 8] = [
     "human_steps",
     "total_steps",
@@ -209,6 +233,21 @@ batch = { human = 16, novice = 16 }
     assert!(v["human_steps"].as_u64().unwrap() >= human);
     let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
     assert_eq!((cols.len(), info.recordings.len()), (260, 2));
+    // The scenario cycle carries on where the first session left it (train: seeds 100..=119).
+    let first = episode_seeds(&out.join("session.mcap"));
+    let resumed = episode_seeds(&out.join("session-2.mcap"));
+    assert!(!first.is_empty() && !resumed.is_empty());
+    assert_eq!(
+        first,
+        (0..first.len() as u64)
+            .map(|k| 100 + k % 20)
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(
+        resumed[0],
+        100 + first.len() as u64 % 20,
+        "{first:?} then {resumed:?}"
+    );
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("checkpoint/manifest.json")).unwrap())
             .unwrap();

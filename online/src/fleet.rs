@@ -210,6 +210,14 @@ impl Fleet {
         })
     }
 
+    /// Starts each worker's scenario cycle `before(id)` episodes further on (a resumed session:
+    /// the episodes it drove earlier).
+    pub(crate) fn continue_scenario_cycles(&mut self, before: impl Fn(&VehicleId) -> u64) {
+        for t in &mut self.vehicles {
+            t.first_episode += before(&t.id);
+        }
+    }
+
     /// Steps reported by all vehicles.
     pub(crate) fn steps(&self) -> u64 {
         self.vehicles.iter().map(|t| t.summary.steps).sum()

@@ -78,6 +78,24 @@ pub struct Resume {
     pub updates_before: u64,
 }
 
+impl Resume {
+    /// Episodes `vehicle` drove in the earlier sessions (distinct episode ids of its rows): where
+    /// its scenario cycle carries on, so a stopped and resumed session visits the maps in the
+    /// order an uninterrupted one would.
+    #[must_use]
+    pub fn episodes_of(&self, vehicle: &str) -> u64 {
+        let p = &self.previous;
+        let ids: std::collections::HashSet<u64> = p
+            .episode_id
+            .iter()
+            .zip(&p.vehicle_id)
+            .filter(|(_, v)| v.as_str() == vehicle)
+            .map(|(&e, _)| e)
+            .collect();
+        ids.len() as u64
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct LearnerReport {
     /// Transitions of this session.

@@ -267,6 +267,9 @@ pub fn run_session(
     let recorder = RecorderHandle::spawn(&session, recording)?;
     let quotas = matches!(mode, Mode::Workers).then(|| quotas(cfg.steps, f.workers));
     let mut fleet = Fleet::new(&session, f, mode_name, &ids, quotas, worker_endpoints(&net))?;
+    let episodes_before =
+        |id: &VehicleId| resume.as_ref().map_or(0, |r| r.episodes_of(id.as_str()));
+    fleet.continue_scenario_cycles(episodes_before);
     let stop_vehicle = AtomicBool::new(false);
     let embedded = matches!(mode, Mode::Embedded).then(|| VehicleSettings {
         vehicle: ids[0].clone(),
@@ -278,7 +281,7 @@ pub fn run_session(
         env: cfg.env.clone(),
         human: cfg.human.clone(),
         run_id: run_id(),
-        first_episode: 0,
+        first_episode: episodes_before(&ids[0]),
         heartbeat_ms: f.heartbeat_ms,
         wait_for_actor: true,
     });
