@@ -98,10 +98,16 @@ fn noisy_expert_takeover_rate(extra: &[&str]) -> f64 {
         "--json",
     ];
     args.extend_from_slice(extra);
-    let o = hdsac(&args);
+    sim_json(&args)["takeover_rate"].as_f64().unwrap()
+}
+
+/// The one JSON object of a successful `hdsac` run.
+// A test helper: a failed run or a reply that is not JSON is a test failure.
+#[allow(clippy::unwrap_used)]
+fn sim_json(args: &[&str]) -> serde_json::Value {
+    let o = hdsac(args);
     assert!(o.status.success(), "{}", stderr(&o));
-    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
-    v["takeover_rate"].as_f64().unwrap()
+    serde_json::from_str(stdout(&o).trim()).unwrap()
 }
 
 #[test]
@@ -140,8 +146,6 @@ fn human_config_sets_the_simulated_humans_knobs() {
 }
 
 /// `hdsac sim --json` of the expert on scenario 1000 for one episode, with `extra` flags.
-// A test helper: a reply that is not JSON is a test failure.
-#[allow(clippy::unwrap_used)]
 fn expert_run(extra: &[&str]) -> serde_json::Value {
     let mut args = vec![
         "sim",
@@ -154,9 +158,7 @@ fn expert_run(extra: &[&str]) -> serde_json::Value {
         "--json",
     ];
     args.extend_from_slice(extra);
-    let o = hdsac(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-    serde_json::from_str(stdout(&o).trim()).unwrap()
+    sim_json(&args)
 }
 
 #[test]

@@ -187,10 +187,7 @@ const DEFAULT_HORIZON: u32 = 1000;
 
 /// Reads the `[env]` table of a session file, or a file whose top level is that table.
 fn read_env_config(path: &Path) -> anyhow::Result<EnvConfig> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut doc: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let mut doc = read_toml_table(path)?;
     let table = match doc.remove("env") {
         Some(toml::Value::Table(env)) => env,
         Some(_) => anyhow::bail!("{}: `env` is not a table", path.display()),
@@ -252,12 +249,16 @@ struct HumanKnobs {
     takeover: hdsac_sim::takeover::TakeoverConfig,
 }
 
-/// Reads `[human.expert]`/`[human.takeover]` of a session file, or `[expert]`/`[takeover]`.
-fn read_human_knobs(path: &Path) -> anyhow::Result<HumanKnobs> {
+/// A TOML file as a table, errors naming the file.
+fn read_toml_table(path: &Path) -> anyhow::Result<toml::Table> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut doc: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Reads `[human.expert]`/`[human.takeover]` of a session file, or `[expert]`/`[takeover]`.
+fn read_human_knobs(path: &Path) -> anyhow::Result<HumanKnobs> {
+    let mut doc = read_toml_table(path)?;
     let table = match doc.remove("human") {
         Some(toml::Value::Table(human)) => human
             .into_iter()
