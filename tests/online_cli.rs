@@ -352,10 +352,14 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
         String::from_utf8_lossy(&native.stderr)
     );
 
-    // The MetaDrive bridge is told the horizon alone: other [env] values are refused before
-    // any bridge starts (no MetaDrive needed to see it).
+    // The MetaDrive bridge is told the horizon, traffic density and accident probability:
+    // other [env] values are refused before any bridge starts (no MetaDrive needed to see it).
     let capped = dir.path().join("capped.toml");
-    std::fs::write(&capped, "[env]\nhorizon = 50\nmax_speed_kmh = 35.0\n").unwrap();
+    std::fs::write(
+        &capped,
+        "[env]\nhorizon = 50\ntraffic_density = 0.1\nmax_speed_kmh = 35.0\n",
+    )
+    .unwrap();
     let refused = Command::new(hdsac)
         .args([
             "online",
@@ -372,7 +376,7 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
         .unwrap();
     let said = String::from_utf8_lossy(&refused.stderr);
     assert!(
-        !refused.status.success() && said.contains("only `horizon`"),
+        !refused.status.success() && said.contains("only `horizon`, `traffic_density`"),
         "{said}"
     );
 }

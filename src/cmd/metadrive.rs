@@ -114,7 +114,8 @@ pub fn initial_policy_path(out: &Path) -> PathBuf {
 }
 
 /// The command line of one bridge worker of a session: the session's clock, watchdog, pacing,
-/// horizon and takeover level, output to `<out>/workers/<id>.log`. With onboard actors
+/// horizon, traffic density, accident probability and takeover level, output to
+/// `<out>/workers/<id>.log`. With onboard actors
 /// (`[actor] placement = "onboard"`) the bridge evaluates the policy itself, starting from
 /// [`initial_policy_path`] (written by [`hdsac_online::session::prepare_onboard`]).
 #[must_use]
@@ -131,6 +132,8 @@ pub fn worker_command(
         .args(["--steps", &spec.steps.to_string()])
         .args(["--scenarios", &bridge_scenarios(cfg.scenarios)])
         .args(["--horizon", &cfg.env.horizon.unwrap_or(1000).to_string()])
+        .args(["--traffic-density", &cfg.env.traffic_density.to_string()])
+        .args(["--accident-prob", &cfg.env.map.accident_prob.to_string()])
         .args(["--action-deadline-ms", &deadline.to_string()])
         .args([
             "--learner-timeout-ms",
@@ -233,6 +236,38 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_bridge_is_told_the_sessions_traffic_and_accidents() {
+        let bridge = Bridge {
+            python: "python3".into(),
+            script: "bridge.py".into(),
+        };
+        let mut cfg = SessionConfig::default();
+        cfg.env.traffic_density = 0.08;
+        cfg.env.map.accident_prob = 0.5;
+        cfg.env.horizon = Some(300);
+        let spec = WorkerSpec {
+            vehicle: VehicleId::new("w1").unwrap(),
+            steps: 10,
+            first_episode: 0,
+            connect: Vec::new(),
+            incarnation: 0,
+        };
+        let out = tempfile::tempdir().unwrap();
+        let c = worker_command(&bridge, Path::new("hdsac"), out.path(), &cfg, &spec);
+        let args: Vec<String> = c
+            .get_args()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect();
+        let value = |flag: &str| {
+            let i = args.iter().position(|a| a == flag).unwrap();
+            args[i + 1].clone()
+        };
+        assert_eq!(value("--traffic-density"), "0.08", "{args:?}");
+        assert_eq!(value("--accident-prob"), "0.5", "{args:?}");
+        assert_eq!(value("--horizon"), "300", "{args:?}");
+    }
 
     #[test]
     fn scenario_sets_keep_the_bridges_names() {
