@@ -113,6 +113,32 @@ pub fn initial_policy_path(out: &Path) -> PathBuf {
     out.join("workers").join(INITIAL_POLICY_FILE)
 }
 
+/// Refuses an `[env]` with values [`worker_command`] does not pass to the bridge (all but the
+/// horizon, traffic density and accident probability), which would otherwise silently apply to
+/// nothing.
+///
+/// # Errors
+/// When `env` differs from the defaults elsewhere.
+pub fn refuse_env_it_is_not_told(env: &hdsac_sim::EnvConfig) -> Result<()> {
+    let told = hdsac_sim::EnvConfig {
+        horizon: env.horizon,
+        traffic_density: env.traffic_density,
+        map: hdsac_sim::map::MapConfig {
+            accident_prob: env.map.accident_prob,
+            ..hdsac_sim::map::MapConfig::default()
+        },
+        ..hdsac_sim::EnvConfig::default()
+    };
+    if *env != told {
+        bail!(
+            "--vehicle metadrive: the bridge takes only `horizon`, `traffic_density` and \
+             `map.accident_prob` of [env]; the other [env] keys set the native simulator \
+             (remove them, or drive the native vehicle)"
+        );
+    }
+    Ok(())
+}
+
 /// The command line of one bridge worker of a session: the session's clock, watchdog, pacing,
 /// horizon, traffic density, accident probability and takeover level, output to
 /// `<out>/workers/<id>.log`. With onboard actors

@@ -182,24 +182,7 @@ fn apply_fleet_args(cfg: &mut SessionConfig, args: &OnlineArgs) -> Result<()> {
         if !args.vehicles.is_empty() {
             bail!("--vehicle metadrive starts its bridges itself; --vehicles names running ones");
         }
-        // The bridge is told the horizon, traffic density and accident probability; any
-        // other [env] value would silently be the native simulator's only.
-        let told = hdsac_sim::EnvConfig {
-            horizon: cfg.env.horizon,
-            traffic_density: cfg.env.traffic_density,
-            map: hdsac_sim::map::MapConfig {
-                accident_prob: cfg.env.map.accident_prob,
-                ..hdsac_sim::map::MapConfig::default()
-            },
-            ..hdsac_sim::EnvConfig::default()
-        };
-        if cfg.env != told {
-            bail!(
-                "--vehicle metadrive: the bridge takes only `horizon`, `traffic_density` and \
-                 `map.accident_prob` of [env]; the other [env] keys set the native simulator \
-                 (remove them, or drive the native vehicle)"
-            );
-        }
+        super::metadrive::refuse_env_it_is_not_told(&cfg.env)?;
         // MetaDrive's engine is a singleton: one bridge process per env, at least one.
         cfg.fleet.workers = cfg.fleet.workers.max(1);
         cfg.fleet.vehicles.clear();

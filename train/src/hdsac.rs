@@ -406,13 +406,15 @@ impl Hdsac {
     pub fn with_obs_noise(&mut self, b: &Batch) -> Batch {
         let mut noisy = b.clone();
         let od = self.dims.obs;
+        // The fitted map multiplies by 1/deviation: noise of one deviation is 1/scale.
         let scale = self.obs_norm.as_ref().map(|n| n.scale.as_slice());
+        let dev: Vec<f32> = (0..od)
+            .map(|j| scale.and_then(|s| s.get(j)).map_or(1.0, |&k| 1.0 / k))
+            .collect();
         for row in noisy.obs.chunks_exact_mut(od) {
-            for (j, x) in row.iter_mut().enumerate() {
-                // The fitted map multiplies by 1/deviation: noise of one deviation is 1/scale.
-                let dev = scale.and_then(|s| s.get(j)).map_or(1.0, |&k| 1.0 / k);
+            for (x, &d) in row.iter_mut().zip(&dev) {
                 let e: f32 = self.rng.sample(StandardNormal);
-                *x += self.cfg.obs_noise * dev * e;
+                *x += self.cfg.obs_noise * d * e;
             }
         }
         noisy

@@ -538,7 +538,7 @@ mod tests {
             assert!((n.shift[c] - 9.0).abs() < 1e-6, "{:?}", n.shift);
             assert!((n.scale[c] - 1.0 / 1.154_701).abs() < 1e-5, "{:?}", n.scale);
         }
-        // A tail longer than the columns shares them all; none is `fit`.
+        // A tail longer than the columns shares them all; a tail of 0 is `fit`.
         let all = InputNorm::fit_sharing_tail(rows.into_iter(), 2, 0.5, 9);
         assert_eq!(all.shift, vec![6.5, 6.5]);
         assert_eq!(

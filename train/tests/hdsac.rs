@@ -457,8 +457,9 @@ fn obs_noise_perturbs_observations_by_their_fitted_deviation() {
         "next observations stay clean"
     );
     assert_eq!(noisy.action_human, batch.action_human);
-    // Per column, the noise in deviations of that column: mean ~0, deviation ~0.3
-    // (300 draws: the sample deviation is within 15% of 0.3 far beyond 3 sigma).
+    // Per column, the noise in deviations of that column: mean ~0, deviation ~0.3 (300 draws:
+    // the bounds are ~3.5 standard errors, 0.06 against 0.3/sqrt(300) = 0.017 for the mean and
+    // 15% against 1/sqrt(600) = 4.1% for the deviation; the draws are seeded).
     for c in 0..4 {
         let z: Vec<f64> = noisy
             .obs
