@@ -299,9 +299,12 @@ fn a_tls_vehicle_process_is_driven_by_the_learner_and_not_by_an_intruder() {
     let err = String::from_utf8_lossy(&intruder.stderr);
     assert!(err.contains("vehicle handshake"), "{err}");
     let learner = online("learner");
+    // Status and both streams: a failure once showed an empty stderr (on a loaded machine).
     assert!(
         learner.status.success(),
-        "{}",
+        "{}\nstdout: {}\nstderr: {}",
+        learner.status,
+        String::from_utf8_lossy(&learner.stdout),
         String::from_utf8_lossy(&learner.stderr)
     );
     let v = vehicle.wait_with_output().unwrap();

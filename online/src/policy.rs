@@ -8,7 +8,7 @@
 //! | `format` | [`POLICY_FORMAT`] |
 //! | `algorithm` | the algorithm's name (`hdsac`, ...) |
 //! | `obs_dim`, `action_dim` | the vector sizes (decimal) |
-//! | `policy` | JSON of [`PolicySpec`]: `{"activation": "gelu", "head": "tanh_gaussian", "log_std_min": -20.0, "log_std_max": 0.5}` |
+//! | `policy` | JSON of [`PolicySpec`]: `{"activation": "gelu", "head": "tanh_gaussian", "log_std_min": -20.0, "log_std_max": 0.5}`, with `"obs_pool": {"tail": 240, "width": 4}` when the policy min-pools its lidar (the first layer then takes the pooled size) |
 //! | `config` | JSON of the algorithm's full config (so [`algorithm_from_policy`] rebuilds it) |
 //!
 //! The layers are `policy.0 .. policy.L-1`, weights `[out, in]`, applied as `x W^T + b` with the

@@ -91,6 +91,18 @@ pub struct PolicySpec {
     /// Serialised flat: `{"activation": .., "head": "tanh_gaussian", "log_std_min": ..}`.
     #[serde(flatten)]
     pub head: PolicyHead,
+    /// The observation's lidar tail min-pooled before the first layer (`obs_pool_tail` of
+    /// H-DSAC), serialised as `"obs_pool": {"tail": 240, "width": 4}`; absent when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obs_pool: Option<ObsPoolSpec>,
+}
+
+/// The min-pooling of [`PolicySpec::obs_pool`]: the last `tail` features in sectors of `width`
+/// (the last sector shorter where `width` does not divide `tail`), each replaced by its minimum.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct ObsPoolSpec {
+    pub tail: usize,
+    pub width: usize,
 }
 
 /// A learning algorithm on the shared buffers and networks.

@@ -669,6 +669,7 @@ impl Algorithm for Pvp {
             head: PolicyHead::Tanh {
                 exploration_noise: self.cfg.exploration_noise,
             },
+            obs_pool: None,
         }
     }
     fn steps(&self) -> u64 {

@@ -42,6 +42,7 @@ impl TanhGaussian {
                 log_std_min: self.log_std_min,
                 log_std_max: self.log_std_max,
             },
+            obs_pool: None,
         }
     }
 

@@ -9,6 +9,7 @@ use crate::algo::{AlgoState, Algorithm, PolicySpec, RngState, UpdateMetrics, fil
 use crate::checkpoint::CheckpointError;
 use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
 use crate::nn::{Activation, Adam, InputNorm, Mlp, polyak};
+use crate::obs_pool::ObsPool;
 
 /// Every constant of H-DSAC, with the paper's simulation defaults (`algorithms.md`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -68,6 +69,17 @@ pub struct HdsacConfig {
     /// units of each feature's fitted deviation (of the raw value without `normalize_obs`): a
     /// regulariser against fitting the exact positions of a few training maps; 0 = off.
     pub obs_noise: f32,
+    /// The last this many observation features are the rays of one lidar (MetaDrive: 240),
+    /// min-pooled in sectors of `obs_pool_width` rays before every network (the nearest object
+    /// in each sector; [`crate::obs_pool::ObsPool`]), so an object a ray or two from where one
+    /// stood on a training map gives the same input; 0 = off. The statistics of
+    /// `normalize_obs` are those of the pooled features.
+    pub obs_pool_tail: usize,
+    /// Rays per pooled sector (1 = no pooling).
+    pub obs_pool_width: usize,
+    /// Decoupled weight decay (AdamW) of the policy's and the critics' optimisers: each step
+    /// shrinks every weight by `lr * weight_decay` of itself; 0 = plain Adam (the paper's).
+    pub weight_decay: f32,
     pub seed: u64,
 }
 
@@ -100,6 +112,9 @@ impl Default for HdsacConfig {
             obs_std_floor: 0.05,
             obs_shared_tail: 0,
             obs_noise: 0.0,
+            obs_pool_tail: 0,
+            obs_pool_width: 1,
+            weight_decay: 0.0,
             seed: 0,
         }
     }
@@ -157,6 +172,8 @@ struct Work {
     d_act: Vec<f32>,
     d_logp: Vec<f32>,
     d_pi: Vec<f32>,
+    /// One pooled observation (the actor's and `q_mean`'s inputs with `obs_pool`).
+    pooled: Vec<f32>,
 }
 
 /// H-DSAC: twin Gaussian critics with targets, a tanh-Gaussian policy with a target copy,
@@ -164,7 +181,11 @@ struct Work {
 #[derive(Clone, Debug)]
 pub struct Hdsac {
     cfg: HdsacConfig,
+    /// The observation and action sizes of the data (raw observations).
     dims: Dims,
+    /// What the networks see: `dims` with the observation pooled by `pool`.
+    net_dims: Dims,
+    pool: Option<ObsPool>,
     head: TanhGaussian,
     q: [Mlp; 2],
     q_target: [Mlp; 2],
@@ -190,18 +211,27 @@ impl Hdsac {
     #[must_use]
     pub fn new(dims: Dims, cfg: HdsacConfig) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let mut sizes = vec![dims.obs + dims.action];
+        let pool = ObsPool::new(dims.obs, cfg.obs_pool_tail, cfg.obs_pool_width);
+        let net_dims = Dims {
+            obs: pool.map_or(dims.obs, |p| p.pooled_dim()),
+            action: dims.action,
+        };
+        let mut sizes = vec![net_dims.obs + dims.action];
         sizes.extend(&cfg.hidden);
         sizes.push(2);
         let q1 = Mlp::new(&sizes, cfg.activation, &mut rng);
         let q2 = Mlp::new(&sizes, cfg.activation, &mut rng);
-        let mut psizes = vec![dims.obs];
+        let mut psizes = vec![net_dims.obs];
         psizes.extend(&cfg.hidden);
         psizes.push(2 * dims.action);
         let pi = Mlp::new(&psizes, cfg.activation, &mut rng);
+        let adam = |n, lr| Adam {
+            weight_decay: cfg.weight_decay,
+            ..Adam::new(n, lr)
+        };
         let q_opt = [
-            Adam::new(q1.num_params(), cfg.lr_critic),
-            Adam::new(q2.num_params(), cfg.lr_critic),
+            adam(q1.num_params(), cfg.lr_critic),
+            adam(q2.num_params(), cfg.lr_critic),
         ];
         Self {
             head: TanhGaussian {
@@ -212,7 +242,7 @@ impl Hdsac {
             q_target: [q1.clone(), q2.clone()],
             q: [q1, q2],
             pi_target: pi.clone(),
-            pi_opt: Adam::new(pi.num_params(), cfg.lr_policy),
+            pi_opt: adam(pi.num_params(), cfg.lr_policy),
             pi,
             q_opt,
             alpha_opt: Adam::new(1, cfg.lr_alpha),
@@ -226,6 +256,8 @@ impl Hdsac {
             // join took ~40 us here, against ~20 ms for one step at the paper's sizes.
             parallel: std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2),
             dims,
+            net_dims,
+            pool,
             cfg,
             w: Work::default(),
         }
@@ -282,7 +314,8 @@ impl Hdsac {
 
     /// Mean of critic `k` at `(obs, act)` rows.
     pub fn q_mean(&mut self, k: usize, obs: &[f32], act: &[f32], rows: usize) -> Vec<f32> {
-        let (od, ad) = (self.dims.obs, self.dims.action);
+        let (od, ad) = (self.net_dims.obs, self.dims.action);
+        let obs = pooled_obs(self.pool, &mut self.w.pooled, obs);
         fill_obs_act(self.q[k].input_mut(rows), obs, act, od, ad);
         self.q[k]
             .forward_filled()
@@ -335,7 +368,7 @@ impl Hdsac {
             w.next_mu[k].resize(n, 0.0);
             w.next_sigma[k].resize(n, 0.0);
             w.q_pi[k].resize(n, 0.0);
-            w.dx[k].resize(n * (self.dims.obs + ad), 0.0);
+            w.dx[k].resize(n * (self.net_dims.obs + ad), 0.0);
             w.d_out[k].resize(2 * n * 2, 0.0);
         }
         w.pi_out.resize(n * 2 * ad, 0.0);
@@ -352,7 +385,7 @@ impl Hdsac {
     /// the lower mean.
     fn compute_targets(&mut self, b: &Batch) {
         let n = b.len;
-        let (od, ad) = (self.dims.obs, self.dims.action);
+        let (od, ad) = (self.net_dims.obs, self.dims.action);
         let alpha = self.alpha();
         let out = self.pi_target.forward(&b.next_obs, n);
         Self::fill_normal(&mut self.rng, &mut self.w.eps);
@@ -405,7 +438,7 @@ impl Hdsac {
     /// `b` with `obs_noise` deviations of Gaussian noise on its observations.
     pub fn with_obs_noise(&mut self, b: &Batch) -> Batch {
         let mut noisy = b.clone();
-        let od = self.dims.obs;
+        let od = self.net_dims.obs;
         // The fitted map multiplies by 1/deviation: noise of one deviation is 1/scale.
         let scale = self.obs_norm.as_ref().map(|n| n.scale.as_slice());
         let dev: Vec<f32> = (0..od)
@@ -426,7 +459,7 @@ impl Hdsac {
     fn critic_steps(&mut self, b: &Batch, m: &mut UpdateMetrics) {
         let shared = SharedCriticInputs {
             cfg: &self.cfg,
-            dims: self.dims,
+            dims: self.net_dims,
             sigma_bar_init: self.sigma_bar_init,
             y: &self.w.y,
             y_hat: &self.w.y_hat,
@@ -456,7 +489,7 @@ impl Hdsac {
     /// policy gradient in `pi.grads` and returns mean log pi.
     fn policy_step(&mut self, b: &Batch, m: &mut UpdateMetrics) -> f32 {
         let n = b.len;
-        let (od, ad) = (self.dims.obs, self.dims.action);
+        let (od, ad) = (self.net_dims.obs, self.dims.action);
         let alpha = self.alpha();
         let out = self.pi.forward(&b.obs, n);
         self.w.pi_out.copy_from_slice(out);
@@ -536,6 +569,19 @@ impl Hdsac {
         m.policy_loss = Some((loss / n as f64) as f32);
         m.entropy = Some(-mean_logp);
         mean_logp
+    }
+}
+
+/// `obs` (raw observations, row-major) as the networks see them: pooled into `buf` when
+/// `pool` is set, else `obs` itself.
+fn pooled_obs<'a>(pool: Option<ObsPool>, buf: &'a mut Vec<f32>, obs: &'a [f32]) -> &'a [f32] {
+    match pool {
+        Some(p) => {
+            buf.resize(obs.len() / p.raw_dim() * p.pooled_dim(), 0.0);
+            p.pool_into(obs, buf);
+            buf
+        }
+        None => obs,
     }
 }
 
@@ -694,6 +740,14 @@ impl Algorithm for Hdsac {
     }
 
     fn update(&mut self, b: &Batch) -> UpdateMetrics {
+        let pooled;
+        let b = match self.pool {
+            Some(p) => {
+                pooled = p.pool_batch(b);
+                &pooled
+            }
+            None => b,
+        };
         let noisy;
         let b = if self.cfg.obs_noise > 0.0 {
             noisy = self.with_obs_noise(b);
@@ -738,19 +792,26 @@ impl Algorithm for Hdsac {
         if !self.cfg.normalize_obs || self.steps > 0 {
             return;
         }
-        let od = self.dims.obs;
+        let od = self.net_dims.obs;
         let rows = [&buffers.human, &buffers.novice]
             .into_iter()
             .flat_map(|b| (0..b.len()).filter_map(|i| b.row(i)))
             .map(|t| t.obs);
-        let norm =
-            InputNorm::fit_sharing_tail(rows, od, self.cfg.obs_std_floor, self.cfg.obs_shared_tail);
+        let (floor, shared) = (self.cfg.obs_std_floor, self.cfg.obs_shared_tail);
+        let norm = match self.pool {
+            Some(p) => {
+                let pooled: Vec<Vec<f32>> = rows.map(|o| p.pool(o)).collect();
+                InputNorm::fit_sharing_tail(pooled.iter().map(Vec::as_slice), od, floor, shared)
+            }
+            None => InputNorm::fit_sharing_tail(rows, od, floor, shared),
+        };
         self.set_obs_norm(Some(norm));
     }
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
         let ad = self.dims.action;
         if deterministic {
+            let obs = pooled_obs(self.pool, &mut self.w.pooled, obs);
             let out = self.pi.forward(obs, 1);
             self.head.mean_action(out, 1, action);
         } else {
@@ -769,13 +830,17 @@ impl Algorithm for Hdsac {
     }
 
     fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let obs = pooled_obs(self.pool, &mut self.w.pooled, obs);
         let out = self.pi.forward(obs, 1);
         let mut lp = [0.0];
         self.head.sample(out, eps, action, &mut lp);
     }
 
     fn policy_spec(&self) -> PolicySpec {
-        self.head.policy_spec(self.cfg.activation)
+        PolicySpec {
+            obs_pool: self.pool.map(|p| p.spec()),
+            ..self.head.policy_spec(self.cfg.activation)
+        }
     }
 
     fn q_values(&mut self, obs: &[f32], act: &[f32], rows: usize) -> Option<Vec<f32>> {
@@ -802,7 +867,7 @@ impl Algorithm for Hdsac {
             let norm = match &self.obs_norm {
                 Some(n) => n,
                 None => {
-                    identity = InputNorm::identity(self.dims.obs);
+                    identity = InputNorm::identity(self.net_dims.obs);
                     &identity
                 }
             };
@@ -832,11 +897,21 @@ impl Algorithm for Hdsac {
         s.check(self.name(), self.dims)?;
         let cfg: HdsacConfig =
             serde_json::from_value(s.config.clone()).map_err(CheckpointError::Json)?;
-        if cfg.hidden != self.cfg.hidden || cfg.activation != self.cfg.activation {
-            return Err(CheckpointError::Architecture {
-                expected: format!("{:?} {:?}", self.cfg.hidden, self.cfg.activation),
-                found: format!("{:?} {:?}", cfg.hidden, cfg.activation),
-            });
+        let architecture = |c: &HdsacConfig| {
+            let pool = ObsPool::new(self.dims.obs, c.obs_pool_tail, c.obs_pool_width);
+            format!(
+                "{:?} {:?} {}",
+                c.hidden,
+                c.activation,
+                pool.map_or("no pooling".to_owned(), |p| format!(
+                    "lidar pooled to {} inputs",
+                    p.pooled_dim()
+                ))
+            )
+        };
+        let (expected, found) = (architecture(&self.cfg), architecture(&cfg));
+        if expected != found {
+            return Err(CheckpointError::Architecture { expected, found });
         }
         let sc: Scalars = s.scalars_as()?;
         s.read_mlp("q1", &mut self.q[0])?;
@@ -847,7 +922,7 @@ impl Algorithm for Hdsac {
         s.read_mlp("policy_target", &mut self.pi_target)?;
         // Checkpoints from before `normalize_obs` have no map: their networks take raw inputs.
         let norm = if cfg.normalize_obs {
-            s.read_input_norm("policy", self.dims.obs)?
+            s.read_input_norm("policy", self.net_dims.obs)?
         } else {
             None
         };
@@ -859,6 +934,10 @@ impl Algorithm for Hdsac {
         self.q_opt[0].lr = cfg.lr_critic;
         self.q_opt[1].lr = cfg.lr_critic;
         self.pi_opt.lr = cfg.lr_policy;
+        let [q1_opt, q2_opt] = &mut self.q_opt;
+        for opt in [q1_opt, q2_opt, &mut self.pi_opt] {
+            opt.weight_decay = cfg.weight_decay;
+        }
         self.alpha_opt.lr = cfg.lr_alpha;
         self.head.log_std_min = cfg.log_std_min;
         self.head.log_std_max = cfg.log_std_max;

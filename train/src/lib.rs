@@ -12,6 +12,7 @@ pub mod driver;
 pub mod hdsac;
 pub mod metric_log;
 pub mod nn;
+pub mod obs_pool;
 pub mod registry;
 
 pub use algo::{AlgoState, Algorithm, PolicyHead, PolicySpec, UpdateMetrics};

@@ -457,6 +457,9 @@ pub struct Adam {
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
+    /// Decoupled weight decay (AdamW): every step first shrinks each parameter by
+    /// `lr * weight_decay` of itself; 0 = plain Adam.
+    pub weight_decay: f32,
     pub m: Vec<f32>,
     pub v: Vec<f32>,
     /// Number of steps taken.
@@ -471,6 +474,7 @@ impl Adam {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
+            weight_decay: 0.0,
             m: vec![0.0; n],
             v: vec![0.0; n],
             t: 0,
@@ -487,6 +491,7 @@ impl Adam {
         let c2 = (1.0 - f64::from(b2).powi(t)) as f32;
         let step = self.lr / c1;
         let c2s = c2.sqrt();
+        let keep = 1.0 - self.lr * self.weight_decay;
         for (((p, &g), m), v) in params
             .iter_mut()
             .zip(grads)
@@ -495,7 +500,7 @@ impl Adam {
         {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= step * *m / (v.sqrt() / c2s + self.eps);
+            *p = keep * *p - step * *m / (v.sqrt() / c2s + self.eps);
         }
     }
 }
@@ -680,5 +685,25 @@ mod tests {
         // v_hat = 0.000499250/0.002997001 = 0.166583, sqrt = 0.408146; move = 0.1*0.773004.
         a.step(&mut p, &[0.0, 0.0]);
         assert!((p[0] - (0.8 - 0.077_300_4)).abs() < 2e-6, "{}", p[0]);
+    }
+
+    #[test]
+    fn adamw_decay_shrinks_by_lr_times_decay_before_the_adam_move() {
+        // No gradient: m = v = 0, so Adam moves nothing and only the decay acts:
+        // p <- (1 - 0.1 * 0.5) p = 0.95 p per step, 0.95^3 = 0.857375 after three.
+        let mut a = Adam::new(2, 0.1);
+        a.weight_decay = 0.5;
+        let mut p = [2.0f32, -4.0];
+        for _ in 0..3 {
+            a.step(&mut p, &[0.0, 0.0]);
+        }
+        assert!((p[0] - 2.0 * 0.857_375).abs() < 1e-6, "{p:?}");
+        assert!((p[1] + 4.0 * 0.857_375).abs() < 1e-6, "{p:?}");
+        // With a gradient, step 1 is the decayed parameter minus lr * sign(g): 0.95 * 2 - 0.1.
+        let mut b = Adam::new(1, 0.1);
+        b.weight_decay = 0.5;
+        let mut q = [2.0f32];
+        b.step(&mut q, &[3.0]);
+        assert!((q[0] - 1.8).abs() < 1e-6, "{q:?}");
     }
 }

@@ -269,7 +269,8 @@ mod tests {
                 head: PolicyHead::TanhGaussian {
                     log_std_min: -20.0,
                     log_std_max: 0.5
-                }
+                },
+                obs_pool: None,
             }
         );
         assert_eq!(
@@ -278,7 +279,8 @@ mod tests {
                 activation: Activation::Relu,
                 head: PolicyHead::Tanh {
                     exploration_noise: 0.1
-                }
+                },
+                obs_pool: None,
             }
         );
         assert!(matches!(

@@ -122,8 +122,38 @@ fn one_intervened_sample_moves_only_its_own_target() {
 
 #[test]
 fn resume_is_bit_exact() {
+    resume_is_bit_exact_with(small_cfg());
+}
+
+#[test]
+fn weight_decay_changes_training_and_resumes_from_the_checkpoints_config() {
+    // lr 5e-4 x 50: each step keeps 0.975 of every weight, ~22% off in 10 steps.
+    let cfg = HdsacConfig {
+        weight_decay: 50.0,
+        ..small_cfg()
+    };
     let bufs = toy_buffers(300, 2, true);
-    let cfg = small_cfg();
+    let run = |cfg: &HdsacConfig| {
+        let mut a = Hdsac::new(D, cfg.clone());
+        train_offline(&mut a, &bufs, 10, 9, |_, _| {}).unwrap();
+        params(&a)
+    };
+    let (decayed, plain) = (run(&cfg), run(&small_cfg()));
+    assert_ne!(decayed, plain);
+    // Decay pulls the weights toward 0: their total size is smaller.
+    let size = |p: &[f32]| p.iter().map(|x| f64::from(x * x)).sum::<f64>();
+    assert!(
+        size(&decayed) < size(&plain),
+        "{} {}",
+        size(&decayed),
+        size(&plain)
+    );
+    // The resumed learner is built without decay; the checkpoint's config brings it back.
+    resume_is_bit_exact_with(cfg);
+}
+
+fn resume_is_bit_exact_with(cfg: HdsacConfig) {
+    let bufs = toy_buffers(300, 2, true);
     let mut straight = Hdsac::new(D, cfg.clone());
     let mut straight_metrics = Vec::new();
     train_offline(&mut straight, &bufs, 25, 9, |t, m| {
@@ -136,7 +166,14 @@ fn resume_is_bit_exact() {
     // 11 steps: odd, so the resumed run starts on a critic-only step (delay 2).
     train_offline(&mut first, &bufs, 11, 9, |_, _| {}).unwrap();
     save_checkpoint(dir.path(), &first, None, &["toy".into()]).unwrap();
-    let mut resumed = Hdsac::new(D, HdsacConfig { seed: 12345, ..cfg });
+    let mut resumed = Hdsac::new(
+        D,
+        HdsacConfig {
+            seed: 12345,
+            weight_decay: 0.0,
+            ..cfg
+        },
+    );
     let manifest = load_checkpoint(dir.path(), &mut resumed, None).unwrap();
     assert_eq!(manifest.provenance, vec!["toy".to_owned()]);
     assert_eq!(resumed.steps(), 11);
@@ -480,4 +517,61 @@ fn obs_noise_perturbs_observations_by_their_fitted_deviation() {
     };
     assert_eq!(run(&cfg), run(&cfg));
     assert_ne!(run(&cfg), run(&small_cfg()));
+}
+
+/// `bufs` with observation columns 2 and 3 replaced by their minimum, computed here by hand.
+fn min_pooled_by_hand(bufs: &ReplayBuffers) -> ReplayBuffers {
+    let pooled = Dims { obs: 3, action: 2 };
+    let mut out = ReplayBuffers::new(pooled, bufs.human.len(), bufs.novice.len());
+    for b in [&bufs.human, &bufs.novice] {
+        for i in 0..b.len() {
+            let t = b.row(i).unwrap();
+            let pool = |o: &[f32]| [o[0], o[1], if o[2] < o[3] { o[2] } else { o[3] }];
+            let (obs, next) = (pool(t.obs), pool(t.next_obs));
+            out.push(&TransitionRef {
+                obs: &obs,
+                next_obs: &next,
+                ..t
+            })
+            .unwrap();
+        }
+    }
+    out
+}
+
+#[test]
+fn pooled_lidar_tail_trains_as_the_network_on_pooled_inputs_would() {
+    let bufs = toy_buffers(300, 5, true);
+    let cfg = HdsacConfig {
+        obs_pool_tail: 2,
+        obs_pool_width: 2,
+        ..small_cfg()
+    };
+    let mut pooled = Hdsac::new(D, cfg.clone());
+    assert_eq!(pooled.dims(), D, "the data keeps its raw observations");
+    // The same networks (same sizes, same seed) given the minimum of columns 2 and 3 by hand.
+    let by_hand_bufs = min_pooled_by_hand(&bufs);
+    let mut by_hand = Hdsac::new(Dims { obs: 3, action: 2 }, small_cfg());
+    train_offline(&mut pooled, &bufs, 5, 0, |_, _| {}).unwrap();
+    train_offline(&mut by_hand, &by_hand_bufs, 5, 0, |_, _| {}).unwrap();
+    assert_eq!(params(&pooled), params(&by_hand));
+    let obs = [0.3, -0.2, 0.9, 0.1];
+    assert_eq!(pooled.act(&obs, true), by_hand.act(&[0.3, -0.2, 0.1], true));
+    assert_eq!(
+        pooled.q_values(&obs, &[0.5, -0.5], 1),
+        by_hand.q_values(&[0.3, -0.2, 0.1], &[0.5, -0.5], 1)
+    );
+    // And differs from the network on all four columns.
+    let mut plain = Hdsac::new(D, small_cfg());
+    train_offline(&mut plain, &bufs, 5, 0, |_, _| {}).unwrap();
+    assert_ne!(pooled.act(&obs, true), plain.act(&obs, true));
+    // A checkpoint of a pooled network loads only into a pooled one.
+    let state = pooled.state();
+    let mut again = Hdsac::new(D, cfg);
+    again.load_state(&state).unwrap();
+    assert_eq!(again.act(&obs, true), pooled.act(&obs, true));
+    assert!(matches!(
+        Hdsac::new(D, small_cfg()).load_state(&state),
+        Err(CheckpointError::Architecture { .. })
+    ));
 }

@@ -16,6 +16,10 @@ the head of `train/src/dist.rs`), in numpy, from the safetensors bytes hdsac pub
   A policy that standardises its observations (H-DSAC's `normalize_obs`) also has
   `policy.obs_shift` and `policy.obs_scale` `[obs_dim]`: the network's input is then
   `(obs - obs_shift) * obs_scale`.
+  A policy that pools its lidar (H-DSAC's `obs_pool_tail`) has `"obs_pool": {"tail": T,
+  "width": W}` in `policy`: before anything else, the last T observation values are replaced by
+  the minimum of each run of W (the last run shorter if W does not divide T); the network and
+  `obs_shift`/`obs_scale` then take the pooled size.
 - Updates: the `safetensors` of a PolicyUpdate (tensors only). As the Rust actor: only versions
   newer than the one in use; every tensor must be one of the policy's, of the same shape and f32,
   or the whole update is refused and the weights in use stay.
@@ -189,14 +193,25 @@ class Policy:
         except (KeyError, TypeError, ValueError) as e:
             raise PolicyError(f"head {head} lacks {e}") from None
         self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.pool = None
+        net_obs = obs_dim
+        if spec.get("obs_pool") is not None:
+            try:
+                tail, width = int(spec["obs_pool"]["tail"]), int(spec["obs_pool"]["width"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise PolicyError(f"obs_pool lacks or garbles {e}") from None
+            if not (0 < tail <= obs_dim and width > 1):
+                raise PolicyError(f"obs_pool tail {tail} width {width} does not fit an observation of {obs_dim}")
+            self.pool = (obs_dim - tail, width)
+            net_obs = obs_dim - tail + -(-tail // width)
         out = 2 * action_dim if head == "tanh_gaussian" else action_dim
-        if self.layers[0][0].shape[1] != obs_dim or self.layers[-1][0].shape[0] != out:
+        if self.layers[0][0].shape[1] != net_obs or self.layers[-1][0].shape[0] != out:
             raise PolicyError(
                 f"the network maps {self.layers[0][0].shape[1]} -> {self.layers[-1][0].shape[0]}, "
-                f"a {head} policy of obs {obs_dim} action {action_dim} maps {obs_dim} -> {out}"
+                f"a {head} policy of obs {obs_dim} action {action_dim} maps {net_obs} -> {out}"
             )
-        if self.obs_map is not None and self.obs_map[0].shape != (obs_dim,):
-            raise PolicyError(f"policy.obs_shift has {self.obs_map[0].shape[0]} values, the observation {obs_dim}")
+        if self.obs_map is not None and self.obs_map[0].shape != (net_obs,):
+            raise PolicyError(f"policy.obs_shift has {self.obs_map[0].shape[0]} values, the network's input {net_obs}")
         self.spec = dict(spec)
         #: Version of the weights in use: 0 = the initial ones, then the PolicyUpdate's.
         self.version = 0
@@ -259,6 +274,10 @@ class Policy:
     def forward(self, obs: np.ndarray) -> np.ndarray:
         """The network's output for one observation (float32)."""
         x = np.asarray(obs, dtype=np.float32)
+        if self.pool is not None:
+            head, width = self.pool
+            tail = x[head:]
+            x = np.concatenate([x[:head], [tail[i : i + width].min() for i in range(0, len(tail), width)]]).astype(np.float32)
         if self.obs_map is not None:
             x = (x - self.obs_map[0]) * self.obs_map[1]
         last = len(self.layers) - 1

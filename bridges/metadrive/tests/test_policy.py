@@ -46,11 +46,14 @@ def observations(n=24, seed=0):
 
 CASES = [
     # (name, algorithm, session-file text): the session's default H-DSAC (256 x 3, GELU),
-    # a small ReLU one with a narrow log_std range (its clamps are hit), PVP's tanh head,
+    # a small ReLU one with a narrow log_std range (its clamps are hit), one pooling its lidar,
+    # PVP's tanh head,
     # SAC's Gaussian
     ("hdsac-default", "hdsac", ""),
     ("hdsac-relu", "hdsac",
      '[algo]\nhidden = [32, 16]\nactivation = "relu"\nlog_std_min = -0.3\nlog_std_max = 0.1\nseed = 7\n'),
+    # lidar min-pooled in sectors of 7 rays (the last of the 35 has 2)
+    ("hdsac-pooled", "hdsac", "[algo]\nhidden = [32, 32]\nobs_pool_tail = 240\nobs_pool_width = 7\n"),
     ("pvp", "pvp", "[algo]\nhidden = [32, 32]\nexploration_noise = 0.3\n"),
     ("sac", "sac", "[algo]\nhidden = [24]\n"),
 ]
