@@ -1,11 +1,12 @@
 //! End-to-end test of `hdsac online` through the binary: a short session with a tiny network.
 
+use std::path::Path;
 use std::process::Command;
 
 /// The scenario seeds of the episodes a recording starts, in order.
 // A test helper: an unreadable recording is a test failure.
 #[allow(clippy::unwrap_used)]
-fn episode_seeds(recording: &std::path::Path) -> Vec<u64> {
+fn episode_seeds(recording: &Path) -> Vec<u64> {
     use hdsac_ingest::{DecoderRegistry, ReadLimits, StreamMessage, scan};
     use hdsac_schemas::v1;
     let bytes = std::fs::read(recording).unwrap();
@@ -379,4 +380,33 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
         !refused.status.success() && said.contains("only `horizon`, `traffic_density`"),
         "{said}"
     );
+}
+
+#[test]
+fn the_example_session_file_of_the_report_is_accepted_whole() {
+    // docs/examples/session-50k.toml is what issue 5's report runs: every key in it must be
+    // one the session knows (a misspelt one is refused), and the pooled policy must build.
+    let dir = tempfile::tempdir().unwrap();
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/examples/session-50k.toml");
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "30", "--eval-episodes", "0", "--json"])
+        .arg("--config")
+        .arg(&example)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let used = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    for line in [
+        "obs_pool_tail = 240",
+        "obs_pool_width = 8",
+        "bc_weight = 50.0",
+    ] {
+        assert!(
+            used.lines().any(|l| l.trim() == line),
+            "{line} not in\n{used}"
+        );
+    }
 }

@@ -172,7 +172,7 @@ struct Work {
     d_act: Vec<f32>,
     d_logp: Vec<f32>,
     d_pi: Vec<f32>,
-    /// One pooled observation (the actor's and `q_mean`'s inputs with `obs_pool`).
+    /// The pooled observations of `act_into` and `q_mean` (with `obs_pool`).
     pooled: Vec<f32>,
 }
 
