@@ -72,7 +72,7 @@ pub struct HdsacConfig {
     /// The last this many observation features are the rays of one lidar (MetaDrive: 240),
     /// min-pooled in sectors of `obs_pool_width` rays before every network (the nearest object
     /// in each sector; [`crate::obs_pool::ObsPool`]), so an object a ray or two from where one
-    /// stood on a training map gives the same input; 0 = off. The statistics of
+    /// stood on a training map mostly falls in the same sector; 0 = off. The statistics of
     /// `normalize_obs` are those of the pooled features.
     pub obs_pool_tail: usize,
     /// Rays per pooled sector (1 = no pooling).
@@ -897,21 +897,25 @@ impl Algorithm for Hdsac {
         s.check(self.name(), self.dims)?;
         let cfg: HdsacConfig =
             serde_json::from_value(s.config.clone()).map_err(CheckpointError::Json)?;
+        // Layer sizes, activation and the pooling in front of them: the same pooled width can
+        // come from different pools, so the pools themselves are compared.
         let architecture = |c: &HdsacConfig| {
-            let pool = ObsPool::new(self.dims.obs, c.obs_pool_tail, c.obs_pool_width);
-            format!(
-                "{:?} {:?} {}",
-                c.hidden,
+            (
+                c.hidden.clone(),
                 c.activation,
-                pool.map_or("no pooling".to_owned(), |p| format!(
-                    "lidar pooled to {} inputs",
-                    p.pooled_dim()
-                ))
+                ObsPool::new(self.dims.obs, c.obs_pool_tail, c.obs_pool_width),
             )
         };
         let (expected, found) = (architecture(&self.cfg), architecture(&cfg));
         if expected != found {
-            return Err(CheckpointError::Architecture { expected, found });
+            let say = |(hidden, activation, pool): (Vec<usize>, Activation, Option<ObsPool>)| {
+                let pool = pool.map_or("no pooling".to_owned(), |p| format!("{:?}", p.spec()));
+                format!("{hidden:?} {activation:?} {pool}")
+            };
+            return Err(CheckpointError::Architecture {
+                expected: say(expected),
+                found: say(found),
+            });
         }
         let sc: Scalars = s.scalars_as()?;
         s.read_mlp("q1", &mut self.q[0])?;

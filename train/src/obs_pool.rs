@@ -2,8 +2,8 @@
 //!
 //! MetaDrive's observation ends in 240 lidar rays (distance fractions, 1 = nothing within
 //! range). [`ObsPool`] keeps the leading features as they are and replaces each run of `width`
-//! consecutive rays by its minimum, the nearest object in that sector: an object a few rays to
-//! the left or right of where one stood on a training map then lands on the same input.
+//! consecutive rays by its minimum, the nearest object in that sector: an object a ray or two
+//! to the left or right of where one stood on a training map then mostly gives the same input.
 
 use hdsac_dataset::Batch;
 

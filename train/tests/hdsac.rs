@@ -574,4 +574,14 @@ fn pooled_lidar_tail_trains_as_the_network_on_pooled_inputs_would() {
         Hdsac::new(D, small_cfg()).load_state(&state),
         Err(CheckpointError::Architecture { .. })
     ));
+    // Nor into another pool of the same width (3 columns in sectors of 2: 1 + 2 inputs too).
+    let other_pool = HdsacConfig {
+        obs_pool_tail: 3,
+        obs_pool_width: 2,
+        ..small_cfg()
+    };
+    assert!(matches!(
+        Hdsac::new(D, other_pool).load_state(&state),
+        Err(CheckpointError::Architecture { .. })
+    ));
 }
