@@ -89,7 +89,16 @@ pub struct ReplayBuffer {
     cost: Vec<f32>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
+    /// Derived, not stored in tables: the row is the novice transition that led into a
+    /// takeover (its `next_obs` is the observation a takeover started on). Marked by
+    /// [`ReplayBuffers::push`] when that takeover's first row arrives, so replaying a table in
+    /// its order (ingest, resume) marks the same rows as the live session did.
+    precedes_takeover: Vec<bool>,
 }
+
+/// How many of the novice buffer's newest rows are searched for the predecessor of a
+/// takeover's first row: one per vehicle whose rows may interleave in one assembler pop.
+const PREDECESSOR_SEARCH_ROWS: usize = 64;
 
 fn put<T: Copy>(col: &mut Vec<T>, slot: usize, width: usize, src: &[T]) {
     let start = slot * width;
@@ -121,6 +130,7 @@ impl ReplayBuffer {
             cost: Vec::new(),
             terminated: Vec::new(),
             truncated: Vec::new(),
+            precedes_takeover: Vec::new(),
         }
     }
 
@@ -179,6 +189,7 @@ impl ReplayBuffer {
         put(&mut self.cost, slot, 1, &[t.cost]);
         put(&mut self.terminated, slot, 1, &[t.terminated]);
         put(&mut self.truncated, slot, 1, &[t.truncated]);
+        put(&mut self.precedes_takeover, slot, 1, &[false]);
         if self.len < self.capacity {
             self.len += 1;
         } else {
@@ -210,6 +221,44 @@ impl ReplayBuffer {
         })
     }
 
+    /// Whether row `i` (storage order) led into a takeover (see [`ReplayBuffers::push`]).
+    #[must_use]
+    pub fn precedes_takeover(&self, i: usize) -> bool {
+        self.precedes_takeover.get(i).copied().unwrap_or(false)
+    }
+
+    /// Storage slot of the `k`-th newest row (0 = the last pushed), if there are that many.
+    fn newest_slot(&self, k: usize) -> Option<usize> {
+        if k >= self.len {
+            return None;
+        }
+        let next = if self.len < self.capacity {
+            self.len
+        } else {
+            self.head
+        };
+        Some((next + self.capacity - 1 - k) % self.capacity)
+    }
+
+    /// Marks the newest non-terminal row among the last [`PREDECESSOR_SEARCH_ROWS`] whose
+    /// `next_obs` equals `obs` as leading into a takeover; returns whether one was found. The
+    /// observation itself identifies the predecessor, so rows of other vehicles interleaved
+    /// in between, and an episode's first step (no row ends on a reset's observation), mark
+    /// nothing wrongly.
+    fn mark_predecessor(&mut self, obs: &[f32]) -> bool {
+        let o = self.dims.obs;
+        for k in 0..PREDECESSOR_SEARCH_ROWS {
+            let Some(i) = self.newest_slot(k) else {
+                return false;
+            };
+            if !self.terminated[i] && self.next_obs[i * o..(i + 1) * o] == *obs {
+                self.precedes_takeover[i] = true;
+                return true;
+            }
+        }
+        false
+    }
+
     /// Copies row `i` into batch row `j`.
     fn copy_row(&self, i: usize, batch: &mut Batch, j: usize, from_human: bool) {
         let (o, a) = (self.dims.obs, self.dims.action);
@@ -231,6 +280,7 @@ impl ReplayBuffer {
         batch.cost[j] = self.cost[i];
         batch.done[j] = f(self.terminated[i]);
         batch.from_human[j] = f(from_human);
+        batch.precedes_takeover[j] = f(self.precedes_takeover[i]);
     }
 }
 
@@ -266,13 +316,18 @@ impl ReplayBuffers {
         self.len() == 0
     }
 
-    /// Routes one live transition to its buffer.
+    /// Routes one live transition to its buffer. A takeover's first row also marks the
+    /// novice row that led into it ([`ReplayBuffer::precedes_takeover`]).
     ///
     /// # Errors
     /// [`BufferError::Width`] on a wrongly sized vector.
     pub fn push(&mut self, t: &TransitionRef<'_>) -> Result<(), BufferError> {
         if t.is_human() {
-            self.human.push(t)
+            self.human.push(t)?;
+            if t.takeover_start {
+                self.novice.mark_predecessor(t.obs);
+            }
+            Ok(())
         } else {
             self.novice.push(t)
         }
@@ -337,6 +392,8 @@ pub struct Batch {
     pub done: Vec<f32>,
     /// 1.0 where the row was drawn from the human buffer.
     pub from_human: Vec<f32>,
+    /// 1.0 where the row is the novice transition that led into a takeover.
+    pub precedes_takeover: Vec<f32>,
 }
 
 impl Batch {
@@ -360,6 +417,7 @@ impl Batch {
             cost: vec![0.0; len],
             done: vec![0.0; len],
             from_human: vec![0.0; len],
+            precedes_takeover: vec![0.0; len],
         }
     }
 }
@@ -692,5 +750,82 @@ mod tests {
         let mut s4 = Sampler::new(split, 43);
         s4.sample_into(&b, &mut b2).unwrap();
         assert_ne!(b1.reward, b2.reward);
+    }
+
+    /// One step of a drive: observation `from` to `to` (every feature that value).
+    fn step(b: &mut ReplayBuffers, from: f32, to: f32, takeover: bool, terminated: bool) {
+        let (o, no, a) = (vec![from; 3], vec![to; 3], vec![0.0; 2]);
+        b.push(&TransitionRef {
+            obs: &o,
+            next_obs: &no,
+            action_novice: &a,
+            action_human: &a,
+            has_human: takeover,
+            action_behavior: &a,
+            takeover,
+            // Every human row here starts its takeover.
+            takeover_start: takeover,
+            reward: 0.0,
+            cost: 0.0,
+            terminated,
+            truncated: false,
+        })
+        .unwrap();
+    }
+
+    fn marked(b: &ReplayBuffer) -> Vec<bool> {
+        (0..b.len()).map(|i| b.precedes_takeover(i)).collect()
+    }
+
+    #[test]
+    fn a_takeovers_first_row_marks_the_novice_row_that_led_into_it() {
+        let mut b = ReplayBuffers::new(D, 100, 100);
+        step(&mut b, 0.0, 1.0, false, false);
+        step(&mut b, 1.0, 2.0, false, false);
+        // A second vehicle's row arrives in between.
+        step(&mut b, 50.0, 51.0, false, false);
+        // The first vehicle's human takes over on observation 2.
+        step(&mut b, 2.0, 3.0, true, false);
+        assert_eq!(marked(&b.novice), [false, true, false]);
+        assert!(!b.human.precedes_takeover(0));
+        // A takeover at an episode's start has no predecessor: nothing more is marked.
+        step(&mut b, 9.0, 10.0, true, false);
+        assert_eq!(marked(&b.novice), [false, true, false]);
+        // Nor is a terminal row whose next observation happens to match.
+        step(&mut b, 20.0, 21.0, false, true);
+        step(&mut b, 21.0, 22.0, true, false);
+        assert_eq!(marked(&b.novice), [false, true, false, false]);
+        // The mark reaches the batch, for that row only.
+        let split = BatchSplit {
+            human: 1,
+            novice: 4,
+        };
+        let mut s = Sampler::new(split, 5);
+        let mut batch = s.new_batch(D);
+        let mut seen = 0;
+        for _ in 0..20 {
+            s.sample_into(&b, &mut batch).unwrap();
+            for j in 0..5 {
+                let is_marked_row = batch.obs[j * 3] == 1.0 && batch.from_human[j] == 0.0;
+                assert_eq!(batch.precedes_takeover[j] == 1.0, is_marked_row);
+                seen += usize::from(is_marked_row);
+            }
+        }
+        assert!(seen > 0);
+    }
+
+    #[test]
+    fn an_overwritten_slot_loses_its_mark_and_the_newest_row_is_found_past_the_head() {
+        let mut b = ReplayBuffers::new(D, 10, 2);
+        step(&mut b, 0.0, 1.0, false, false);
+        step(&mut b, 1.0, 2.0, true, false);
+        assert_eq!(marked(&b.novice), [true]);
+        step(&mut b, 5.0, 6.0, false, false);
+        step(&mut b, 6.0, 7.0, false, false);
+        // The ring wrapped: slot 0 now holds 6 -> 7, unmarked; the newest is found past the head.
+        assert_eq!(marked(&b.novice), [false, false]);
+        step(&mut b, 7.0, 8.0, true, false);
+        assert_eq!(marked(&b.novice), [true, false]);
+        assert_eq!(b.novice.row(0).unwrap().obs[0], 6.0);
     }
 }

@@ -80,6 +80,11 @@ pub struct HdsacConfig {
     /// Decoupled weight decay (AdamW) of the policy's and the critics' optimisers: each step
     /// shrinks every weight by `lr * weight_decay` of itself; 0 = plain Adam (the paper's).
     pub weight_decay: f32,
+    /// A cost for needing the human (HACO's intervention cost, here in the reward-free TD
+    /// term): the novice transition that led into a takeover gets reward `-takeover_cost`, so
+    /// the critics learn which states end in a takeover and the policy learns to keep out of
+    /// them before the human has to step in; 0 = off (the paper's H-DSAC).
+    pub takeover_cost: f32,
     pub seed: u64,
 }
 
@@ -115,6 +120,7 @@ impl Default for HdsacConfig {
             obs_pool_tail: 0,
             obs_pool_width: 1,
             weight_decay: 0.0,
+            takeover_cost: 0.0,
             seed: 0,
         }
     }
@@ -419,11 +425,12 @@ impl Hdsac {
             let mu = self.w.next_mu[k][r];
             let z = mu + self.w.eps_z[r].clamp(-c, c) * self.w.next_sigma[k][r];
             let disc = self.cfg.gamma * (1.0 - b.done[r]);
-            let rew = if self.cfg.use_reward {
+            let env_reward = if self.cfg.use_reward {
                 b.reward[r]
             } else {
                 0.0
             };
+            let rew = env_reward - self.cfg.takeover_cost * b.precedes_takeover[r];
             let ent = alpha * self.w.next_logp[r];
             self.w.y[r] = rew + disc * (mu - ent);
             self.w.y_hat[r] = rew + disc * (z - ent);

@@ -585,3 +585,54 @@ fn pooled_lidar_tail_trains_as_the_network_on_pooled_inputs_would() {
         Err(CheckpointError::Architecture { .. })
     ));
 }
+
+/// The takeover cost is the TD reward `-takeover_cost` on the rows that led into a takeover and
+/// nothing else: training on them equals, bit for bit, H-DSAC told to add an environment
+/// reward that is `-takeover_cost` on exactly those rows and 0 elsewhere.
+#[test]
+fn takeover_cost_is_a_negative_td_reward_on_the_rows_that_led_into_a_takeover() {
+    let bufs = toy_buffers(200, 6, true);
+    let cfg = small_cfg();
+    let mut marked = batch_of(&bufs, cfg.batch, 8);
+    for r in (0..marked.len).filter(|r| r % 3 == 0 && marked.from_human[*r] == 0.0) {
+        marked.precedes_takeover[r] = 1.0;
+    }
+    assert!(marked.precedes_takeover.contains(&1.0));
+    let cost = 2.0;
+    let mut with_cost = Hdsac::new(
+        D,
+        HdsacConfig {
+            takeover_cost: cost,
+            ..cfg.clone()
+        },
+    );
+    let mut as_reward = Hdsac::new(
+        D,
+        HdsacConfig {
+            use_reward: true,
+            ..cfg.clone()
+        },
+    );
+    let mut rewarded = marked.clone();
+    for r in 0..rewarded.len {
+        rewarded.reward[r] = -cost * marked.precedes_takeover[r];
+    }
+    let mut without = Hdsac::new(D, cfg);
+    for _ in 0..4 {
+        with_cost.update(&marked);
+        as_reward.update(&rewarded);
+        without.update(&marked);
+    }
+    assert_eq!(params(&with_cost), params(&as_reward));
+    assert_ne!(params(&with_cost), params(&without));
+    // The cost lowers the critics' values of the marked rows' actions relative to the others.
+    let q = |a: &mut Hdsac| a.q_mean(0, &marked.obs, &marked.action_behavior, marked.len);
+    let (qc, q0) = (q(&mut with_cost), q(&mut without));
+    let drop = |flag: f32| {
+        let rows: Vec<usize> = (0..marked.len)
+            .filter(|&r| marked.precedes_takeover[r] == flag && marked.from_human[r] == 0.0)
+            .collect();
+        rows.iter().map(|&r| q0[r] - qc[r]).sum::<f32>() / rows.len() as f32
+    };
+    assert!(drop(1.0) > drop(0.0), "{} vs {}", drop(1.0), drop(0.0));
+}
