@@ -85,6 +85,11 @@ pub struct HdsacConfig {
     /// the critics learn which states end in a takeover and the policy learns to keep out of
     /// them before the human has to step in; 0 = off (the paper's H-DSAC).
     pub takeover_cost: f32,
+    /// Apply the proxy-value terms on a takeover's first step too. The reference excludes it
+    /// (`intervention` = takeover and not takeover_start), yet that step holds the novice
+    /// action the human judged wrong and the human's answer to it; with the simulated human,
+    /// whose takeovers last ~2 steps, it is about half of the human rows. false = the paper's.
+    pub pv_first_takeover_step: bool,
     pub seed: u64,
 }
 
@@ -121,6 +126,7 @@ impl Default for HdsacConfig {
             obs_pool_width: 1,
             weight_decay: 0.0,
             takeover_cost: 0.0,
+            pv_first_takeover_step: false,
             seed: 0,
         }
     }
@@ -168,6 +174,8 @@ struct Work {
     y: Vec<f32>,
     y_hat: Vec<f32>,
     td_mask: Vec<f32>,
+    /// Rows the proxy-value terms apply to.
+    pv_mask: Vec<f32>,
     /// Each critic's output gradient.
     d_out: [Vec<f32>; 2],
     pi_out: Vec<f32>,
@@ -365,6 +373,7 @@ impl Hdsac {
             &mut w.y,
             &mut w.y_hat,
             &mut w.td_mask,
+            &mut w.pv_mask,
             &mut w.logp,
             &mut w.d_logp,
         ] {
@@ -439,6 +448,11 @@ impl Hdsac {
             } else {
                 1.0
             };
+            self.w.pv_mask[r] = if self.cfg.pv_first_takeover_step {
+                b.takeover[r] * b.has_human[r]
+            } else {
+                b.intervention[r]
+            };
         }
     }
 
@@ -471,6 +485,7 @@ impl Hdsac {
             y: &self.w.y,
             y_hat: &self.w.y_hat,
             td_mask: &self.w.td_mask,
+            pv_mask: &self.w.pv_mask,
         };
         let [q0, q1] = &mut self.q;
         let [sb0, sb1] = &mut self.sigma_bar;
@@ -600,6 +615,7 @@ struct SharedCriticInputs<'a> {
     y: &'a [f32],
     y_hat: &'a [f32],
     td_mask: &'a [f32],
+    pv_mask: &'a [f32],
 }
 
 /// One critic's losses and batch statistics from [`critic_step`].
@@ -678,26 +694,19 @@ fn critic_step(
     if pv {
         let bound = cfg.proxy_bound;
         let (d_h, d_n) = d_out.split_at_mut(2 * n);
-        result.pv += dsac_critic_term(
-            &out[..2 * n],
-            Target::Constant(bound),
-            &b.intervention,
-            p,
-            n,
-            d_h,
-        );
+        result.pv += dsac_critic_term(&out[..2 * n], Target::Constant(bound), s.pv_mask, p, n, d_h);
         result.pv += dsac_critic_term(
             &out[2 * n..],
             Target::Constant(-bound),
-            &b.intervention,
+            s.pv_mask,
             p,
             n,
             d_n,
         );
-        let n_int: f32 = b.intervention.iter().sum();
+        let n_int: f32 = s.pv_mask.iter().sum();
         if n_int > 0.0 {
-            let qh: f32 = (0..n).map(|r| b.intervention[r] * out[2 * r]).sum();
-            let qn: f32 = (0..n).map(|r| b.intervention[r] * out[2 * (n + r)]).sum();
+            let qh: f32 = (0..n).map(|r| s.pv_mask[r] * out[2 * r]).sum();
+            let qn: f32 = (0..n).map(|r| s.pv_mask[r] * out[2 * (n + r)]).sum();
             result.q_human = Some(qh / n_int);
             result.q_novice = Some(qn / n_int);
         }

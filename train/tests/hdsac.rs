@@ -636,3 +636,42 @@ fn takeover_cost_is_a_negative_td_reward_on_the_rows_that_led_into_a_takeover() 
     };
     assert!(drop(1.0) > drop(0.0), "{} vs {}", drop(1.0), drop(0.0));
 }
+
+/// `pv_first_takeover_step` applies the proxy-value terms on every human row of a takeover,
+/// its first step included: the same training, bit for bit, as the reference's mask on a batch
+/// whose `intervention` column holds those rows.
+#[test]
+fn pv_on_the_first_takeover_step_widens_the_proxy_value_mask_to_it() {
+    let bufs = toy_buffers(200, 7, true);
+    let cfg = small_cfg();
+    let mut batch = batch_of(&bufs, cfg.batch, 9);
+    // Half the human rows start their takeover (toy_buffers has none).
+    let mut starts = 0;
+    for r in (0..batch.len).filter(|&r| batch.takeover[r] == 1.0 && r % 2 == 0) {
+        batch.takeover_start[r] = 1.0;
+        batch.intervention[r] = 0.0;
+        starts += 1;
+    }
+    assert!(starts > 0);
+    let mut widened = batch.clone();
+    for r in 0..widened.len {
+        widened.intervention[r] = widened.takeover[r] * widened.has_human[r];
+    }
+    assert_ne!(widened.intervention, batch.intervention);
+    let mut first_step = Hdsac::new(
+        D,
+        HdsacConfig {
+            pv_first_takeover_step: true,
+            ..cfg.clone()
+        },
+    );
+    let mut reference_on_widened = Hdsac::new(D, cfg.clone());
+    let mut reference = Hdsac::new(D, cfg);
+    for _ in 0..4 {
+        first_step.update(&batch);
+        reference_on_widened.update(&widened);
+        reference.update(&batch);
+    }
+    assert_eq!(params(&first_step), params(&reference_on_widened));
+    assert_ne!(params(&first_step), params(&reference));
+}
