@@ -574,8 +574,17 @@ mod tests {
 
     const D: Dims = Dims { obs: 3, action: 2 };
 
-    fn push(b: &mut ReplayBuffers, v: f32, takeover: bool, start: bool) {
-        let (o, no, a) = (vec![v; 3], vec![v + 0.5; 3], vec![v; 2]);
+    /// Pushes a row whose every observation feature is `from`, next-observation feature `to`
+    /// and action entry `action`.
+    fn push_row(
+        b: &mut ReplayBuffers,
+        (from, to, action): (f32, f32, f32),
+        takeover: bool,
+        start: bool,
+        reward: f32,
+        terminated: bool,
+    ) {
+        let (o, no, a) = (vec![from; 3], vec![to; 3], vec![action; 2]);
         b.push(&TransitionRef {
             obs: &o,
             next_obs: &no,
@@ -585,12 +594,16 @@ mod tests {
             action_behavior: &a,
             takeover,
             takeover_start: start,
-            reward: v,
+            reward,
             cost: 0.0,
-            terminated: false,
+            terminated,
             truncated: false,
         })
         .unwrap();
+    }
+
+    fn push(b: &mut ReplayBuffers, v: f32, takeover: bool, start: bool) {
+        push_row(b, (v, v + 0.5, v), takeover, start, v, false);
     }
 
     fn table(flags: &[(bool, bool)]) -> TransitionColumns {
@@ -752,25 +765,9 @@ mod tests {
         assert_ne!(b1.reward, b2.reward);
     }
 
-    /// One step of a drive: observation `from` to `to` (every feature that value).
+    /// One step of a drive: observation `from` to `to`; every human row starts its takeover.
     fn step(b: &mut ReplayBuffers, from: f32, to: f32, takeover: bool, terminated: bool) {
-        let (o, no, a) = (vec![from; 3], vec![to; 3], vec![0.0; 2]);
-        b.push(&TransitionRef {
-            obs: &o,
-            next_obs: &no,
-            action_novice: &a,
-            action_human: &a,
-            has_human: takeover,
-            action_behavior: &a,
-            takeover,
-            // Every human row here starts its takeover.
-            takeover_start: takeover,
-            reward: 0.0,
-            cost: 0.0,
-            terminated,
-            truncated: false,
-        })
-        .unwrap();
+        push_row(b, (from, to, 0.0), takeover, takeover, 0.0, terminated);
     }
 
     fn marked(b: &ReplayBuffer) -> Vec<bool> {
