@@ -97,7 +97,7 @@ pub struct ReplayBuffer {
 }
 
 /// How many of the novice buffer's newest rows are searched for the predecessor of a
-/// takeover's first row: one per vehicle whose rows may interleave in one assembler pop.
+/// takeover's first row: room for the rows of other vehicles arriving between the two.
 const PREDECESSOR_SEARCH_ROWS: usize = 64;
 
 fn put<T: Copy>(col: &mut Vec<T>, slot: usize, width: usize, src: &[T]) {
@@ -241,22 +241,18 @@ impl ReplayBuffer {
     }
 
     /// Marks the newest non-terminal row among the last [`PREDECESSOR_SEARCH_ROWS`] whose
-    /// `next_obs` equals `obs` as leading into a takeover; returns whether one was found. The
+    /// `next_obs` equals `obs` as leading into a takeover (none found: nothing marked). The
     /// observation itself identifies the predecessor, so rows of other vehicles interleaved
     /// in between, and an episode's first step (no row ends on a reset's observation), mark
     /// nothing wrongly.
-    fn mark_predecessor(&mut self, obs: &[f32]) -> bool {
+    fn mark_predecessor(&mut self, obs: &[f32]) {
         let o = self.dims.obs;
-        for k in 0..PREDECESSOR_SEARCH_ROWS {
-            let Some(i) = self.newest_slot(k) else {
-                return false;
-            };
-            if !self.terminated[i] && self.next_obs[i * o..(i + 1) * o] == *obs {
-                self.precedes_takeover[i] = true;
-                return true;
-            }
+        let found = (0..PREDECESSOR_SEARCH_ROWS)
+            .map_while(|k| self.newest_slot(k))
+            .find(|&i| !self.terminated[i] && self.next_obs[i * o..(i + 1) * o] == *obs);
+        if let Some(i) = found {
+            self.precedes_takeover[i] = true;
         }
-        false
     }
 
     /// Copies row `i` into batch row `j`.
