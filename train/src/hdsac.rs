@@ -448,8 +448,9 @@ impl Hdsac {
             } else {
                 1.0
             };
+            // `intervention` is takeover without its first step; with it, every takeover row.
             self.w.pv_mask[r] = if self.cfg.pv_first_takeover_step {
-                b.takeover[r] * b.has_human[r]
+                b.takeover[r]
             } else {
                 b.intervention[r]
             };

@@ -655,7 +655,7 @@ fn pv_on_the_first_takeover_step_widens_the_proxy_value_mask_to_it() {
     assert!(starts > 0);
     let mut widened = batch.clone();
     for r in 0..widened.len {
-        widened.intervention[r] = widened.takeover[r] * widened.has_human[r];
+        widened.intervention[r] = widened.takeover[r];
     }
     assert_ne!(widened.intervention, batch.intervention);
     let mut first_step = Hdsac::new(
