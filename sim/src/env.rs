@@ -7,7 +7,8 @@
 //! the env step: the ego moves at most 2.2 m per step and is 4.5 m long, so it cannot pass
 //! through an obstacle unseen. A contact blocks the ego like a static rigid body: it stays at its
 //! pose before the step with zero velocity (so pushing against a cone is a crash every step, as
-//! in MetaDrive), and the traffic vehicles it touches stop.
+//! in MetaDrive), and the traffic vehicles it touches stop, except one it ran into from behind,
+//! which drives on as MetaDrive's pushed lead car does.
 
 use crate::error::SimError;
 use crate::geom::{OrientedBox, Vec2};

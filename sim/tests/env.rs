@@ -335,6 +335,43 @@ fn traffic_exists_and_the_lidar_sees_it() {
 }
 
 #[test]
+fn a_traffic_car_the_ego_runs_into_from_behind_drives_on() {
+    // Full throttle behind the traffic of a straight road: every rear-end contact leaves the
+    // car ahead moving (MetaDrive pushes it along), so the ego is never held behind it.
+    let mut contacts = 0;
+    for seed in 0..6 {
+        let mut env = Env::straight(traffic_config(), 500.0).unwrap();
+        env.reset(seed).unwrap();
+        for _ in 0..400 {
+            let a = lane_follow(&env, 200.0);
+            let before: Vec<_> = env.traffic().to_vec();
+            let s = env.step(a).unwrap();
+            if s.info.crash_vehicle {
+                // The ego is back where it stood before the step, so the car it hit is the
+                // one just ahead of it in its lane.
+                let ego = env.ego().footprint;
+                let forward = Vec2::from_angle(ego.heading);
+                for (v, was) in env.traffic().iter().zip(&before) {
+                    let rel = v.position - ego.center;
+                    let (along, across) = (rel.dot(forward), rel.cross(forward).abs());
+                    if along > 0.0 && along < 7.0 && across < 1.5 && was.speed > 1.0 {
+                        contacts += 1;
+                        assert!(v.speed > 0.5, "seed {seed}: the car ahead was stopped");
+                    }
+                }
+            }
+            if s.terminated {
+                break;
+            }
+        }
+    }
+    assert!(
+        contacts > 0,
+        "no rear-end contact happened: the test drove past its point"
+    );
+}
+
+#[test]
 fn observations_stay_finite_and_in_range_under_random_actions() {
     let mut env = Env::straight(traffic_config(), 400.0).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(99);
