@@ -281,8 +281,9 @@ impl Traffic {
     /// from behind (the ego's centre behind the vehicle's): MetaDrive's physics pushes such a
     /// lead car along and its IDM keeps driving (measured on MetaDrive 0.4.3: after a rear-end
     /// contact at full throttle the lead keeps 10-25 km/h), whereas stopping it left an ego
-    /// with throttle on deadlocked behind it for the rest of the episode. A vehicle that ran
-    /// into the ego, or touches it from the side, stops so it cannot drive through it.
+    /// with throttle on deadlocked behind it for the rest of the episode. Every other touching
+    /// vehicle (the ego's centre level with or ahead of its own: it ran or pulled into the
+    /// ego) stops, so it cannot drive through the ego.
     pub(crate) fn stop_touching(&mut self, fp: &OrientedBox) {
         for v in &mut self.vehicles {
             let ego_behind = (fp.center - v.position).dot(Vec2::from_angle(v.heading)) < 0.0;

@@ -337,7 +337,7 @@ fn traffic_exists_and_the_lidar_sees_it() {
 #[test]
 fn a_traffic_car_the_ego_runs_into_from_behind_drives_on() {
     // Full throttle behind the traffic of a straight road: every rear-end contact leaves the
-    // car ahead moving (MetaDrive pushes it along), so the ego is never held behind it.
+    // car ahead moving (MetaDrive pushes it along) instead of holding the ego behind it.
     let mut contacts = 0;
     for seed in 0..6 {
         let mut env = Env::straight(traffic_config(), 500.0).unwrap();
@@ -351,10 +351,15 @@ fn a_traffic_car_the_ego_runs_into_from_behind_drives_on() {
                 // one just ahead of it in its lane.
                 let ego = env.ego().footprint;
                 let forward = Vec2::from_angle(ego.heading);
-                for (v, was) in env.traffic().iter().zip(&before) {
+                for v in env.traffic() {
                     let rel = v.position - ego.center;
                     let (along, across) = (rel.dot(forward), rel.cross(forward).abs());
-                    if along > 0.0 && along < 7.0 && across < 1.5 && was.speed > 1.0 {
+                    // The same car before the step (cars leaving the road drop out of the
+                    // list, so match by lane and position rather than by index).
+                    let was_moving = before.iter().any(|b| {
+                        b.lane == v.lane && (b.position - v.position).norm() < 3.0 && b.speed > 1.0
+                    });
+                    if along > 0.0 && along < 7.0 && across < 1.5 && was_moving {
                         contacts += 1;
                         assert!(v.speed > 0.5, "seed {seed}: the car ahead was stopped");
                     }
