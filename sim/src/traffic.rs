@@ -280,8 +280,9 @@ impl Traffic {
     /// Stops every vehicle whose footprint touches the ego's `fp`, except one the ego ran into
     /// from behind (the ego's centre behind the vehicle's): MetaDrive's physics pushes such a
     /// lead car along and its IDM keeps driving (measured on MetaDrive 0.4.3: after a rear-end
-    /// contact at full throttle the lead keeps 10-25 km/h), whereas stopping it left an ego
-    /// with throttle on deadlocked behind it for the rest of the episode. Every other touching
+    /// contact at full throttle the lead kept moving, 8-29 km/h in the contacts logged),
+    /// whereas stopping it holds an ego with throttle on behind it: the car restarts from rest
+    /// and is stopped again at the next contact. Every other touching
     /// vehicle (the ego's centre level with or ahead of its own: it ran or pulled into the
     /// ego) stops, so it cannot drive through the ego.
     pub(crate) fn stop_touching(&mut self, fp: &OrientedBox) {
