@@ -5,7 +5,7 @@
 
 use anyhow::{Context, bail};
 use hdsac_sim::geom::{OrientedBox, Vec2};
-use hdsac_sim::map::{Lane, LineType, Map, ObjectKind};
+use hdsac_sim::map::{Lane, LineType, Map, ObjectKind, StaticObject};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -28,6 +28,9 @@ pub struct RenderActor {
 #[derive(Clone, Debug)]
 pub struct RenderScene<'a> {
     pub map: &'a Map,
+    /// The objects where they stand (`Env::objects`: a pushed broken-down car has moved from
+    /// its place in `map`).
+    pub objects: &'a [StaticObject],
     pub actors: Vec<RenderActor>,
     /// Lidar rays as (origin, end) in world coordinates.
     pub lidar_rays: Vec<(Vec2, Vec2)>,
@@ -109,7 +112,7 @@ impl View {
             .actors
             .iter()
             .flat_map(|a| a.footprint.corners())
-            .chain(scene.map.objects.iter().flat_map(|o| o.footprint.corners()));
+            .chain(scene.objects.iter().flat_map(|o| o.footprint.corners()));
         for p in points {
             lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
             hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
@@ -217,7 +220,7 @@ fn draw<DB: DrawingBackend>(
         root.draw(&Circle::new(p, marker, WHITE.stroke_width(width)))
             .map_err(err)?;
     }
-    for o in &scene.map.objects {
+    for o in scene.objects {
         let b = &o.footprint;
         let corners: Vec<(i32, i32)> = b.corners().iter().map(|&c| view.px(c)).collect();
         match o.kind {
@@ -367,6 +370,7 @@ mod tests {
         };
         let scene = RenderScene {
             map: &map,
+            objects: &map.objects,
             actors: vec![ego],
             lidar_rays: vec![(p, p + Vec2::new(30.0, 10.0))],
             trail: vec![p, p + Vec2::new(5.0, 1.0), p + Vec2::new(10.0, 3.0)],
@@ -428,6 +432,7 @@ mod tests {
                 .collect();
             let scene = RenderScene {
                 map: &map,
+                objects: &map.objects,
                 actors,
                 lidar_rays,
                 trail: Vec::new(),

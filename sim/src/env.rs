@@ -5,10 +5,17 @@
 //! integrates 5 physics steps under the clipped action, then contacts, localisation, reward,
 //! cost and termination are evaluated and the lidar scans. Contacts are checked at the end of
 //! the env step: the ego moves at most 2.2 m per step and is 4.5 m long, so it cannot pass
-//! through an obstacle unseen. A contact blocks the ego like a static rigid body: it stays at its
-//! pose before the step with zero velocity (so pushing against a cone is a crash every step, as
-//! in MetaDrive), and the traffic vehicles it touches stop, except one it ran into from behind,
-//! which drives on as MetaDrive's pushed lead car does.
+//! through an obstacle unseen. What a contact does follows MetaDrive 0.4.3's physics as measured
+//! (`SafeMetaDriveEnv`, seeds 100-159, the ego driven straight at each object at 4-38 km/h):
+//! - cones, warning triangles and barriers do not stop the ego: it drove through every one it
+//!   hit (the object never moved; the ego kept its speed, barriers 6 -> 19 km/h under throttle
+//!   0.5), and each step of overlap is a `crash_object` and a cost (4-8 steps at 25-38 km/h,
+//!   17-18 at 6 km/h);
+//! - a broken-down vehicle is pushed: hit, it took on the ego's speed (about half of it in a
+//!   25 km/h hit), then rolled to a stop at about 0.5 m/s^2 (4-23 m) once the ego braked;
+//! - a traffic vehicle blocks the ego like a rigid body: the ego stays at its pose before the
+//!   step with zero velocity, and the traffic vehicles it touches stop, except one it ran into
+//!   from behind, which drives on as MetaDrive's pushed lead car does.
 
 use crate::error::SimError;
 use crate::geom::{OrientedBox, Vec2};
@@ -30,6 +37,9 @@ pub type MapBuilder = Box<dyn Fn(u64, &MapConfig) -> Result<Map, SimError> + Sen
 const MAP_CACHE_LIMIT: usize = 256;
 /// Distance to the destination lane end that counts as arrived (MetaDrive: 5 m).
 const ARRIVE_DISTANCE: f64 = 5.0;
+/// Deceleration of a pushed broken-down vehicle rolling on (m/s^2): MetaDrive 0.4.3's lost
+/// 1.8 km/h every second after the ego stopped pushing (seeds 104-128, hits at 4-26 km/h).
+const PUSHED_ROLL_DECELERATION: f64 = 0.5;
 
 /// Environment configuration; defaults are `SafeMetaDriveEnv`'s. Unknown keys are refused, so
 /// a misspelt `[env]` key in a session file is an error instead of a silent default.
@@ -174,6 +184,10 @@ pub struct Env {
     builder: MapBuilder,
     cache: HashMap<u64, Arc<Map>>,
     map: Arc<Map>,
+    /// This episode's copy of the map's objects: a pushed broken-down vehicle moves.
+    objects: Vec<StaticObject>,
+    /// Velocity of each of `objects` (non-zero only for a pushed broken-down vehicle).
+    object_velocity: Vec<Vec2>,
     route: Route,
     seed: u64,
     rng: ChaCha8Rng,
@@ -216,6 +230,8 @@ impl Env {
             builder,
             cache: HashMap::new(),
             map,
+            objects: Vec::new(),
+            object_velocity: Vec::new(),
             route,
             seed: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -323,6 +339,8 @@ impl Env {
         self.activated = vec![false; map.blocks.len().max(1)];
         self.rng = rng;
         self.route = route;
+        self.objects.clone_from(&map.objects);
+        self.object_velocity = vec![Vec2::ZERO; map.objects.len()];
         self.map = map;
         self.seed = seed;
         self.ego = ego;
@@ -388,6 +406,7 @@ impl Env {
             velocity: prev.velocity(),
         };
         self.traffic.step(&self.map, &ego_obstacle, &mut self.rng);
+        self.roll_pushed_objects();
 
         let mut next = prev;
         next.step(&self.params, a);
@@ -395,18 +414,13 @@ impl Env {
             return Err(SimError::NonFiniteState { step: step_no });
         }
         let fp = next.footprint(&self.params);
-        let (crash_vehicle, crash_object) = contacts(&fp, &self.map.objects, &self.traffic);
-        // A box already overlapping the ego (traffic moved into it) would freeze it forever if
-        // every contact reverted the step: a move that separates from everything it touches is
-        // allowed (still a crash, still a cost), anything else is blocked.
-        let escaping = (crash_vehicle || crash_object)
-            && separates(
-                &prev.footprint(&self.params),
-                &fp,
-                &self.map.objects,
-                &self.traffic,
-            );
-        if (crash_vehicle || crash_object) && !escaping {
+        let touched = contacts(&fp, &self.objects, &self.traffic);
+        // A traffic car already overlapping the ego (it moved into it) would freeze it forever
+        // if every contact reverted the step: a move that separates from every car it touches
+        // is allowed (still a crash, still a cost), anything else is blocked.
+        let blocked =
+            touched.traffic && !separates(&prev.footprint(&self.params), &fp, &self.traffic);
+        if blocked {
             let steering = next.steering;
             next = prev;
             next.vx = 0.0;
@@ -414,7 +428,11 @@ impl Env {
             next.yaw_rate = 0.0;
             next.steering = steering;
             self.traffic.stop_touching(&fp);
+        } else if touched.broken_down {
+            self.push_broken_down(&prev, &mut next, &fp);
         }
+        let (crash_vehicle, crash_object) =
+            (touched.traffic || touched.broken_down, touched.object);
         self.ego = next;
         self.heading_change = next.heading - prev.heading;
 
@@ -498,6 +516,45 @@ impl Env {
         })
     }
 
+    /// A pushed broken-down vehicle rolls on and slows to a stop.
+    fn roll_pushed_objects(&mut self) {
+        for (o, v) in self.objects.iter_mut().zip(&mut self.object_velocity) {
+            let speed = v.norm();
+            if speed > 0.0 {
+                o.footprint.center += *v * ENV_DT;
+                let slower = (speed - PUSHED_ROLL_DECELERATION * ENV_DT).max(0.0);
+                *v = *v * (slower / speed);
+            }
+        }
+    }
+
+    /// The ego's move from `prev` to `next` (footprint `fp`) runs into broken-down vehicles:
+    /// each one it closes on is moved by the ego's displacement (so the overlap gets no
+    /// deeper) and both share their momentum (equal masses, the ego's speed halves in a hit,
+    /// as measured on MetaDrive); pushed on under throttle, the ego keeps it moving.
+    fn push_broken_down(&mut self, prev: &EgoState, next: &mut EgoState, fp: &OrientedBox) {
+        let moved = next.position - prev.position;
+        let ego_velocity = next.velocity();
+        let mut shared = None;
+        for (o, v) in self.objects.iter_mut().zip(&mut self.object_velocity) {
+            let closing = moved.dot(o.footprint.center - prev.position) > 0.0;
+            if o.kind == ObjectKind::BrokenDownVehicle && closing && o.footprint.intersects(fp) {
+                o.footprint.center += moved;
+                let common = (ego_velocity + *v) * 0.5;
+                *v = common;
+                shared = Some(common);
+            }
+        }
+        if let Some(common) = shared {
+            let speed = ego_velocity.norm();
+            if speed > 0.0 {
+                let scale = common.norm() / speed;
+                next.vx *= scale;
+                next.vy *= scale;
+            }
+        }
+    }
+
     /// MetaDrive's `_is_arrive_destination`: on the last route road, within 5 m of its end and
     /// laterally inside the road.
     fn arrived(&self, p: Vec2) -> bool {
@@ -521,8 +578,7 @@ impl Env {
                 .iter()
                 .map(TrafficVehicle::footprint),
         );
-        self.boxes
-            .extend(self.map.objects.iter().map(|o| o.footprint));
+        self.boxes.extend(self.objects.iter().map(|o| o.footprint));
         self.lidar
             .scan(self.ego.position, self.ego.heading, self.boxes.iter());
         let input = ObsInput {
@@ -575,9 +631,11 @@ impl Env {
         self.traffic.vehicles()
     }
 
+    /// The objects as they stand now (a pushed broken-down vehicle has moved from its place
+    /// on the map).
     #[must_use]
     pub fn objects(&self) -> &[StaticObject] {
-        &self.map.objects
+        &self.objects
     }
 
     /// The observation after the last reset/step.
@@ -630,7 +688,7 @@ impl Env {
             (s.speed().max(self.params.max_speed_kmh / 3.6) + 5.0) * horizon_s + ego_radius + 1.0;
         let start = s.position;
         let mut statics: Vec<(OrientedBox, f64, bool)> = Vec::new();
-        for o in &self.map.objects {
+        for o in &self.objects {
             let r = o.footprint.bounding_radius();
             let reach = ego_reach + r;
             if (o.footprint.center - start).norm_squared() <= reach * reach {
@@ -705,49 +763,50 @@ impl Env {
         );
         Scene {
             vehicles,
-            objects: self
-                .map
-                .objects
-                .iter()
-                .map(|o| (o.footprint, o.kind))
-                .collect(),
+            objects: self.objects.iter().map(|o| (o.footprint, o.kind)).collect(),
             rays: self.lidar.ray_segments(),
         }
     }
 }
 
-/// (vehicle contact, object contact) of a footprint. Broken-down vehicles count as vehicles.
-fn contacts(fp: &OrientedBox, objects: &[StaticObject], traffic: &Traffic) -> (bool, bool) {
+/// What a footprint touches.
+#[derive(Clone, Copy, Debug, Default)]
+struct Contacts {
+    traffic: bool,
+    /// A broken-down vehicle (a vehicle crash, as in MetaDrive).
+    broken_down: bool,
+    /// A cone, warning triangle or barrier.
+    object: bool,
+}
+
+fn contacts(fp: &OrientedBox, objects: &[StaticObject], traffic: &Traffic) -> Contacts {
     let r = fp.bounding_radius();
     let near = |b: &OrientedBox| {
         let reach = r + b.bounding_radius();
         (b.center - fp.center).norm_squared() <= reach * reach
     };
-    let mut vehicle = traffic.vehicles().iter().any(|v| {
-        let b = v.footprint();
-        near(&b) && b.intersects(fp)
-    });
-    let mut object = false;
+    let mut out = Contacts {
+        traffic: traffic.vehicles().iter().any(|v| {
+            let b = v.footprint();
+            near(&b) && b.intersects(fp)
+        }),
+        ..Contacts::default()
+    };
     for o in objects {
         if near(&o.footprint) && o.footprint.intersects(fp) {
             if o.kind == ObjectKind::BrokenDownVehicle {
-                vehicle = true;
+                out.broken_down = true;
             } else {
-                object = true;
+                out.object = true;
             }
         }
     }
-    (vehicle, object)
+    out
 }
 
-/// Whether moving the ego from `before` to `after` takes its centre farther from every box that
-/// `after` touches (a way out of an overlap, never a way into or through a box).
-fn separates(
-    before: &OrientedBox,
-    after: &OrientedBox,
-    objects: &[StaticObject],
-    traffic: &Traffic,
-) -> bool {
+/// Whether moving the ego from `before` to `after` takes its centre farther from every traffic
+/// car that `after` touches (a way out of an overlap, never a way into or through a car).
+fn separates(before: &OrientedBox, after: &OrientedBox, traffic: &Traffic) -> bool {
     let away = |b: &OrientedBox| {
         !b.intersects(after)
             || (b.intersects(before)
@@ -755,7 +814,6 @@ fn separates(
                     > (b.center - before.center).norm_squared())
     };
     traffic.vehicles().iter().all(|v| away(&v.footprint()))
-        && objects.iter().all(|o| away(&o.footprint))
 }
 
 /// MetaDrive's `_is_out_of_road` with `on_continuous_line_done`: the centre is on no lane, or a

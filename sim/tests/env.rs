@@ -184,27 +184,89 @@ fn touching_the_centre_line_is_out_of_road() {
 }
 
 #[test]
-fn hitting_a_cone_is_crash_object_cost_not_terminal() {
-    let mut env = road_with(ObjectKind::Cone, (0.4, 0.4), |lane, _| {
+fn the_ego_drives_through_cones_triangles_and_barriers_at_a_cost_per_step() {
+    // MetaDrive 0.4.3 lets the ego through its static traffic objects (measured: the object
+    // never moved, every step of overlap a crash_object): here too, at 30 km/h.
+    for (kind, size) in [
+        (ObjectKind::Cone, (0.4, 0.4)),
+        (ObjectKind::WarningTriangle, (0.5, 0.5)),
+        (ObjectKind::Barrier, (1.0, 3.0)),
+    ] {
+        let mut env = road_with(kind, size, |lane, _| lane.position(30.0, 0.0));
+        let object = env.objects()[0].footprint;
+        let (mut overlap_steps, mut speed_in_contact) = (0, f64::INFINITY);
+        for _ in 0..120 {
+            let a = lane_follow(&env, 30.0);
+            let s = env.step(a).unwrap();
+            if s.info.crash_object {
+                overlap_steps += 1;
+                assert_eq!(s.cost, 1.0);
+                assert_eq!(s.reward, -5.0);
+                assert!(!s.terminated && !s.info.crash_vehicle && !s.info.out_of_road);
+                speed_in_contact = speed_in_contact.min(s.info.speed_kmh);
+            } else {
+                assert_eq!(s.cost, 0.0, "{kind:?}");
+            }
+            if s.terminated {
+                break;
+            }
+        }
+        // Through it (the 4.5 m ego at ~8.3 m/s overlaps a 0.4-1 m object for 5-7 steps),
+        // not slowed, and the object is where it was.
+        assert!(
+            (4..=8).contains(&overlap_steps),
+            "{kind:?}: {overlap_steps}"
+        );
+        assert!(speed_in_contact > 25.0, "{kind:?}: {speed_in_contact}");
+        assert!(
+            env.ego().state.position.x > object.center.x + 5.0,
+            "{kind:?}"
+        );
+        assert_eq!(env.objects()[0].footprint, object);
+    }
+}
+
+#[test]
+fn a_broken_down_car_the_ego_runs_into_is_pushed_and_rolls_to_a_stop() {
+    let mut env = road_with(ObjectKind::BrokenDownVehicle, (4.5, 1.8), |lane, _| {
         lane.position(30.0, 0.0)
     });
-    let mut crash = None;
-    for _ in 0..200 {
-        let a = lane_follow(&env, 30.0);
+    let start = env.objects()[0].footprint.center;
+    let hit = (0..200).find_map(|_| {
+        let a = lane_follow(&env, 20.0);
         let s = env.step(a).unwrap();
-        if s.info.crash_object {
-            crash = Some(s);
-            break;
-        }
+        s.info.crash_vehicle.then_some(s)
+    });
+    let hit = hit.expect("drove into the broken-down car");
+    assert_eq!(hit.cost, 1.0);
+    // Equal masses: the hit halves the ego's ~20 km/h.
+    assert!(
+        (7.0..13.0).contains(&hit.info.speed_kmh),
+        "{}",
+        hit.info.speed_kmh
+    );
+    // Pushed on at half throttle for 2 s, it moves ahead with the ego.
+    for _ in 0..20 {
+        env.step([0.0, 0.5]).unwrap();
     }
-    let s = crash.expect("drove into the cone");
-    assert_eq!(s.cost, 1.0);
-    assert_eq!(s.reward, -5.0);
-    assert!(!s.terminated && !s.info.crash_vehicle && !s.info.out_of_road);
-    // Blocked: the ego stays short of the cone and pushing on is a crash again.
-    let s2 = env.step([0.0, 1.0]).unwrap();
-    assert!(s2.info.crash_object && s2.cost == 1.0);
-    assert!(env.ego().state.position.x < 30.0);
+    let pushed = env.objects()[0].footprint.center;
+    assert!(pushed.x > start.x + 3.0, "{pushed:?}");
+    assert!((pushed.y - start.y).abs() < 1e-9);
+    // The ego brakes: the car rolls on, losing 0.5 m/s^2 * 0.1 s = 0.05 m/s each step, and stops.
+    let mut x = pushed.x;
+    let mut speeds = Vec::new();
+    for _ in 0..300 {
+        env.step([0.0, -1.0]).unwrap();
+        let now = env.objects()[0].footprint.center.x;
+        speeds.push((now - x) / 0.1);
+        x = now;
+    }
+    let rolling: Vec<f64> = speeds.iter().copied().filter(|&v| v > 0.0).collect();
+    assert!(rolling.len() > 10, "{speeds:?}");
+    for w in rolling.windows(2) {
+        assert!((w[0] - w[1] - 0.05).abs() < 1e-6, "{w:?}");
+    }
+    assert_eq!(speeds.last().copied(), Some(0.0));
 }
 
 #[test]
@@ -473,12 +535,9 @@ fn generated_maps_run_clean_under_random_and_lane_following_drivers() {
 }
 
 #[test]
-fn an_ego_inside_an_overlap_can_leave_it_but_not_push_through() {
-    // A barrier placed over the ego's rear (as when traffic creeps into a standing ego): the
-    // old rule froze the ego for ever; now driving forward, away from the box, is allowed.
-    let mut spawn = Vec2::new(0.0, 0.0);
+fn an_ego_overlapping_a_barrier_drives_out_of_it() {
+    // A barrier placed over the ego's rear: driving forward leaves it, each step inside a cost.
     let mut env = road_with(ObjectKind::Barrier, (1.0, 3.0), |_, at| {
-        spawn = at;
         at - Vec2::new(2.5, 0.0)
     });
     let start = env.ego().state.position;
@@ -493,21 +552,6 @@ fn an_ego_inside_an_overlap_can_leave_it_but_not_push_through() {
     }
     assert!(left_it, "the ego stayed stuck in the barrier");
     assert!(env.ego().state.position.x > start.x);
-
-    // Overlapping the ego's front instead: going on would go through the box, so it is blocked.
-    let mut map = Map::straight(300.0, MapConfig::default());
-    add_object(
-        &mut map,
-        ObjectKind::Barrier,
-        spawn + Vec2::new(2.5, 0.0),
-        (1.0, 3.0),
-    );
-    env.reset_with_map(map, 0).unwrap();
-    for _ in 0..30 {
-        let s = env.step([0.0, 1.0]).unwrap();
-        assert!(s.info.crash_object);
-    }
-    assert_eq!(env.ego().state.position, start);
 }
 
 #[test]

@@ -508,6 +508,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         .collect();
     let picture = RenderScene {
         map: env.map(),
+        objects: env.objects(),
         actors,
         lidar_rays: if args.lidar { scene.rays } else { Vec::new() },
         trail: if args.steps > 0 { trail } else { Vec::new() },
