@@ -6,13 +6,16 @@
 //! cost and termination are evaluated and the lidar scans. Contacts are checked at the end of
 //! the env step: the ego moves at most 2.2 m per step and is 4.5 m long, so it cannot pass
 //! through an obstacle unseen. What a contact does follows MetaDrive 0.4.3's physics as measured
-//! (`SafeMetaDriveEnv`, seeds 100-159, the ego driven straight at each object at 4-38 km/h):
-//! - cones, warning triangles and barriers do not stop the ego: it drove through every one it
-//!   hit (the object never moved; the ego kept its speed, barriers 6 -> 19 km/h under throttle
-//!   0.5), and each step of overlap is a `crash_object` and a cost (4-8 steps at 25-38 km/h,
-//!   17-18 at 6 km/h);
-//! - a broken-down vehicle is pushed: hit, it took on the ego's speed (about half of it in a
-//!   25 km/h hit), then rolled to a stop at about 0.5 m/s^2 (4-23 m) once the ego braked;
+//! (`bridges/metadrive/contacts.py`: `SafeMetaDriveEnv` seeds 100-159, the ego driven straight
+//! at each obstacle in its lane, hits at 3-31 km/h):
+//! - cones, warning triangles and barriers do not stop the ego: 20 of the 22 it hit it drove
+//!   through and on (two barriers at the road edge: it left the road while in contact); none
+//!   moved, and each step of overlap is a `crash_object` and a cost (a single barrier or
+//!   triangle 4-7 steps at 30 km/h, 11-21 at 6; a row of cones 14-21 and 38-43);
+//! - a broken-down vehicle is pushed: hit at 3-6 km/h and pushed on for 1.5 s it rolled
+//!   3.9-5.7 m in all and stopped 43-62 steps after the hit; hit at 11-26 km/h it took on
+//!   roughly 0.5-1.2 times the ego's speed. Here both share their momentum equally and the
+//!   car rolls to a stop at 0.5 m/s^2 (MetaDrive's small cars; its larger ones 0.3);
 //! - a traffic vehicle blocks the ego like a rigid body: the ego stays at its pose before the
 //!   step with zero velocity, and the traffic vehicles it touches stop, except one it ran into
 //!   from behind, which drives on as MetaDrive's pushed lead car does.
@@ -37,8 +40,9 @@ pub type MapBuilder = Box<dyn Fn(u64, &MapConfig) -> Result<Map, SimError> + Sen
 const MAP_CACHE_LIMIT: usize = 256;
 /// Distance to the destination lane end that counts as arrived (MetaDrive: 5 m).
 const ARRIVE_DISTANCE: f64 = 5.0;
-/// Deceleration of a pushed broken-down vehicle rolling on (m/s^2): MetaDrive 0.4.3's lost
-/// 1.8 km/h every second after the ego stopped pushing (seeds 104-128, hits at 4-26 km/h).
+/// Deceleration of a pushed broken-down vehicle rolling on (m/s^2): MetaDrive 0.4.3's small
+/// cars lost 1.8 km/h every second once the ego braked (seeds 104, 115, 128), its M and L
+/// cars about 1.1-1.2 (seeds 114, 120).
 const PUSHED_ROLL_DECELERATION: f64 = 0.5;
 
 /// Environment configuration; defaults are `SafeMetaDriveEnv`'s. Unknown keys are refused, so

@@ -7,8 +7,9 @@ them): the shipped expert drives until the obstacle is 45 m ahead within 1 m of 
 then the ego steers at it and holds `--approach-kmh`; from the first contact it keeps
 `--press-throttle` straight for `--press-steps` steps and then brakes fully. Reported per
 contact: the ego's speed at the hit, the steps of overlap (`crash_object` or `crash_vehicle`,
-each a cost), how far the ego and the obstacle moved, their speeds at the end, and for a pushed
-vehicle how far it rolled after the ego braked.
+each a cost), how far the ego moved along its heading at the hit and how far the obstacle
+moved, the ego's speed at the end, and for a pushed vehicle its speed at the end and how many
+steps after the ego braked it stood still.
 
     python contacts.py --kind objects --approach-kmh 6 --json
     python contacts.py --kind broken-down --approach-kmh 6 --press-steps 15
@@ -53,6 +54,18 @@ def measure(first_seed: int, episodes: int, kind: str, approach_kmh: float, pres
 
     env = make_env(env_config(start_seed=first_seed, num_scenarios=episodes, traffic_density=0.0,
                               horizon=1500))
+    try:
+        rows = _drive_into(env, expert, first_seed, episodes, kind, approach_kmh, press_throttle,
+                           press_steps, watch_steps)
+    finally:
+        env.close()
+    return dict(kind=kind, approach_kmh=approach_kmh, press_throttle=press_throttle,
+                press_steps=press_steps, seeds=f"{first_seed}..{first_seed + episodes - 1}",
+                contacts=rows)
+
+
+def _drive_into(env, expert, first_seed: int, episodes: int, kind: str, approach_kmh: float,
+                press_throttle: float, press_steps: int, watch_steps: int) -> list:
     overlap_key = "crash_object" if kind == "objects" else "crash_vehicle"
     rows = []
     for seed in range(first_seed, first_seed + episodes):
@@ -65,11 +78,13 @@ def measure(first_seed: int, episodes: int, kind: str, approach_kmh: float, pres
             forward, left = _frame(ego)
             if target is None:
                 action = expert(ego, deterministic=True)
+                ahead = []
                 for o in _obstacles(env, kind):
                     d = np.array(o.position) - np.array(ego.position)
                     if 0.0 < d @ forward < LOOK_AHEAD_M and abs(d @ left) < LINE_M:
-                        target = o
-                        break
+                        ahead.append((float(d @ forward), o))
+                if ahead:
+                    target = min(ahead, key=lambda a: a[0])[1]
             elif hit_t is None:
                 lateral = (np.array(target.position) - np.array(ego.position)) @ left
                 v = ego.speed_km_h
@@ -81,30 +96,32 @@ def measure(first_seed: int, episodes: int, kind: str, approach_kmh: float, pres
             if target is not None and hit_t is None and info[overlap_key]:
                 hit_t = t
                 row = dict(seed=seed, object=type(target).__name__, hit_kmh=round(ego.speed_km_h, 1),
-                           overlap_steps=0, ego_start=np.array(ego.position),
+                           overlap_steps=0, ego_start=np.array(ego.position), forward0=forward,
                            object_start=np.array(target.position), stop_t=None)
             if hit_t is not None:
                 row["overlap_steps"] += int(bool(info[overlap_key]))
-                if row["stop_t"] is None and t - hit_t >= press_steps and target.speed_km_h < 0.1:
+                braking = t - hit_t >= press_steps
+                if kind == "broken-down" and braking and row["stop_t"] is None and target.speed_km_h < 0.1:
                     row["stop_t"] = t
                 if t - hit_t >= watch_steps or term or trunc:
-                    forward0 = _frame(ego)[0]
+                    forward0 = row.pop("forward0")
                     moved = np.array(ego.position) - row.pop("ego_start")
                     pushed = np.array(target.position) - row.pop("object_start")
                     row.update(ego_moved_m=round(float(moved @ forward0), 2),
                                object_moved_m=round(float(np.linalg.norm(pushed)), 2),
-                               ego_kmh=round(ego.speed_km_h, 1), object_kmh=round(target.speed_km_h, 1),
+                               ego_kmh=round(ego.speed_km_h, 1),
                                ended="out_of_road" if info.get("out_of_road") else None)
                     stop_t = row.pop("stop_t")
-                    row["object_stopped_after_steps"] = None if stop_t is None else stop_t - hit_t
+                    if kind == "broken-down":
+                        # A static body reports no meaningful speed; a vehicle's is its roll.
+                        row["object_kmh"] = round(target.speed_km_h, 1)
+                        row["object_stopped_after_braking_steps"] = (
+                            None if stop_t is None else stop_t - hit_t - press_steps)
                     rows.append(row)
                     break
             if term or trunc:
                 break
-    env.close()
-    return dict(kind=kind, approach_kmh=approach_kmh, press_throttle=press_throttle,
-                press_steps=press_steps, seeds=f"{first_seed}..{first_seed + episodes - 1}",
-                contacts=rows)
+    return rows
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -33,5 +33,6 @@ def test_a_broken_down_car_is_pushed_and_rolls_to_a_stop():
                     "--approach-kmh", "6", "--press-steps", "15", "--watch-steps", "120")
     assert len(rows) == 1, rows
     r = rows[0]
-    assert r["object_moved_m"] > 2.0, r
-    assert r["object_stopped_after_steps"] is not None, r
+    # It rolled on after the ego braked (farther than the ego went), and came to a stop.
+    assert r["object_moved_m"] > r["ego_moved_m"] + 1.0, r
+    assert r["object_stopped_after_braking_steps"] is not None, r
