@@ -839,3 +839,51 @@ fn is_out_of_road(map: &Map, fp: &OrientedBox, lane: Option<LaneHit>) -> bool {
         (left_solid && l > half) || (right_solid && l < -half)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quiet_straight() -> Env {
+        let config = EnvConfig {
+            traffic_density: 0.0,
+            ..EnvConfig::default()
+        };
+        Env::straight(config, 300.0).unwrap()
+    }
+
+    /// The ego's spawn lane and longitudinal position.
+    fn spawn(env: &Env) -> (crate::map::LaneId, f64) {
+        (env.map.spawn_lane, env.map.spawn_longitudinal)
+    }
+
+    #[test]
+    fn a_standing_traffic_car_blocks_the_ego_but_one_over_its_rear_lets_it_out() {
+        // A car standing 3 m ahead of the ego's centre overlaps its front: going on would go
+        // through it, so the ego stays where it is (a crash and a cost every step).
+        let mut env = quiet_straight();
+        let (lane, s0) = spawn(&env);
+        let map = Arc::clone(&env.map);
+        env.traffic.place_standing(&map, lane, s0 + 3.0);
+        let start = env.ego.position;
+        for _ in 0..20 {
+            let s = env.step([0.0, 1.0]).unwrap();
+            assert!(s.info.crash_vehicle && s.cost == 1.0);
+        }
+        assert_eq!(env.ego.position, start);
+
+        // The same car over the ego's rear (as when traffic runs into a standing ego): driving
+        // forward takes the ego away from it, which is allowed.
+        let mut env = quiet_straight();
+        env.traffic.place_standing(&map, lane, s0 - 3.0);
+        let mut left_it = false;
+        for _ in 0..30 {
+            if !env.step([0.0, 1.0]).unwrap().info.crash_vehicle {
+                left_it = true;
+                break;
+            }
+        }
+        assert!(left_it, "the ego stayed stuck in the car behind it");
+        assert!(env.ego.position.x > start.x);
+    }
+}

@@ -294,6 +294,28 @@ impl Traffic {
         }
     }
 
+    /// Test scaffolding: places a standing, not yet activated M car at `longitudinal` on
+    /// `lane` (a car waiting for its block, as trigger-mode traffic does).
+    #[cfg(test)]
+    pub(crate) fn place_standing(&mut self, map: &Map, lane: LaneId, longitudinal: f64) {
+        let mut v = TrafficVehicle {
+            size: VehicleSize::M,
+            lane,
+            longitudinal,
+            lateral: 0.0,
+            speed: 0.0,
+            active: false,
+            block: 0,
+            position: Vec2::ZERO,
+            heading: 0.0,
+            next_lane: None,
+            overtake_timer: 0,
+            leaving: false,
+        };
+        update_pose(map, &mut v, 0.0);
+        self.vehicles.push(v);
+    }
+
     /// A random lane continuing `lane` (a turn choice at junctions).
     fn pick_next(&self, lane: LaneId, rng: &mut ChaCha8Rng) -> Option<LaneId> {
         let next = self.dense(lane).and_then(|d| self.lane_next.get(d))?;
