@@ -534,8 +534,9 @@ impl Env {
 
     /// The ego's move from `prev` to `next` (footprint `fp`) runs into broken-down vehicles:
     /// each one it closes on is moved by the ego's displacement (so the overlap gets no
-    /// deeper) and both share their momentum (equal masses, the ego's speed halves in a hit,
-    /// as measured on MetaDrive); pushed on under throttle, the ego keeps it moving.
+    /// deeper) and both share their momentum equally (equal masses: the ego's speed halves
+    /// in a hit; MetaDrive's pushed cars took 0.5-1.2 times the ego's speed); pushed on under
+    /// throttle, the ego keeps it moving.
     fn push_broken_down(&mut self, prev: &EgoState, next: &mut EgoState, fp: &OrientedBox) {
         let moved = next.position - prev.position;
         let ego_velocity = next.velocity();
@@ -852,18 +853,13 @@ mod tests {
         Env::straight(config, 300.0).unwrap()
     }
 
-    /// The ego's spawn lane and longitudinal position.
-    fn spawn(env: &Env) -> (crate::map::LaneId, f64) {
-        (env.map.spawn_lane, env.map.spawn_longitudinal)
-    }
-
     #[test]
     fn a_standing_traffic_car_blocks_the_ego_but_one_over_its_rear_lets_it_out() {
         // A car standing 3 m ahead of the ego's centre overlaps its front: going on would go
         // through it, so the ego stays where it is (a crash and a cost every step).
         let mut env = quiet_straight();
-        let (lane, s0) = spawn(&env);
         let map = Arc::clone(&env.map);
+        let (lane, s0) = (map.spawn_lane, map.spawn_longitudinal);
         env.traffic.place_standing(&map, lane, s0 + 3.0);
         let start = env.ego.position;
         for _ in 0..20 {
@@ -875,6 +871,7 @@ mod tests {
         // The same car over the ego's rear (as when traffic runs into a standing ego): driving
         // forward takes the ego away from it, which is allowed.
         let mut env = quiet_straight();
+        let map = Arc::clone(&env.map);
         env.traffic.place_standing(&map, lane, s0 - 3.0);
         let mut left_it = false;
         for _ in 0..30 {

@@ -68,8 +68,9 @@ impl Default for TakeoverConfig {
             // --human-config F`).
             safety_horizon_steps: 5,
             // 1.5 s: at 0.5 s a human engaged too late to go round a car broken down in the
-            // lane (no reverse gear) and stayed stuck nose-on until the horizon; learned
-            // policies then stopped behind such cars at test time.
+            // lane (no reverse gear) and, under the contact rule before session 14 (which held
+            // the ego against it; it now pushes the car, at a cost per step), stayed stuck
+            // nose-on until the horizon; learned policies then stopped behind such cars.
             obstacle_horizon_steps: 15,
             // On, as a human would stop a car creeping at an obstacle it must go round; measured
             // effect within noise: 50k-step sessions (bc50) reached 0.62/0.62/0.47 success on

@@ -644,22 +644,8 @@ mod tests {
         let mut t = Traffic::default();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         t.reset(&map, 0.0, true, Vec2::ZERO, &mut rng);
-        let mut v = TrafficVehicle {
-            size: VehicleSize::M,
-            lane,
-            longitudinal: 10.0,
-            lateral: 0.0,
-            speed: 0.0,
-            active: true,
-            block: 0,
-            position: Vec2::ZERO,
-            heading: 0.0,
-            next_lane: None,
-            overtake_timer: 0,
-            leaving: false,
-        };
-        update_pose(&map, &mut v, 0.0);
-        t.vehicles.push(v);
+        t.place_standing(&map, lane, 10.0);
+        t.vehicles[0].active = true;
         let mut max_speed: f64 = 0.0;
         for _ in 0..600 {
             t.step(&map, &ego_far(), &mut rng);
