@@ -270,7 +270,7 @@ impl ReplayBuffer {
         batch.has_human[j] = f(self.has_human[i]);
         batch.takeover[j] = f(self.takeover[i]);
         batch.takeover_start[j] = f(self.takeover_start[i]);
-        // The first step of a takeover is excluded from the proxy-value terms (algorithms.md).
+        // The first step of a takeover is excluded from the proxy-value terms (the authors' code).
         batch.intervention[j] = f(self.takeover[i] && !self.takeover_start[i]);
         batch.reward[j] = self.reward[i];
         batch.cost[j] = self.cost[i];

@@ -1,8 +1,9 @@
 //! Dense networks with a hand-written forward/backward on faer matmuls.
 //!
-//! Why not candle: `reference/stack.md` measured candle-nn at 110-180 steps/s for a small MLP
-//! against ~480 for a faer forward/backward on this machine; candle allocates per op and its
-//! CPU backward kernels dominate. Here every buffer is preallocated and reused, matmuls run
+//! Why not candle: candle-nn allocates per op, and for MLPs of these sizes on two CPU cores its
+//! training steps were slower than a faer forward/backward when this crate was written (no
+//! command here reproduces that comparison; `hdsac bench train` measures this crate's H-DSAC
+//! step against a plain matmul's rate). Here every buffer is preallocated and reused, matmuls run
 //! single-threaded (faer splitting one matmul of these sizes over two threads loses; H-DSAC
 //! instead runs its two critics side by side, `hdsac::both`), and the layout is row-major
 //! `[rows, features]` with weights `[out, in]` (the PyTorch/candle convention, so the

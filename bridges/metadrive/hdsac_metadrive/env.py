@@ -9,7 +9,7 @@ log = logging.getLogger("hdsac_metadrive")
 
 #: MetaDrive's `test` seeds as PVP evaluates them (held out from the training seeds 100..).
 TEST_START_SEED = 1000
-#: H-DSAC's training setup (reference/metadrive.md).
+#: The first training seed, as the native `train` set (100..=119, `hdsac sim --scenarios train`).
 TRAIN_START_SEED = 100
 
 
