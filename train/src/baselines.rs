@@ -462,7 +462,7 @@ impl Algorithm for Sac {
 // ---------------------------------------------------------------------------------------
 // PVP (TD3 based)
 
-/// PVP's constants (`algorithms.md`).
+/// PVP's constants (its authors' code, metadriverse/pvp).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct PvpConfig {

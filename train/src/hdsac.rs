@@ -11,10 +11,61 @@ use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, soft
 use crate::nn::{Activation, Adam, InputNorm, Mlp, polyak};
 use crate::obs_pool::ObsPool;
 
-/// Every constant of H-DSAC, with the paper's simulation defaults (`algorithms.md`).
+/// A named starting point for [`HdsacConfig`]: the values every key not given takes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The best configuration measured in 50K-step live sessions (docs/results.md): the
+    /// authors' constants plus DSAC-T's clamped variance ratios, standardised observations,
+    /// pvp4real's BC term (weight 50) and the lidar min-pooled in sectors of 8.
+    #[default]
+    Default,
+    /// Exactly the authors' published H-DSAC (their simulation constants): unbounded variance
+    /// ratios, raw observations, no BC term, no pooling, and the novice proxy-value term on
+    /// its own running deviation at (s, a_n) as their code computes it.
+    Paper,
+}
+
+impl Preset {
+    /// Every preset, in the order `--help` lists them.
+    pub const ALL: [Self; 2] = [Self::Default, Self::Paper];
+
+    /// Its name in config files and on the command line.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Default => "default",
+            Self::Paper => "paper",
+        }
+    }
+
+    /// The full config of this preset.
+    #[must_use]
+    pub fn config(self) -> HdsacConfig {
+        match self {
+            Self::Default => HdsacConfig::default(),
+            Self::Paper => HdsacConfig::paper(),
+        }
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == s.trim().to_ascii_lowercase())
+            .ok_or_else(|| format!("unknown preset {s:?} (known: default, paper)"))
+    }
+}
+
+/// Every constant of H-DSAC. `Default` is [`Preset::Default`], the best measured
+/// configuration; [`HdsacConfig::paper`] the authors' published one (their code, lzqw/H-DSAC).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct HdsacConfig {
+    /// Which preset the values not given explicitly came from (recorded with the results).
+    pub preset: Preset,
     pub hidden: Vec<usize>,
     pub activation: Activation,
     pub gamma: f32,
@@ -36,9 +87,11 @@ pub struct HdsacConfig {
     pub target_clip_sigmas: f32,
     /// The standard-normal sample of the target distribution is clipped to `+- eps_clip`.
     pub eps_clip: f32,
-    /// The per-sample variance ratios of the critic loss are clamped to `[1/c, c]` (DSAC-T's
-    /// later revision uses 10); `0` is the published H-DSAC form, whose unbounded ratios let
-    /// the critic diverge in live sessions (see docs/ARCHITECTURE.md).
+    /// The per-sample variance ratios `(sigma_bar^2 + b) / (sigma^2 + b)` and
+    /// `(sigma_bar^2 + b) / (sigma^3 + b)` of the critic loss are clamped to `[1/c, c]`: this
+    /// project's variant, after DSAC-T's later revision, which clamps its ratio to [0.1, 10]
+    /// in a Huber form; `0` is the published H-DSAC form, whose unbounded ratios let the critic
+    /// diverge in live sessions (docs/experiments/variance-ratio-clamp.md).
     pub variance_ratio_clamp: f32,
     pub log_std_min: f32,
     pub log_std_max: f32,
@@ -85,17 +138,29 @@ pub struct HdsacConfig {
     /// the critics learn which states end in a takeover and the policy learns to keep out of
     /// them before the human has to step in; 0 = off (the paper's H-DSAC).
     pub takeover_cost: f32,
-    /// Apply the proxy-value terms on a takeover's first step too. The reference excludes it
-    /// (`intervention` = takeover and not takeover_start), yet that step holds the novice
-    /// action the human judged wrong and the human's answer to it; with the simulated human,
-    /// whose takeovers last ~2 steps, it is about half of the human rows. false = the paper's.
+    /// Apply the proxy-value terms on a takeover's first step too. The authors' code excludes
+    /// it (its `intervention` mask is takeover and not takeover_start), yet that step holds
+    /// the novice action the human judged wrong and the human's answer to it; with the
+    /// simulated human, whose takeovers last ~2 steps, it is about half of the human rows.
+    /// false = the authors' code; the paper's indicator `I(s, a_n)` includes that step (true
+    /// is closer to the paper's formula).
     pub pv_first_takeover_step: bool,
+    /// The novice proxy-value term (rows `(s, a_n)`) takes its own running deviation, as the
+    /// authors' code computes it (`mean_std{1,2}_novice`): per critic, an EMA (rate `tau`,
+    /// initialised by the first batch, detached) of the batch-mean std at `(s, a_n)` over
+    /// all rows, used in that term's loss weight `(sigma_bar^2 + b)` and its target clip
+    /// `+- target_clip_sigmas * sigma_bar`. The TD and the human proxy-value terms keep the
+    /// behaviour rows' sigma_bar. false: the behaviour rows' sigma_bar serves all three terms.
+    /// The novice EMA is kept whenever the proxy-value terms are on (and saved in
+    /// checkpoints), so this switch can be turned on in a resumed run.
+    pub pv_novice_own_sigma_bar: bool,
     pub seed: u64,
 }
 
 impl Default for HdsacConfig {
     fn default() -> Self {
         Self {
+            preset: Preset::Default,
             hidden: vec![256, 256, 256],
             activation: Activation::Gelu,
             gamma: 0.99,
@@ -117,24 +182,47 @@ impl Default for HdsacConfig {
             proxy_values: true,
             use_reward: false,
             mask_takeover_start: true,
-            bc_weight: 0.0,
+            bc_weight: 50.0,
             normalize_obs: true,
             obs_std_floor: 0.05,
             obs_shared_tail: 0,
             obs_noise: 0.0,
-            obs_pool_tail: 0,
-            obs_pool_width: 1,
+            obs_pool_tail: 240,
+            obs_pool_width: 8,
             weight_decay: 0.0,
             takeover_cost: 0.0,
             pv_first_takeover_step: false,
+            pv_novice_own_sigma_bar: false,
             seed: 0,
         }
     }
 }
 
 impl HdsacConfig {
+    /// The authors' published H-DSAC with their simulation constants (lzqw/H-DSAC): 3x256
+    /// GELU, lr 5e-4/5e-4/3e-4, B = 5, b = 0.1, clip 3 sigma_bar, eps clip 3, batch 128 + 128,
+    /// policy delay 2, initial log alpha 1, target entropy -act_dim; the unbounded variance
+    /// ratios of the published loss, raw observations, no BC term, no pooling, the novice PV
+    /// term on its own sigma_bar. (A live session overlays the authors' live temperature rate,
+    /// `online::session::LIVE_ALGO_DEFAULTS`.) Two numerical details differ from their code:
+    /// the log-prob's tanh correction is exact (they add 1e-6 inside the log), and a tie of the
+    /// twin critics' means picks critic 1 (theirs critic 2).
+    #[must_use]
+    pub fn paper() -> Self {
+        Self {
+            preset: Preset::Paper,
+            variance_ratio_clamp: 0.0,
+            bc_weight: 0.0,
+            normalize_obs: false,
+            obs_pool_tail: 0,
+            obs_pool_width: 1,
+            pv_novice_own_sigma_bar: true,
+            ..Self::default()
+        }
+    }
+
     /// DSAC-T with the environment reward: the same critic loss without the PV terms, on the
-    /// DSAC-T paper's learning rates.
+    /// DSAC-T paper's learning rates (no BC term or pooling: no takeovers to learn from).
     #[must_use]
     pub fn dsac() -> Self {
         Self {
@@ -143,6 +231,9 @@ impl HdsacConfig {
             proxy_values: false,
             use_reward: true,
             mask_takeover_start: false,
+            bc_weight: 0.0,
+            obs_pool_tail: 0,
+            obs_pool_width: 1,
             ..Self::default()
         }
     }
@@ -154,12 +245,35 @@ struct Scalars {
     log_alpha: f32,
     sigma_bar: [f32; 2],
     sigma_bar_init: bool,
+    /// Absent in checkpoints from before `pv_novice_own_sigma_bar`: uninitialised, so the next
+    /// batch initialises it.
+    #[serde(default)]
+    sigma_bar_novice: [f32; 2],
+    #[serde(default)]
+    sigma_bar_novice_init: bool,
     critic_opt_t: [u64; 2],
     policy_opt_t: u64,
     alpha_opt_t: u64,
     alpha_opt_m: f32,
     alpha_opt_v: f32,
     rng: RngState,
+}
+
+/// The standard-normal draws of one [`Algorithm::update`] of [`Hdsac`], in the order it takes
+/// them from the learner's stream ([`Hdsac::peek_update_draws`]).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct UpdateDraws {
+    /// The observation noise (only with `obs_noise > 0`, else empty), drawn first: rows x
+    /// network observation features (pooled), row-major, in units of each feature's deviation.
+    pub obs_noise: Vec<f32>,
+    /// `eps` of the target policy's sample `a' = tanh(mean + std * eps)` at `s'`: rows x
+    /// action, row-major.
+    pub target_policy: Vec<f32>,
+    /// `eps` of the target critic's sample `z' = mu' + clip(eps, +-eps_clip) * sigma'`: rows.
+    pub target_z: Vec<f32>,
+    /// `eps` of the policy step's sample at `s` (rows x action), drawn last; empty on a
+    /// critic-only step.
+    pub policy: Vec<f32>,
 }
 
 /// Reusable per-step buffers (no allocation after the first step).
@@ -211,6 +325,10 @@ pub struct Hdsac {
     log_alpha: f32,
     sigma_bar: [f32; 2],
     sigma_bar_init: bool,
+    /// Each critic's running deviation at the novice rows `(s, a_n)`
+    /// ([`HdsacConfig::pv_novice_own_sigma_bar`]).
+    sigma_bar_novice: [f32; 2],
+    sigma_bar_novice_init: bool,
     /// The observation map of every network (`None`: none fitted yet, raw inputs).
     obs_norm: Option<InputNorm>,
     steps: u64,
@@ -263,6 +381,8 @@ impl Hdsac {
             log_alpha: cfg.initial_log_alpha,
             sigma_bar: [0.0; 2],
             sigma_bar_init: false,
+            sigma_bar_novice: [0.0; 2],
+            sigma_bar_novice_init: false,
             obs_norm: None,
             steps: 0,
             rng,
@@ -287,9 +407,19 @@ impl Hdsac {
         self.log_alpha.exp()
     }
 
+    /// Each critic's running deviation at the behaviour rows `(s, a_b)` (the TD and human
+    /// proxy-value terms' sigma_bar).
     #[must_use]
     pub fn sigma_bar(&self) -> [f32; 2] {
         self.sigma_bar
+    }
+
+    /// Each critic's running deviation at the novice rows `(s, a_n)`, the novice proxy-value
+    /// term's sigma_bar with [`HdsacConfig::pv_novice_own_sigma_bar`]; `None` before the first
+    /// step with the proxy-value terms.
+    #[must_use]
+    pub fn sigma_bar_novice(&self) -> Option<[f32; 2]> {
+        self.sigma_bar_novice_init.then_some(self.sigma_bar_novice)
     }
 
     /// The fitted observation map, if any.
@@ -396,6 +526,48 @@ impl Hdsac {
         }
     }
 
+    /// The standard-normal draws the next `updates` calls of [`Algorithm::update`] on
+    /// `rows`-row batches will take from this learner's stream, in the order they take them,
+    /// computed on a copy of the stream (this learner is left as it is). For reference tests
+    /// that feed the same noise to an independent implementation
+    /// (`tests/hdsac_update_reference.rs`); it must follow every change to the order in which
+    /// `update` draws. Anything else that draws from the stream in between (a stochastic
+    /// [`Algorithm::act_into`]) shifts the draws.
+    #[must_use]
+    pub fn peek_update_draws(&self, rows: usize, updates: usize) -> Vec<UpdateDraws> {
+        let mut rng = self.rng.clone();
+        let mut draw = |len: usize| {
+            let mut v = vec![0.0; len];
+            Self::fill_normal(&mut rng, &mut v);
+            v
+        };
+        let ad = self.dims.action;
+        (0..updates as u64)
+            .map(|i| {
+                // `with_obs_noise`, then `compute_targets`, then `policy_step`.
+                let obs_noise = if self.cfg.obs_noise > 0.0 {
+                    draw(rows * self.net_dims.obs)
+                } else {
+                    Vec::new()
+                };
+                let target_policy = draw(rows * ad);
+                let target_z = draw(rows);
+                let policy_step = (self.steps + i).is_multiple_of(self.cfg.policy_delay.max(1));
+                let policy = if policy_step {
+                    draw(rows * ad)
+                } else {
+                    Vec::new()
+                };
+                UpdateDraws {
+                    obs_noise,
+                    target_policy,
+                    target_z,
+                    policy,
+                }
+            })
+            .collect()
+    }
+
     /// Targets y (mean) and y_hat (sampled) from the target policy and the target critic with
     /// the lower mean.
     fn compute_targets(&mut self, b: &Batch) {
@@ -483,6 +655,7 @@ impl Hdsac {
             cfg: &self.cfg,
             dims: self.net_dims,
             sigma_bar_init: self.sigma_bar_init,
+            sigma_bar_novice_init: self.sigma_bar_novice_init,
             y: &self.w.y,
             y_hat: &self.w.y_hat,
             td_mask: &self.w.td_mask,
@@ -490,12 +663,16 @@ impl Hdsac {
         };
         let [q0, q1] = &mut self.q;
         let [sb0, sb1] = &mut self.sigma_bar;
+        let [sn0, sn1] = &mut self.sigma_bar_novice;
         let [d0, d1] = &mut self.w.d_out;
         let (first, second) = both(
             self.parallel,
-            || critic_step(q0, sb0, d0, b, &shared),
-            || critic_step(q1, sb1, d1, b, &shared),
+            || critic_step(q0, [sb0, sn0], d0, b, &shared),
+            || critic_step(q1, [sb1, sn1], d1, b, &shared),
         );
+        if self.cfg.proxy_values {
+            self.sigma_bar_novice_init = true;
+        }
         m.mean_std = Some(first.mean_std);
         m.q_human = first.q_human;
         m.q_novice = first.q_novice;
@@ -613,6 +790,7 @@ struct SharedCriticInputs<'a> {
     cfg: &'a HdsacConfig,
     dims: Dims,
     sigma_bar_init: bool,
+    sigma_bar_novice_init: bool,
     y: &'a [f32],
     y_hat: &'a [f32],
     td_mask: &'a [f32],
@@ -628,12 +806,13 @@ struct CriticStepOut {
     q_novice: Option<f32>,
 }
 
-/// Critic `q`'s loss on the batch; leaves its gradient in `q.grads` and updates its
-/// `sigma_bar`. Rows `0..n` hold `(s, a_b)` (TD and PV human), rows `n..2n` `(s, a_n)` (PV
-/// novice); `d_out` is this critic's own output-gradient buffer (`4n` long).
+/// Critic `q`'s loss on the batch; leaves its gradient in `q.grads` and updates its running
+/// deviations `[behaviour, novice]` (the novice one only with the proxy-value terms). Rows
+/// `0..n` hold `(s, a_b)` (TD and PV human), rows `n..2n` `(s, a_n)` (PV novice); `d_out` is
+/// this critic's own output-gradient buffer (`4n` long).
 fn critic_step(
     q: &mut Mlp,
-    sigma_bar: &mut f32,
+    [sigma_bar, sigma_bar_novice]: [&mut f32; 2],
     d_out: &mut [f32],
     b: &Batch,
     s: &SharedCriticInputs<'_>,
@@ -652,24 +831,40 @@ fn critic_step(
         }
     }
     let out = q.forward_filled();
-    let mean_std = (0..n)
-        .map(|r| f64::from(softplus(out[2 * r + 1])))
-        .sum::<f64>() as f32
-        / n as f32;
-    // sigma_bar: EMA of the batch-mean std (detached), initialised by the first batch.
-    *sigma_bar = if s.sigma_bar_init {
-        (1.0 - cfg.tau) * *sigma_bar + cfg.tau * mean_std
-    } else {
-        mean_std
+    // Batch-mean std of rows `first..first + n`.
+    let mean_std_of = |first: usize| {
+        (first..first + n)
+            .map(|r| f64::from(softplus(out[2 * r + 1])))
+            .sum::<f64>() as f32
+            / n as f32
     };
-    let p = CriticLossParams {
-        sigma_bar: *sigma_bar,
+    // sigma_bar: EMA of the batch-mean std (detached), initialised by the first batch.
+    let ema = |bar: &mut f32, init: bool, mean: f32| {
+        *bar = if init {
+            (1.0 - cfg.tau) * *bar + cfg.tau * mean
+        } else {
+            mean
+        };
+    };
+    let mean_std = mean_std_of(0);
+    ema(sigma_bar, s.sigma_bar_init, mean_std);
+    if pv {
+        ema(sigma_bar_novice, s.sigma_bar_novice_init, mean_std_of(n));
+    }
+    let params = |sigma_bar: f32| CriticLossParams {
+        sigma_bar,
         b: cfg.variance_b,
         clip: cfg.target_clip_sigmas,
         ratio_clamp: (cfg.variance_ratio_clamp > 0.0).then(|| {
             let c = cfg.variance_ratio_clamp.max(1.0);
             (1.0 / c, c)
         }),
+    };
+    let p = params(*sigma_bar);
+    let p_novice = if cfg.pv_novice_own_sigma_bar {
+        params(*sigma_bar_novice)
+    } else {
+        p
     };
     let d_out = &mut d_out[..rows * 2];
     d_out.iter_mut().for_each(|g| *g = 0.0);
@@ -700,7 +895,7 @@ fn critic_step(
             &out[2 * n..],
             Target::Constant(-bound),
             s.pv_mask,
-            p,
+            p_novice,
             n,
             d_n,
         );
@@ -899,6 +1094,8 @@ impl Algorithm for Hdsac {
             log_alpha: self.log_alpha,
             sigma_bar: self.sigma_bar,
             sigma_bar_init: self.sigma_bar_init,
+            sigma_bar_novice: self.sigma_bar_novice,
+            sigma_bar_novice_init: self.sigma_bar_novice_init,
             critic_opt_t: [self.q_opt[0].t, self.q_opt[1].t],
             policy_opt_t: self.pi_opt.t,
             alpha_opt_t: self.alpha_opt.t,
@@ -973,6 +1170,8 @@ impl Algorithm for Hdsac {
         self.log_alpha = sc.log_alpha;
         self.sigma_bar = sc.sigma_bar;
         self.sigma_bar_init = sc.sigma_bar_init;
+        self.sigma_bar_novice = sc.sigma_bar_novice;
+        self.sigma_bar_novice_init = sc.sigma_bar_novice_init;
         self.rng = sc.rng.restore();
         Ok(())
     }

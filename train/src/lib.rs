@@ -19,5 +19,5 @@ pub use algo::{AlgoState, Algorithm, PolicyHead, PolicySpec, UpdateMetrics};
 pub use baselines::{Bc, BcConfig, BcLoss, BcTarget, Pvp, PvpConfig, Sac, SacConfig};
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
 pub use driver::{TrainError, train_offline};
-pub use hdsac::{Hdsac, HdsacConfig};
+pub use hdsac::{Hdsac, HdsacConfig, Preset};
 pub use registry::{AlgoKind, RegistryError, build, from_checkpoint, resolve_config};

@@ -9,7 +9,7 @@ use hdsac_dataset::Dims;
 use crate::algo::Algorithm;
 use crate::baselines::{Bc, BcConfig, Pvp, PvpConfig, Sac, SacConfig};
 use crate::checkpoint::{CheckpointError, Manifest, read_checkpoint};
-use crate::hdsac::{Hdsac, HdsacConfig};
+use crate::hdsac::{Hdsac, HdsacConfig, Preset};
 
 /// Every algorithm this crate implements.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -107,6 +107,12 @@ pub enum RegistryError {
         algorithm: &'static str,
         source: serde_json::Error,
     },
+    #[error("{algorithm} preset {preset} is not valid: {reason}")]
+    BadPreset {
+        algorithm: &'static str,
+        preset: String,
+        reason: String,
+    },
     #[error("the checkpoint holds no observation/action dimensions")]
     NoDims,
     #[error(transparent)]
@@ -123,7 +129,10 @@ pub fn resolve_config(
     kind: AlgoKind,
     overrides: Option<&serde_json::Value>,
 ) -> Result<serde_json::Value, RegistryError> {
-    let mut config = kind.default_config();
+    let mut config = match overrides.and_then(|o| o.get("preset")) {
+        Some(preset) => preset_config(kind, preset)?,
+        None => kind.default_config(),
+    };
     if let (Some(serde_json::Value::Object(over)), serde_json::Value::Object(base)) =
         (overrides, &mut config)
     {
@@ -142,6 +151,28 @@ pub fn resolve_config(
     }
     // Round-trip through the typed config so a wrong type is reported here.
     build(kind, Dims { obs: 1, action: 1 }, &config).map(|_| config)
+}
+
+/// The full config `preset` names (H-DSAC's `default` or `paper`); the other algorithms have
+/// no presets.
+fn preset_config(
+    kind: AlgoKind,
+    preset: &serde_json::Value,
+) -> Result<serde_json::Value, RegistryError> {
+    let name = preset.as_str().unwrap_or_default();
+    let bad = |reason: String| RegistryError::BadPreset {
+        algorithm: kind.name(),
+        preset: preset.to_string(),
+        reason,
+    };
+    if kind != AlgoKind::Hdsac {
+        return Err(bad("only hdsac has presets".into()));
+    }
+    let preset: Preset = name.parse().map_err(bad)?;
+    serde_json::to_value(preset.config()).map_err(|source| RegistryError::BadConfig {
+        algorithm: kind.name(),
+        source,
+    })
 }
 
 /// Builds `kind` for `dims` from a full config (see [`resolve_config`]).
@@ -252,6 +283,36 @@ mod tests {
     }
 
     #[test]
+    fn a_preset_names_the_base_and_the_other_keys_lay_over_it() {
+        let resolve = |v: serde_json::Value| resolve_config(AlgoKind::Hdsac, Some(&v));
+        let typed = |v: serde_json::Value| -> HdsacConfig { serde_json::from_value(v).unwrap() };
+        assert_eq!(
+            typed(resolve(serde_json::json!({})).unwrap()),
+            HdsacConfig::default()
+        );
+        assert_eq!(
+            typed(resolve(serde_json::json!({"preset": "paper"})).unwrap()),
+            HdsacConfig::paper()
+        );
+        let paper_bc =
+            typed(resolve(serde_json::json!({"preset": "paper", "bc_weight": 3.0})).unwrap());
+        assert_eq!(paper_bc.bc_weight, 3.0);
+        assert_eq!(paper_bc.preset, Preset::Paper);
+        assert_eq!(paper_bc.variance_ratio_clamp, 0.0);
+        let err = resolve(serde_json::json!({"preset": "papr"}))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown preset") && err.contains("paper"),
+            "{err}"
+        );
+        let err = resolve_config(AlgoKind::Sac, Some(&serde_json::json!({"preset": "paper"})))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("only hdsac"), "{err}");
+    }
+
+    #[test]
     fn policy_specs_say_how_the_policy_acts() {
         use crate::algo::{PolicyHead, PolicySpec};
         use crate::nn::Activation;
@@ -270,9 +331,11 @@ mod tests {
                     log_std_min: -20.0,
                     log_std_max: 0.5
                 },
-                obs_pool: None,
+                // The default pools the lidar tail (240 rays, here all 3 features) by 8.
+                obs_pool: Some(crate::algo::ObsPoolSpec { tail: 3, width: 8 }),
             }
         );
+        assert_eq!(spec(AlgoKind::Dsac).obs_pool, None);
         assert_eq!(
             spec(AlgoKind::Pvp),
             PolicySpec {

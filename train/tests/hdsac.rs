@@ -6,13 +6,17 @@
 use hdsac_dataset::{Batch, BatchSplit, Dims, ReplayBuffers, Sampler, TransitionRef};
 use hdsac_train::algo::Algorithm;
 use hdsac_train::checkpoint::{CheckpointError, load_checkpoint, save_checkpoint};
-use hdsac_train::dist::{CriticLossParams, Target, dsac_critic_term};
+use hdsac_train::dist::{CriticLossParams, Target, dsac_critic_term, softplus};
 use hdsac_train::{Hdsac, HdsacConfig, train_offline};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const D: Dims = Dims { obs: 4, action: 2 };
 
+/// The default preset on small networks, without its BC term and lidar pooling: the toy
+/// observation has 4 features and no lidar (the default's pooling of the last 240 features in
+/// sectors of 8 would reduce it to their minimum), and the tests here measure the critics'
+/// proxy values, which the BC term would mix with imitation. Tests of those two give them.
 fn small_cfg() -> HdsacConfig {
     HdsacConfig {
         hidden: vec![32, 32],
@@ -20,6 +24,9 @@ fn small_cfg() -> HdsacConfig {
             human: 16,
             novice: 16,
         },
+        bc_weight: 0.0,
+        obs_pool_tail: 0,
+        obs_pool_width: 1,
         ..HdsacConfig::default()
     }
 }
@@ -185,6 +192,7 @@ fn resume_is_bit_exact_with(cfg: HdsacConfig) {
     assert_eq!(params(&resumed), params(&straight));
     assert_eq!(resumed_metrics, straight_metrics[11..].to_vec());
     assert_eq!(resumed.sigma_bar(), straight.sigma_bar());
+    assert_eq!(resumed.sigma_bar_novice(), straight.sigma_bar_novice());
     assert_eq!(resumed.alpha(), straight.alpha());
 }
 
@@ -277,6 +285,10 @@ fn learns_to_prefer_human_actions() {
             human: 64,
             novice: 64,
         },
+        // Proxy values alone (the numbers above were measured so), on the 4 raw features.
+        bc_weight: 0.0,
+        obs_pool_tail: 0,
+        obs_pool_width: 1,
         ..HdsacConfig::default()
     };
     let mut a = Hdsac::new(D, cfg);
@@ -674,4 +686,139 @@ fn pv_on_the_first_takeover_step_widens_the_proxy_value_mask_to_it() {
     }
     assert_eq!(params(&first_step), params(&reference_on_widened));
     assert_ne!(params(&first_step), params(&reference));
+}
+
+/// Batch-mean std (`softplus` of the raw output) of each critic at the rows `(obs, act)`,
+/// computed here on copies of the critics (raw observations: no map, no pooling).
+fn mean_std_by_hand(a: &Hdsac, b: &Batch, act: &[f32]) -> [f64; 2] {
+    let (od, ad) = (D.obs, D.action);
+    let input: Vec<f32> = (0..b.len)
+        .flat_map(|r| {
+            b.obs[r * od..(r + 1) * od]
+                .iter()
+                .chain(&act[r * ad..(r + 1) * ad])
+                .copied()
+        })
+        .collect();
+    let mut out = [0.0; 2];
+    for (k, o) in out.iter_mut().enumerate() {
+        let mut q = a.critics()[k].clone();
+        let y = q.forward(&input, b.len);
+        *o = (0..b.len)
+            .map(|r| f64::from(softplus(y[2 * r + 1])))
+            .sum::<f64>()
+            / b.len as f64;
+    }
+    out
+}
+
+/// `pv_novice_own_sigma_bar`: each critic keeps a second running deviation, the EMA (rate
+/// tau, initialised by the first batch) of its batch-mean std at `(s, a_n)`, apart from the
+/// behaviour rows' one; it is kept with the switch off too, and only the switch makes the
+/// novice proxy-value term use it.
+#[test]
+fn the_novice_proxy_value_term_keeps_its_own_running_deviation() {
+    let bufs = toy_buffers(200, 3, true);
+    let cfg = HdsacConfig {
+        pv_novice_own_sigma_bar: true,
+        ..raw_cfg()
+    };
+    let (b1, b2) = (batch_of(&bufs, cfg.batch, 1), batch_of(&bufs, cfg.batch, 2));
+    assert!(b1.intervention.contains(&1.0) && b2.intervention.contains(&1.0));
+    let mut a = Hdsac::new(D, cfg.clone());
+    assert_eq!(a.sigma_bar_novice(), None);
+    let (n1, s1) = (
+        mean_std_by_hand(&a, &b1, &b1.action_novice),
+        mean_std_by_hand(&a, &b1, &b1.action_behavior),
+    );
+    a.update(&b1);
+    let (n2, s2) = (
+        mean_std_by_hand(&a, &b2, &b2.action_novice),
+        mean_std_by_hand(&a, &b2, &b2.action_behavior),
+    );
+    let after_1 = a.sigma_bar_novice().unwrap();
+    a.update(&b2);
+    let after_2 = a.sigma_bar_novice().unwrap();
+    let tau = f64::from(cfg.tau);
+    for k in 0..2 {
+        // First batch: the batch mean itself; then (1 - tau) * old + tau * new.
+        assert!(
+            (f64::from(after_1[k]) - n1[k]).abs() < 1e-6,
+            "{after_1:?} {n1:?}"
+        );
+        let ema = (1.0 - tau) * n1[k] + tau * n2[k];
+        assert!(
+            (f64::from(after_2[k]) - ema).abs() < 1e-6,
+            "{after_2:?} {ema}"
+        );
+        let behaviour = (1.0 - tau) * s1[k] + tau * s2[k];
+        assert!((f64::from(a.sigma_bar()[k]) - behaviour).abs() < 1e-6);
+        // The novice actions differ from the behaviour ones on the human rows.
+        assert!(
+            (after_2[k] - a.sigma_bar()[k]).abs() > 1e-4,
+            "novice {after_2:?} behaviour {:?}",
+            a.sigma_bar()
+        );
+    }
+    // Off, the same deviation is kept, but the novice term takes the behaviour one.
+    let mut off = Hdsac::new(D, raw_cfg());
+    off.update(&b1);
+    assert_eq!(off.sigma_bar_novice(), Some(after_1));
+    off.update(&b2);
+    assert_ne!(params(&off), params(&a));
+    // Without the proxy-value terms there are no novice rows.
+    let mut dsac = Hdsac::new(D, HdsacConfig::dsac());
+    dsac.update(&b1);
+    assert_eq!(dsac.sigma_bar_novice(), None);
+}
+
+/// Raw observations, no pooling, no BC: the configuration the hand computations here assume.
+fn raw_cfg() -> HdsacConfig {
+    HdsacConfig {
+        normalize_obs: false,
+        ..small_cfg()
+    }
+}
+
+#[test]
+fn resume_is_bit_exact_with_the_paper_preset() {
+    resume_is_bit_exact_with(HdsacConfig {
+        hidden: vec![32, 32],
+        batch: BatchSplit {
+            human: 16,
+            novice: 16,
+        },
+        ..HdsacConfig::paper()
+    });
+}
+
+/// A checkpoint written before the novice deviation existed has no such scalars: it loads,
+/// and the next batch initialises the deviation (as the first batch of a fresh run does).
+#[test]
+fn checkpoints_without_the_novice_deviation_load_and_initialise_it() {
+    let bufs = toy_buffers(200, 3, true);
+    let cfg = HdsacConfig {
+        pv_novice_own_sigma_bar: true,
+        ..raw_cfg()
+    };
+    let mut a = Hdsac::new(D, cfg.clone());
+    train_offline(&mut a, &bufs, 3, 1, |_, _| {}).unwrap();
+    let mut old = a.state();
+    let scalars = old.scalars.as_object_mut().unwrap();
+    assert!(scalars.remove("sigma_bar_novice").is_some());
+    assert!(scalars.remove("sigma_bar_novice_init").is_some());
+    let mut b = Hdsac::new(D, cfg.clone());
+    b.load_state(&old).unwrap();
+    assert_eq!(b.sigma_bar_novice(), None);
+    assert_eq!(b.sigma_bar(), a.sigma_bar());
+    let batch = batch_of(&bufs, cfg.batch, 5);
+    let want = mean_std_by_hand(&b, &batch, &batch.action_novice);
+    b.update(&batch);
+    let got = b.sigma_bar_novice().unwrap();
+    for k in 0..2 {
+        assert!(
+            (f64::from(got[k]) - want[k]).abs() < 1e-6,
+            "{got:?} {want:?}"
+        );
+    }
 }
