@@ -263,12 +263,26 @@ impl Env {
 
     /// MetaDrive's procedural maps (`Map::generate`), one per scenario seed.
     ///
+    /// The ego spawns, as in MetaDrive (`random_spawn_lane_index`), on the first road's lane
+    /// [`metadrive_spawn_lane`] of the seed.
+    ///
     /// # Errors
     /// As [`Env::new`].
     pub fn generated(config: EnvConfig) -> Result<Self, SimError> {
         Self::new(
             config,
-            Box::new(|seed, cfg| Map::generate(seed, cfg).map_err(SimError::from)),
+            Box::new(|seed, cfg| {
+                let mut map = Map::generate(seed, cfg).map_err(SimError::from)?;
+                let lanes = map
+                    .network
+                    .road(map.spawn_lane.road)
+                    .map_or(1, |r| r.lanes.len());
+                let lane_num = u32::try_from(cfg.lane_num.min(lanes)).unwrap_or(1);
+                // Below lane_num (at most 8, validated by the generator): u16 holds it.
+                map.spawn_lane.index =
+                    u16::try_from(metadrive_spawn_lane(seed, lane_num)).unwrap_or(0);
+                Ok(map)
+            }),
         )
     }
 
@@ -330,8 +344,12 @@ impl Env {
         // Stream 1: the map generator may use stream 0 of the same seed.
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(1);
-        let engine = rng.random_range(750.0..=850.0);
-        let brake = rng.random_range(80.0..=180.0);
+        // MetaDrive draws both forces from one uniform: on seeds 100-109 every brake force was
+        // its engine force minus 670 (engine 756-841). The second draw is kept, unused, so
+        // that the traffic drawn after it stays as it was.
+        let engine: f64 = rng.random_range(750.0..=850.0);
+        let _unused: f64 = rng.random_range(80.0..=180.0);
+        let brake = engine - 670.0;
         self.params = VehicleParams::metadrive_default(engine, brake, self.config.max_speed_kmh);
         self.traffic.reset(
             &map,
@@ -518,6 +536,58 @@ impl Env {
             truncated: max_step,
             info: self.info,
         })
+    }
+
+    /// Puts the ego at `state`, as if the last step had brought it there under `action` with a
+    /// heading change of `heading_change` (rad), and observes it there: the observation this
+    /// simulator gives of a pose measured elsewhere (issue 20's conformance check replays
+    /// MetaDrive's poses through it, which compares the observation alone, without the drift of
+    /// two dynamics models). Traffic and objects stay where they are. The info's contact and
+    /// out-of-road flags and its cost are those of the ego standing there (the rules of
+    /// [`Env::step`] at that pose, with no contact response); rewards and counters are kept.
+    ///
+    /// # Errors
+    /// [`SimError::NonFiniteState`] for a non-finite state, action or heading change (nothing
+    /// is changed then).
+    pub fn place_ego(
+        &mut self,
+        state: EgoState,
+        action: [f64; 2],
+        heading_change: f64,
+    ) -> Result<&Observation, SimError> {
+        if !(state.is_finite()
+            && action.iter().all(|a| a.is_finite())
+            && heading_change.is_finite())
+        {
+            return Err(SimError::NonFiniteState {
+                step: self.info.episode_length,
+            });
+        }
+        self.ego = state;
+        self.loc = localise(&self.map, &self.route, self.loc.route_index, state.position);
+        self.activate_current_block();
+        self.progress = self
+            .route
+            .progress(&self.map, self.loc.route_index, state.position);
+        self.last_action = [action[0].clamp(-1.0, 1.0), action[1].clamp(-1.0, 1.0)];
+        self.heading_change = heading_change;
+        let fp = state.footprint(&self.params);
+        let touched = contacts(&fp, &self.objects, &self.traffic);
+        let out_of_road = is_out_of_road(&self.map, &fp, self.loc.lane);
+        self.info.crash_vehicle = touched.traffic || touched.broken_down;
+        self.info.crash_object = touched.object;
+        self.info.out_of_road = out_of_road;
+        self.info.arrive_dest = self.arrived(state.position);
+        self.info.cost = if out_of_road || self.info.crash_vehicle || self.info.crash_object {
+            1.0
+        } else {
+            0.0
+        };
+        self.info.route_completion = self.route_completion();
+        self.info.speed_kmh = state.speed_kmh();
+        self.info.speed_ms = state.speed();
+        self.scan_and_observe();
+        Ok(&self.obs)
     }
 
     /// A pushed broken-down vehicle rolls on and slows to a stop.
@@ -821,8 +891,22 @@ fn separates(before: &OrientedBox, after: &OrientedBox, traffic: &Traffic) -> bo
     traffic.vehicles().iter().all(|v| away(&v.footprint()))
 }
 
-/// MetaDrive's `_is_out_of_road` with `on_continuous_line_done`: the centre is on no lane, or a
-/// body corner crosses a solid (continuous or road-edge) line of the lane under the centre.
+/// How much longer than the ego's body MetaDrive's line contact box is (m), and how near a
+/// solid line it reacts (m): fitted to 1932 steps of SafeMetaDriveEnv on the first block (seeds
+/// 100, 101, 102, 104, constant steering -0.8..0.8 into the centre line and the road edge,
+/// 48 of them the first out-of-road step): a box of 4.67-4.73 m by the body's 1.852 m reaching
+/// within 0.035-0.045 m of the line classifies every one of those steps as MetaDrive did; the
+/// body itself (4.515 m) reaching the line missed 22 (issue 20). On 6352 more steps (steering
+/// sweeps, and the paired runs of seeds 100-109 and 1000-1009) it misses 11, each a step that
+/// MetaDrive already ends with the box still 0.041-0.069 m from the line (10 of them under a
+/// sinusoidal steering sweep), against 56 for the body rule.
+const LINE_CONTACT_EXTRA_LENGTH: f64 = 0.185;
+const LINE_CONTACT_MARGIN: f64 = 0.04;
+
+/// MetaDrive's `_is_out_of_road` with `on_continuous_line_done`: the centre is on no lane, or
+/// the ego's line contact box (its body [`LINE_CONTACT_EXTRA_LENGTH`] longer) comes within
+/// [`LINE_CONTACT_MARGIN`] of a solid (continuous or road-edge) line of the lane under the
+/// centre.
 fn is_out_of_road(map: &Map, fp: &OrientedBox, lane: Option<LaneHit>) -> bool {
     let Some(hit) = lane else {
         return true;
@@ -830,20 +914,346 @@ fn is_out_of_road(map: &Map, fp: &OrientedBox, lane: Option<LaneHit>) -> bool {
     let Some(lane) = map.network.lane(hit.lane) else {
         return true;
     };
-    let half = lane.width / 2.0;
+    let reach = lane.width / 2.0 - LINE_CONTACT_MARGIN;
     let (left_solid, right_solid) = (lane.line_left.is_solid(), lane.line_right.is_solid());
     if !left_solid && !right_solid {
         return false;
     }
-    fp.corners().iter().any(|&c| {
+    let contact_box = OrientedBox {
+        half_length: fp.half_length + LINE_CONTACT_EXTRA_LENGTH / 2.0,
+        ..*fp
+    };
+    contact_box.corners().iter().any(|&c| {
         let (_, l) = lane.local_coordinates(c);
-        (left_solid && l > half) || (right_solid && l < -half)
+        (left_solid && l > reach) || (right_solid && l < -reach)
     })
+}
+
+/// The ego's spawn lane index on the first road for scenario `seed` among `lane_num` lanes:
+/// MetaDrive 0.4.3's `random_spawn_lane_index` (on in `MetaDriveEnv`). Measured on
+/// `SafeMetaDriveEnv` for seeds 100-199 and 1000-1049, MetaDrive's spawn lane is a function of
+/// the seed alone (the same with and without traffic or accidents, in any reset order, whatever
+/// numpy's global seed), and equals `get_np_random(seed).randint(lane_num)`: numpy's legacy
+/// `RandomState` seeded from the first 8 bytes of `sha512(str(seed))`, the agent manager's
+/// first draw after the engine seeds it (all 150 seeds agree). That is reproduced here bit for
+/// bit (SHA-512, MT19937's `init_by_array`, numpy's masked rejection sampling). MetaDrive maps
+/// a seed outside `start_seed..start_seed + num_scenarios` into that range first; the native
+/// seed is used as is, so both agree when the bridge's scenario range holds the seed.
+#[must_use]
+pub fn metadrive_spawn_lane(seed: u64, lane_num: u32) -> u32 {
+    let mut rng = np_rng::get_np_random(seed);
+    rng.randint(lane_num)
+}
+
+/// numpy's legacy `RandomState` as MetaDrive seeds it (`metadrive/utils/random_utils.py`).
+mod np_rng {
+    const N: usize = 624;
+    const M: usize = 397;
+
+    /// MT19937 with numpy's legacy seeding and bounded draws.
+    pub(super) struct Mt19937 {
+        mt: [u32; N],
+        index: usize,
+    }
+
+    impl Mt19937 {
+        fn from_seed(s: u32) -> Self {
+            let mut mt = [0_u32; N];
+            mt[0] = s;
+            for i in 1..N {
+                let prev = mt[i - 1];
+                // `i < 624`: the cast is exact.
+                #[allow(clippy::cast_possible_truncation)]
+                let add = i as u32;
+                mt[i] = 1_812_433_253_u32
+                    .wrapping_mul(prev ^ (prev >> 30))
+                    .wrapping_add(add);
+            }
+            Self { mt, index: N }
+        }
+
+        /// `init_by_array` of the reference MT19937 (what `RandomState.seed(list)` calls).
+        pub(super) fn from_key(key: &[u32]) -> Self {
+            let mut r = Self::from_seed(19_650_218);
+            let mt = &mut r.mt;
+            let (mut i, mut j) = (1_usize, 0_usize);
+            for _ in 0..N.max(key.len()) {
+                let prev = mt[i - 1];
+                #[allow(clippy::cast_possible_truncation)]
+                let jj = j as u32;
+                mt[i] = (mt[i] ^ (prev ^ (prev >> 30)).wrapping_mul(1_664_525))
+                    .wrapping_add(key.get(j).copied().unwrap_or(0))
+                    .wrapping_add(jj);
+                i += 1;
+                j += 1;
+                if i >= N {
+                    mt[0] = mt[N - 1];
+                    i = 1;
+                }
+                if j >= key.len() {
+                    j = 0;
+                }
+            }
+            for _ in 0..N - 1 {
+                let prev = mt[i - 1];
+                #[allow(clippy::cast_possible_truncation)]
+                let ii = i as u32;
+                mt[i] =
+                    (mt[i] ^ (prev ^ (prev >> 30)).wrapping_mul(1_566_083_941)).wrapping_sub(ii);
+                i += 1;
+                if i >= N {
+                    mt[0] = mt[N - 1];
+                    i = 1;
+                }
+            }
+            mt[0] = 0x8000_0000;
+            r
+        }
+
+        fn twist(&mut self) {
+            for i in 0..N {
+                let y = (self.mt[i] & 0x8000_0000) | (self.mt[(i + 1) % N] & 0x7fff_ffff);
+                let mag = if y & 1 == 1 { 0x9908_b0df } else { 0 };
+                self.mt[i] = self.mt[(i + M) % N] ^ (y >> 1) ^ mag;
+            }
+            self.index = 0;
+        }
+
+        pub(super) fn next_u32(&mut self) -> u32 {
+            if self.index >= N {
+                self.twist();
+            }
+            let mut y = self.mt[self.index];
+            self.index += 1;
+            y ^= y >> 11;
+            y ^= (y << 7) & 0x9d2c_5680;
+            y ^= (y << 15) & 0xefc6_0000;
+            y ^ (y >> 18)
+        }
+
+        /// `RandomState.randint(n)`: 0 for n <= 1, else masked rejection sampling.
+        pub(super) fn randint(&mut self, n: u32) -> u32 {
+            if n <= 1 {
+                return 0;
+            }
+            let max = n - 1;
+            let mut mask = max;
+            for shift in [1, 2, 4, 8, 16] {
+                mask |= mask >> shift;
+            }
+            loop {
+                let v = self.next_u32() & mask;
+                if v <= max {
+                    return v;
+                }
+            }
+        }
+    }
+
+    /// `get_np_random(seed)`: `RandomState` seeded with the 32-bit words of the first 8 bytes
+    /// (little endian) of `sha512(str(seed))`.
+    pub(super) fn get_np_random(seed: u64) -> Mt19937 {
+        let digest = sha512(seed.to_string().as_bytes());
+        let mut word = [0_u8; 8];
+        word.copy_from_slice(&digest[..8]);
+        let mut big = u64::from_le_bytes(word);
+        let mut key = Vec::with_capacity(2);
+        if big == 0 {
+            key.push(0);
+        }
+        while big > 0 {
+            #[allow(clippy::cast_possible_truncation)]
+            key.push(big as u32);
+            big >>= 32;
+        }
+        Mt19937::from_key(&key)
+    }
+
+    const K: [u64; 80] = [
+        0x428a_2f98_d728_ae22,
+        0x7137_4491_23ef_65cd,
+        0xb5c0_fbcf_ec4d_3b2f,
+        0xe9b5_dba5_8189_dbbc,
+        0x3956_c25b_f348_b538,
+        0x59f1_11f1_b605_d019,
+        0x923f_82a4_af19_4f9b,
+        0xab1c_5ed5_da6d_8118,
+        0xd807_aa98_a303_0242,
+        0x1283_5b01_4570_6fbe,
+        0x2431_85be_4ee4_b28c,
+        0x550c_7dc3_d5ff_b4e2,
+        0x72be_5d74_f27b_896f,
+        0x80de_b1fe_3b16_96b1,
+        0x9bdc_06a7_25c7_1235,
+        0xc19b_f174_cf69_2694,
+        0xe49b_69c1_9ef1_4ad2,
+        0xefbe_4786_384f_25e3,
+        0x0fc1_9dc6_8b8c_d5b5,
+        0x240c_a1cc_77ac_9c65,
+        0x2de9_2c6f_592b_0275,
+        0x4a74_84aa_6ea6_e483,
+        0x5cb0_a9dc_bd41_fbd4,
+        0x76f9_88da_8311_53b5,
+        0x983e_5152_ee66_dfab,
+        0xa831_c66d_2db4_3210,
+        0xb003_27c8_98fb_213f,
+        0xbf59_7fc7_beef_0ee4,
+        0xc6e0_0bf3_3da8_8fc2,
+        0xd5a7_9147_930a_a725,
+        0x06ca_6351_e003_826f,
+        0x1429_2967_0a0e_6e70,
+        0x27b7_0a85_46d2_2ffc,
+        0x2e1b_2138_5c26_c926,
+        0x4d2c_6dfc_5ac4_2aed,
+        0x5338_0d13_9d95_b3df,
+        0x650a_7354_8baf_63de,
+        0x766a_0abb_3c77_b2a8,
+        0x81c2_c92e_47ed_aee6,
+        0x9272_2c85_1482_353b,
+        0xa2bf_e8a1_4cf1_0364,
+        0xa81a_664b_bc42_3001,
+        0xc24b_8b70_d0f8_9791,
+        0xc76c_51a3_0654_be30,
+        0xd192_e819_d6ef_5218,
+        0xd699_0624_5565_a910,
+        0xf40e_3585_5771_202a,
+        0x106a_a070_32bb_d1b8,
+        0x19a4_c116_b8d2_d0c8,
+        0x1e37_6c08_5141_ab53,
+        0x2748_774c_df8e_eb99,
+        0x34b0_bcb5_e19b_48a8,
+        0x391c_0cb3_c5c9_5a63,
+        0x4ed8_aa4a_e341_8acb,
+        0x5b9c_ca4f_7763_e373,
+        0x682e_6ff3_d6b2_b8a3,
+        0x748f_82ee_5def_b2fc,
+        0x78a5_636f_4317_2f60,
+        0x84c8_7814_a1f0_ab72,
+        0x8cc7_0208_1a64_39ec,
+        0x90be_fffa_2363_1e28,
+        0xa450_6ceb_de82_bde9,
+        0xbef9_a3f7_b2c6_7915,
+        0xc671_78f2_e372_532b,
+        0xca27_3ece_ea26_619c,
+        0xd186_b8c7_21c0_c207,
+        0xeada_7dd6_cde0_eb1e,
+        0xf57d_4f7f_ee6e_d178,
+        0x06f0_67aa_7217_6fba,
+        0x0a63_7dc5_a2c8_98a6,
+        0x113f_9804_bef9_0dae,
+        0x1b71_0b35_131c_471b,
+        0x28db_77f5_2304_7d84,
+        0x32ca_ab7b_40c7_2493,
+        0x3c9e_be0a_15c9_bebc,
+        0x431d_67c4_9c10_0d4c,
+        0x4cc5_d4be_cb3e_42b6,
+        0x597f_299c_fc65_7e2a,
+        0x5fcb_6fab_3ad6_faec,
+        0x6c44_198c_4a47_5817,
+    ];
+
+    /// SHA-512 (FIPS 180-4) of `msg`.
+    pub(super) fn sha512(msg: &[u8]) -> [u8; 64] {
+        let mut h: [u64; 8] = [
+            0x6a09_e667_f3bc_c908,
+            0xbb67_ae85_84ca_a73b,
+            0x3c6e_f372_fe94_f82b,
+            0xa54f_f53a_5f1d_36f1,
+            0x510e_527f_ade6_82d1,
+            0x9b05_688c_2b3e_6c1f,
+            0x1f83_d9ab_fb41_bd6b,
+            0x5be0_cd19_137e_2179,
+        ];
+        let mut data = msg.to_vec();
+        data.push(0x80);
+        while data.len() % 128 != 112 {
+            data.push(0);
+        }
+        let bits = (msg.len() as u128) * 8;
+        data.extend_from_slice(&bits.to_be_bytes());
+        for block in data.chunks_exact(128) {
+            let mut w = [0_u64; 80];
+            for (t, chunk) in block.chunks_exact(8).enumerate() {
+                let mut b = [0_u8; 8];
+                b.copy_from_slice(chunk);
+                w[t] = u64::from_be_bytes(b);
+            }
+            for t in 16..80 {
+                let s0 = w[t - 15].rotate_right(1) ^ w[t - 15].rotate_right(8) ^ (w[t - 15] >> 7);
+                let s1 = w[t - 2].rotate_right(19) ^ w[t - 2].rotate_right(61) ^ (w[t - 2] >> 6);
+                w[t] = w[t - 16]
+                    .wrapping_add(s0)
+                    .wrapping_add(w[t - 7])
+                    .wrapping_add(s1);
+            }
+            let [mut a, mut b, mut c, mut d, mut e, mut f, mut g, mut hh] = h;
+            for t in 0..80 {
+                let s1 = e.rotate_right(14) ^ e.rotate_right(18) ^ e.rotate_right(41);
+                let ch = (e & f) ^ (!e & g);
+                let t1 = hh
+                    .wrapping_add(s1)
+                    .wrapping_add(ch)
+                    .wrapping_add(K[t])
+                    .wrapping_add(w[t]);
+                let s0 = a.rotate_right(28) ^ a.rotate_right(34) ^ a.rotate_right(39);
+                let maj = (a & b) ^ (a & c) ^ (b & c);
+                let t2 = s0.wrapping_add(maj);
+                hh = g;
+                g = f;
+                f = e;
+                e = d.wrapping_add(t1);
+                d = c;
+                c = b;
+                b = a;
+                a = t1.wrapping_add(t2);
+            }
+            for (x, y) in h.iter_mut().zip([a, b, c, d, e, f, g, hh]) {
+                *x = x.wrapping_add(y);
+            }
+        }
+        let mut out = [0_u8; 64];
+        for (chunk, v) in out.chunks_exact_mut(8).zip(h) {
+            chunk.copy_from_slice(&v.to_be_bytes());
+        }
+        out
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn hex(bytes: &[u8]) -> String {
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    #[test]
+    fn numpy_random_state_as_metadrive_seeds_it() {
+        // Python's hashlib and numpy 2.4.6 (the bridge's venv) gave these values.
+        assert_eq!(
+            hex(&np_rng::sha512(b"100")[..16]),
+            "643c30f73a3017050b287794fc8c5bb9"
+        );
+        assert_eq!(
+            hex(&np_rng::sha512(&[b'a'; 200])[..16]),
+            "4b11459c33f52a22ee8236782714c150"
+        );
+        let mut r = np_rng::get_np_random(7);
+        let raw: Vec<u32> = (0..3).map(|_| r.next_u32()).collect();
+        assert_eq!(raw, [1_182_090_800, 2_681_904_411, 3_945_706_192]);
+        // get_np_random(s).randint(3) for s in 0..64
+        let want = "0101121011121020121100102210212021210220121121222012202000102221";
+        let got: String = (0..64)
+            .map(|s| char::from(b'0' + metadrive_spawn_lane(s, 3) as u8))
+            .collect();
+        assert_eq!(got, want);
+        let mut r = np_rng::get_np_random(12345);
+        let eights: Vec<u32> = (0..12).map(|_| r.randint(8)).collect();
+        let fives: Vec<u32> = (0..12).map(|_| r.randint(5)).collect();
+        assert_eq!(eights, [7, 2, 2, 7, 2, 2, 7, 2, 5, 7, 1, 4]);
+        assert_eq!(fives, [1, 3, 0, 4, 0, 4, 2, 4, 0, 0, 1, 0]);
+        assert_eq!(metadrive_spawn_lane(5, 1), 0);
+    }
 
     fn quiet_straight() -> Env {
         let config = EnvConfig {

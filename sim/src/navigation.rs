@@ -80,8 +80,12 @@ pub(crate) struct Localisation {
     pub route_index: usize,
 }
 
-/// Finds the lane under `p`. Lanes of the current or next route road win (the later road at a
-/// joint); otherwise the lane whose centre line is nearest. No allocation: walks the grid cell.
+/// Finds the lane under `p`. Lanes of the current or next route road win, the current road
+/// while `p` is on it (up to `LANE_END_SLACK` past its end), as in MetaDrive: driven slowly
+/// across the end of its first road (10 m long), MetaDrive 0.4.3 still reported the ego on that
+/// road and its checkpoint at 10.040-10.047 m and on the next road from 10.068-10.074 m
+/// (issue 20, seeds 101 and 102). Otherwise the lane whose centre line is nearest. No
+/// allocation: walks the grid cell.
 pub(crate) fn localise(map: &Map, route: &Route, route_index: usize, p: Vec2) -> Localisation {
     let mut best_route: Option<(usize, LaneHit)> = None;
     let mut best_other: Option<LaneHit> = None;
@@ -99,11 +103,10 @@ pub(crate) fn localise(map: &Map, route: &Route, route_index: usize, p: Vec2) ->
             lateral: l,
         };
         let on_route = (route_index..(route_index + 2).min(route.roads.len()))
-            .rev()
             .find(|&j| route.roads[j] == id.road);
         if let Some(j) = on_route {
             let better =
-                best_route.is_none_or(|(bj, bh)| j > bj || (j == bj && l.abs() < bh.lateral.abs()));
+                best_route.is_none_or(|(bj, bh)| j < bj || (j == bj && l.abs() < bh.lateral.abs()));
             if better {
                 best_route = Some((j, hit));
             }

@@ -3,20 +3,28 @@
 //! | index | value |
 //! |---|---|
 //! | 0, 1 | distance from the ego centre to the left / right edge of its route road / 18 m |
-//! | 2 | `clip(cos(angle between nose and the lane's LEFT normal))/2 + 0.5` (0.5 = aligned, > 0.5 = nose left) |
+//! | 2 | `0.5 - sin(heading - lane heading) / 2` (0.5 = aligned, < 0.5 = nose left, towards the centre line) |
 //! | 3 | `(speed_kmh + 1) / (max_speed_kmh + 1)` |
 //! | 4 | `(steering_action / 60 + 1) / 2` (MetaDrive's quirk, kept) |
 //! | 5, 6 | `(last steering / throttle action + 1) / 2` |
-//! | 7 | heading change over the last step (rad) / 0.1 |
+//! | 7 | absolute heading change over the last step (rad) / 0.1 |
 //! | 8 | `(lateral * 2 / 4.5 + 1) / 2` in the current lane, lateral positive to the RIGHT as MetaDrive's |
 //! | 9..19 | 2 checkpoints x [fwd, left, bend radius, turn direction, turn angle] |
 //! | 19..259 | lidar hit fractions |
 //!
 //! Side distances follow `BaseVehicle._dist_to_route_left_right`: left = lateral offset from the
 //! left edge of the reference lane (lane 0, next to the centre line), right = road width minus
-//! left. In two-way roads the left edge is the centre line. The turn direction value is 1.0 for
-//! a left turn and 0.0 for a right turn (MetaDrive's `(-direction + 1) / 2` with direction +1 for
-//! a right turn, as the driver sees it).
+//! left. In two-way roads the left edge is the centre line. The turn direction value is 0.0 for
+//! a lane turning left (its heading rising, the way steering +1 turns) and 1.0 for one turning
+//! right.
+//!
+//! Every sign here was measured on MetaDrive 0.4.3 in paired runs (issue 20,
+//! `bridges/metadrive/conform.py`, `sim/tests/conformance.rs`): MetaDrive's world frame is this
+//! one shifted (x along the first road, y to the driver's left, heading counter-clockwise);
+//! steering +0.5 from rest turned its nose left and index 2 fell to 0.233 in 20 steps, index 0
+//! and index 8 fell (closer to the centre line), index 7 rose to 0.472 whichever way it
+//! steered; a lane turning left (heading +1.57 rad along it) gave direction 0.0, one turning
+//! right 1.0, and the angle value is unsigned.
 
 use crate::geom::Vec2;
 use crate::lidar::NUM_RAYS;
@@ -80,7 +88,9 @@ pub(crate) fn build(inp: &ObsInput<'_>, out: &mut Observation) {
     out[1] = unit(to_right / SIDE_NORM);
 
     let lane_dir = Vec2::from_angle(ref_lane.map_or(ego.heading, |l| l.heading_at(ref_long)));
-    out[2] = unit(fwd.dot(lane_dir.perp()).clamp(-1.0, 1.0) / 2.0 + 0.5);
+    // fwd . left normal = sin(heading - lane heading); MetaDrive's value falls as the nose
+    // turns left.
+    out[2] = unit(0.5 - fwd.dot(lane_dir.perp()).clamp(-1.0, 1.0) / 2.0);
     out[3] = unit((ego.speed_kmh() + 1.0) / (inp.max_speed_kmh + 1.0));
     out[4] = unit((inp.last_action[0] / OBS_STEERING_NORM + 1.0) / 2.0);
     out[5] = unit((inp.last_action[0] + 1.0) / 2.0);
@@ -116,7 +126,8 @@ pub(crate) fn build(inp: &ObsInput<'_>, out: &mut Observation) {
                 ..
             } => (
                 radius / (CURVE_RADIUS_MAX + n_lanes as f64 * lane_w),
-                if clockwise { 1.0 } else { -1.0 },
+                // MetaDrive's direction: -1 for a clockwise (right-turning) lane, +1 otherwise.
+                if clockwise { -1.0 } else { 1.0 },
                 sweep.to_degrees(),
             ),
         };

@@ -95,13 +95,13 @@ fn side_distances_and_lateral_follow_the_ego() {
     assert!((f64::from(obs[0]) - 5.25 / 18.0).abs() < 1e-6);
     assert!((f64::from(obs[1]) - 5.25 / 18.0).abs() < 1e-6);
     // Steering left moves the ego left of its lane centre: index 8 (right positive) drops,
-    // index 2 rises above 0.5 while the nose points left.
+    // and so does index 2 while the nose points left (MetaDrive's sign, issue 20).
     let step = env.step([0.3, 0.5]).unwrap();
     for _ in 0..5 {
         env.step([0.3, 0.5]).unwrap();
     }
     let obs = env.step([0.0, 0.0]).unwrap().obs;
-    assert!(obs[2] > 0.5, "nose left: {}", obs[2]);
+    assert!(obs[2] < 0.5, "nose left: {}", obs[2]);
     assert!(obs[8] < 0.5, "left of centre: {}", obs[8]);
     assert!(obs[0] < step.obs[0], "closer to the left edge");
 }

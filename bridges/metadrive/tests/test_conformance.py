@@ -1,0 +1,73 @@
+"""Issue 20's paired runs on the real MetaDrive: the native simulator (`hdsac sim conform`, from
+HDSAC_BIN) against SafeMetaDriveEnv from the same seed, over the first block
+(hdsac_metadrive/conform.py; the measured differences are in
+docs/experiments/metadrive-conformance.md).
+
+- `pose` mode: the native simulator observes MetaDrive's poses; every feature group must agree
+  within `conform.TOLERANCE` (the observation function: signs, spawn lane, checkpoints, lidar).
+- `action` mode: both drive the same actions; the spawn lane and the steering features must
+  agree, and the pose/speed drift of the two dynamics models must stay below
+  `conform.ACTION_CEILING` (a known gap, not yet closed).
+"""
+
+import pytest
+
+from hdsac_metadrive import conform as C
+
+#: Seed 100 spawns on lane 2, 102 on lane 0 (MetaDrive's random_spawn_lane_index).
+SEEDS = [100, 102]
+CASES = ["random", "left", "right", "sweep", "brake", "straight"]
+STEPS = 80
+
+
+@pytest.fixture(scope="module")
+def rows(hdsac_bin):
+    return C.run_cases(hdsac_bin, SEEDS, CASES, STEPS)
+
+
+def _where(r):
+    return f"seed {r['seed']} {r['case']} ({r['mode']})"
+
+
+def test_every_case_ran_in_both_modes(rows):
+    assert sorted((r["seed"], r["case"], r["mode"]) for r in rows) == sorted(
+        (s, c, m) for s in SEEDS for c in CASES for m in C.MODES)
+    for r in rows:
+        # Not vacuous: most of the first block, or up to leaving the road.
+        assert r["compared_steps"] >= 15, f"{_where(r)}: only {r['compared_steps']} steps compared"
+
+
+def test_observation_of_metadrive_poses_agrees_per_feature_group(rows):
+    bad = []
+    for r in rows:
+        if r["mode"] != "pose":
+            continue
+        for g, v in r["groups"].items():
+            if v["first_over"] is not None:
+                bad.append(f"{_where(r)}: {g} max {v['max']:.4f} (index {v['at_index']}) over "
+                           f"{v['tolerance']} from step {v['first_over']}")
+    assert not bad, "\n" + C.summary_table(rows) + "\n" + "\n".join(bad)
+
+
+def test_same_actions_agree_in_spawn_steering_and_within_the_dynamics_ceiling(rows):
+    bad = []
+    for r in rows:
+        if r["mode"] != "action":
+            continue
+        if r["spawn_lane"]["native"] != r["spawn_lane"]["metadrive"]:
+            bad.append(f"{_where(r)}: spawn lane {r['spawn_lane']}")
+        if r["groups"]["steering"]["first_over"] is not None:
+            bad.append(f"{_where(r)}: steering max {r['groups']['steering']['max']:.4f}")
+        for k, ceiling in C.ACTION_CEILING.items():
+            if r["pose"][k]["max"] > ceiling:
+                bad.append(f"{_where(r)}: {k} {r['pose'][k]['max']:.3f} over the ceiling {ceiling}")
+    assert {r["spawn_lane"]["metadrive"] for r in rows} == {0, 2}
+    assert not bad, "\n" + C.summary_table(rows) + "\n" + "\n".join(bad)
+
+
+def test_metadrive_lidar_rays_run_counter_clockwise_from_the_nose():
+    # The convention sim/tests/conformance.rs holds the native lidar to.
+    with C.MetaDrive([102], traffic_density=0.0) as md:
+        probes = md.lidar_probe(102, [(10.0, 0.0), (0.0, 10.0), (0.0, -10.0)])
+    assert [p["nearest"] for p in probes] == [0, 60, 180]
+    assert all(abs(p["nearest_fraction"] - 0.196) < 0.005 for p in probes)
