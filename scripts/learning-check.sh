@@ -30,4 +30,4 @@ echo "== 2. expert drives (seeds 2000.., disjoint from test) -> BC -> eval on te
   --driver expert --action-noise "${EXPERT_NOISE:-0.1}" --record "$out/expert.mcap"
 "$bin" ingest "$out/expert.mcap" -o "$out/expert-replay"
 "$bin" train --algo bc --replay "$out/expert-replay" --steps "$bc_steps" -o "$out/bc"
-"$bin" eval --ckpt "$out/bc" --scenarios test --episodes 50
+"$bin" eval --ckpt "$out/bc" --scenarios test

@@ -4,6 +4,10 @@ use clap::{Parser, Subcommand};
 use hdsac::cmd;
 
 /// Human-in-the-loop distributional RL (H-DSAC) for driving.
+///
+/// Logs go to stderr: warnings and errors by default (zenoh's included, e.g. a TLS handshake
+/// or an access-control refusal); `RUST_LOG` chooses more, e.g. `RUST_LOG=info`,
+/// `RUST_LOG=zenoh=debug,hdsac=info` or `RUST_LOG=zenoh_transport=trace`.
 #[derive(Debug, Parser)]
 #[command(name = "hdsac", version, about, long_about = None)]
 struct Cli {
@@ -46,12 +50,16 @@ enum Command {
     /// The live view: serve a zenoh network to Foxglove over its WebSocket protocol (the
     /// recording's topics: scene, actions, takeovers, speed).
     View(cmd::view::ViewArgs),
+    /// A zenoh router (what `zenohd` is, built in): sessions and vehicles on several hosts
+    /// `--connect` to it.
+    Router(cmd::router::RouterArgs),
     /// Print the crate version.
     Version,
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    hdsac::logging::init();
     match cli.command {
         Command::Sim(c) => cmd::sim::run(&c),
         Command::Bench(c) => cmd::bench::run(&c),
@@ -73,6 +81,7 @@ fn main() -> anyhow::Result<()> {
         Command::Schemas(args) => cmd::schemas::run(&args),
         Command::Human(args) => cmd::human::run(&args),
         Command::View(args) => cmd::view::run(&args),
+        Command::Router(args) => cmd::router::run(&args),
         Command::Online(args) => {
             let r = cmd::online::run_online(&args)?;
             cmd::online::print(&r, args.json)

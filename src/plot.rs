@@ -8,7 +8,9 @@ use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
 
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSansMono.ttf");
+// DejaVu Sans, cut to the characters plots use and fixed for plotters' glyph placement
+// (assets/fonts/README.md; made by scripts/make-plot-font.py).
+static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans-plot.ttf");
 const FAMILY: &str = "sans-serif";
 
 /// One line of a panel.
@@ -173,6 +175,8 @@ where
         .label_style((FAMILY, 11))
         .x_labels(5)
         .y_labels(5)
+        .x_label_formatter(&|v| tick_label(*v, x1 - x0))
+        .y_label_formatter(&|v| tick_label(*v, y1 - y0))
         .draw()
         .map_err(|e| err(&e))?;
     for (i, s) in panel.series.iter().enumerate() {
@@ -200,9 +204,73 @@ where
     Ok(())
 }
 
+/// A tick as people write it: thousands as `10K`/`12.5K`, millions as `1M`, and otherwise
+/// only the decimals the axis' `span` needs (`0.9`, not `0.9000000001`; `1500`, not `1500.0`).
+#[must_use]
+pub fn tick_label(v: f64, span: f64) -> String {
+    if !v.is_finite() {
+        return String::new();
+    }
+    let a = v.abs();
+    // Integers with no zeros to spare stay as they are (e.g. 1500); round thousands shorten.
+    let scaled = [(1e6, "M"), (1e3, "K")]
+        .into_iter()
+        .find(|&(unit, _)| a >= unit && span >= unit / 10.0);
+    if let Some((unit, suffix)) = scaled {
+        return format!("{}{suffix}", trim_decimals(v / unit, span / unit));
+    }
+    trim_decimals(v, span)
+}
+
+/// `v` rounded to `decimals` decimals.
+fn round_to(v: f64, decimals: usize) -> f64 {
+    let k = 10f64.powi(i32::try_from(decimals).unwrap_or(8));
+    (v * k).round() / k
+}
+
+/// `v` with enough decimals to tell ticks `span / 5` apart (and to show `v` itself where it
+/// falls between them), trailing zeros removed.
+fn trim_decimals(v: f64, span: f64) -> String {
+    let step = (span.abs() / 5.0).max(1e-12);
+    // Decimals: 0 for a step of 1 or more, 1 for 0.1..1, ... (capped: a flat axis of 1e-12).
+    let mut decimals = (-step.log10().floor()).clamp(0.0, 6.0) as usize;
+    // A tick between the step's digits (0.25 on a 0.1 grid) keeps the digits it has.
+    while decimals < 8 && (round_to(v, decimals) - v).abs() > 1e-3 * step {
+        decimals += 1;
+    }
+    let s = format!("{v:.decimals$}");
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        s
+    };
+    // `-0` from a value that rounds to zero.
+    if s == "-0" { "0".to_owned() } else { s }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ticks_read_as_people_write_them() {
+        // Step ticks of a 50K-step session.
+        assert_eq!(tick_label(10_000.0, 50_000.0), "10K");
+        assert_eq!(tick_label(12_500.0, 2_000.0), "12.5K");
+        assert_eq!(tick_label(0.0, 50_000.0), "0");
+        assert_eq!(tick_label(1_000_000.0, 1_000_000.0), "1M");
+        assert_eq!(tick_label(250_000.0, 1_000_000.0), "250K");
+        // A small range of big numbers keeps its digits.
+        assert_eq!(tick_label(1500.0, 40.0), "1500");
+        // Rates and losses keep their decimal point and no float noise.
+        assert_eq!(tick_label(0.9, 1.0), "0.9");
+        assert_eq!(tick_label(0.900_000_000_1, 1.0), "0.9");
+        assert_eq!(tick_label(0.25, 0.5), "0.25");
+        assert_eq!(tick_label(-0.000_01, 1.0), "0");
+        assert_eq!(tick_label(-3.5, 20.0), "-3.5");
+        assert_eq!(tick_label(-4.0, 20.0), "-4");
+        assert_eq!(tick_label(-3.5, 5.0), "-3.5");
+    }
 
     fn panels() -> Vec<Panel> {
         let pts: Vec<(f64, f64)> = (0..50)

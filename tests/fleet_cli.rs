@@ -1,7 +1,7 @@
 //! Vehicles as their own processes: `hdsac sim serve` alone (descriptor, SIGTERM), worker
 //! sessions feeding one learner (a worker SIGKILLed and one hung mid-session, both detected
-//! and restarted), vehicles already running elsewhere, and two workers through a `zenohd`
-//! router.
+//! and restarted), vehicles already running elsewhere, and two workers through an `hdsac
+//! router`.
 
 // The helpers below run inside tests: a failure there is a test failure.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -212,7 +212,7 @@ fn two_workers_feed_one_learner_and_a_killed_worker_is_restarted() {
     cfg.clock.hz = 200.0;
     std::fs::write(out.join("config.toml"), toml::to_string(&cfg).unwrap()).unwrap();
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_hdsac"));
-    let launcher = |spec: &WorkerSpec| hdsac::cmd::online::worker_command(&exe, &out, spec);
+    let launcher = |spec: &WorkerSpec| hdsac_online::workers::worker_command(&exe, &out, spec);
     let recording = out.join("session.mcap");
     let log = out.join("workers").join("w1.log");
     let log2 = out.join("workers").join("w2.log");
@@ -301,24 +301,8 @@ fn two_workers_feed_one_learner_and_a_killed_worker_is_restarted() {
     same_rows(&cols, &l.live);
 }
 
-/// The router binary: `HDSAC_ZENOHD`, else where `scripts/ci-setup.sh` installs it.
-fn zenohd() -> PathBuf {
-    if let Some(p) = std::env::var_os("HDSAC_ZENOHD") {
-        return PathBuf::from(p);
-    }
-    let home = std::env::var_os("HOME")
-        .map(PathBuf::from)
-        .unwrap_or_default();
-    let p = home.join(".cache/hdsac-tools/bin/zenohd");
-    assert!(
-        p.is_file(),
-        "zenohd not found at {} (nor HDSAC_ZENOHD): run scripts/ci-setup.sh to install it",
-        p.display()
-    );
-    p
-}
-
-/// A `zenohd` on a free loopback port, killed when dropped.
+/// An `hdsac router` (the zenoh router built into the binary) on a free loopback port,
+/// killed when dropped.
 struct Router {
     _child: KillOnDrop,
     endpoint: String,
@@ -329,8 +313,8 @@ impl Router {
         let port = free_port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let child = KillOnDrop(
-            Command::new(zenohd())
-                .args(["--listen", &endpoint, "--no-multicast-scouting"])
+            Command::new(env!("CARGO_BIN_EXE_hdsac"))
+                .args(["router", "--listen", &endpoint])
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()
@@ -345,7 +329,7 @@ impl Router {
             // (a panic drops the router, which kills it)
             assert!(
                 started.elapsed() < Duration::from_secs(10),
-                "zenohd never listened on {}",
+                "hdsac router never listened on {}",
                 router.endpoint
             );
             std::thread::sleep(Duration::from_millis(20));
@@ -413,7 +397,7 @@ fn a_session_drives_vehicles_already_running_elsewhere() {
 }
 
 #[test]
-fn two_workers_feed_one_learner_through_a_zenohd_router() {
+fn two_workers_feed_one_learner_through_a_router() {
     let router = Router::start();
     let endpoint = router.endpoint.clone();
     let dir = tempfile::tempdir().unwrap();

@@ -1,8 +1,10 @@
-//! `hdsac human` and `hdsac view` as processes: the mapping file round-trips and is checked,
-//! and the view serves the Foxglove WebSocket protocol for a zenoh network it listens on.
+//! `hdsac human`, `hdsac view` and `hdsac router` as processes: the mapping file round-trips
+//! and is checked, a wheel without the `gamepad` feature is refused in one line, the view
+//! serves the Foxglove WebSocket protocol for a zenoh network it listens on, and the router
+//! routes between clients.
 
 // The helpers below run inside tests: a failure there is a test failure.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
@@ -140,4 +142,80 @@ fn the_view_process_speaks_foxglove_websocket() {
     assert!(out.status.success(), "{out:?}");
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["channels"], 8);
+}
+
+/// The default build has no wheel/gamepad reader (it would link libudev): asking for one says
+/// in one line how to get it, before anything connects.
+#[cfg(not(feature = "gamepad"))]
+#[test]
+fn without_the_gamepad_feature_a_wheel_is_refused_in_one_line() {
+    for device in ["wheel", "gamepad"] {
+        let out = hdsac()
+            .args(["human", "--device", device, "--connect", "tcp/127.0.0.1:9"])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{device}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("--features gamepad") && err.contains("--device keyboard"),
+            "{device}: {err}"
+        );
+        // One line (what follows is a backtrace, when RUST_BACKTRACE asks for one).
+        let message = err.split("Stack backtrace").next().unwrap_or_default();
+        assert_eq!(message.trim().lines().count(), 1, "{device}: {err}");
+    }
+    let out = hdsac().args(["human", "--list"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--features gamepad"));
+}
+
+/// `hdsac router` is a zenoh router: two sessions that only connect to it (zenoh clients)
+/// exchange a message through it.
+#[test]
+fn the_built_in_router_routes_between_two_clients() {
+    use hdsac_online::config::NetConfig;
+    use hdsac_online::net::{open, subscribe};
+    use zenoh::Wait;
+
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut router = hdsac()
+        .args(["router", "--listen", &endpoint, "--duration", "30"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Its first line says it is up, with the endpoint it listens on.
+    let mut first = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(router.stdout.take().unwrap()),
+        &mut first,
+    )
+    .unwrap();
+    assert_eq!(first.trim(), format!("router listening on {endpoint}"));
+    assert!(TcpStream::connect(("127.0.0.1", port)).is_ok());
+    let client = NetConfig {
+        listen: Vec::new(),
+        connect: vec![endpoint.clone()],
+        ..NetConfig::default()
+    };
+    let a = open(&client).unwrap();
+    let b = open(&client).unwrap();
+    let (_sub, rx) = subscribe(&b, "hdsac/test/router".into()).unwrap();
+    // Declarations travel through the router: publish until the subscriber has one.
+    let mut got = None;
+    for _ in 0..100 {
+        a.put("hdsac/test/router", b"through the router".to_vec())
+            .wait()
+            .unwrap();
+        if let Ok(m) = rx.recv_timeout(Duration::from_millis(50)) {
+            got = Some(m);
+            break;
+        }
+    }
+    let m = got.expect("nothing arrived through the router");
+    assert_eq!(m.payload, b"through the router");
+    drop((a, b));
+    router.kill().unwrap();
+    router.wait().unwrap();
 }

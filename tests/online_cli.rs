@@ -136,7 +136,7 @@ batch = { human = 16, novice = 16 }
     }
     // Fig. 5's data: the takeover rate per 50 steps adds up to the session's human steps, and
     // the learner logged proxy values: (200 - 40) * 0.5 = 80 updates, a point per 10.
-    let curve = hdsac::cmd::online_curves::read_curve(&out.join("curve.csv")).unwrap();
+    let curve = hdsac::online_figures::read_curve(&out.join("curve.csv")).unwrap();
     assert_eq!(
         curve.iter().map(|p| p.steps).collect::<Vec<_>>(),
         [50, 100, 150, 200]
@@ -409,4 +409,181 @@ fn the_example_session_file_of_the_report_is_accepted_whole() {
             "{line} not in\n{used}"
         );
     }
+}
+
+/// A session file for short sessions: a small network, no validation.
+const TINY: &str = r#"
+[env]
+horizon = 50
+
+[learner]
+warmup = 20
+
+[validation]
+episodes = 0
+
+[algo]
+hidden = [16, 16]
+batch = { human = 8, novice = 8 }
+"#;
+
+#[test]
+fn an_evaluation_that_did_not_run_is_null_never_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("tiny.toml");
+    std::fs::write(&session, TINY).unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--steps",
+            "30",
+            "--eval-episodes",
+            "0",
+            "--config",
+        ])
+        .arg(&session)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8_lossy(&o.stdout);
+    let row = |name: &str| {
+        table
+            .lines()
+            .find(|l| l.contains(name))
+            .unwrap_or_default()
+            .to_owned()
+    };
+    for name in [
+        "test success rate",
+        "test episodic return",
+        "test episodic cost",
+    ] {
+        assert!(row(name).contains("not run"), "{name}: {table}");
+    }
+    let full: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    for k in ["success_rate", "episodic_return", "episodic_cost"] {
+        assert!(full["summary"][k].is_null(), "{k}: {}", full["summary"]);
+    }
+    assert!(full["eval"].is_null());
+
+    // Resumed (reading that summary back), still no evaluation: null on stdout too.
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--resume",
+            "--steps",
+            "40",
+            "--eval-episodes",
+            "0",
+            "--json",
+            "-o",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    assert_eq!(v["total_steps"], 40);
+    for k in ["success_rate", "episodic_return", "episodic_cost"] {
+        assert!(v[k].is_null(), "{k}: {v}");
+    }
+}
+
+#[test]
+fn evaluations_of_more_episodes_than_seeds_are_refused_before_the_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    // `test` has 10 seeds and the evaluation acts with the policy's mean.
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "30", "--eval-episodes", "11", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("--eval-episodes 11") && err.contains("than seeds 1000-1009 has seeds (10)"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a refused run writes nothing");
+    // The same for `[validation] episodes` (default: 50 episodes on its 50 seeds).
+    let session = dir.path().join("v.toml");
+    std::fs::write(&session, "[validation]\nepisodes = 51\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "30", "--config"])
+        .arg(&session)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("[validation] episodes 51"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_failing_worker_is_reported_with_its_log_and_an_unwritable_log_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    // The session accepts this map; the worker's simulator does not, and exits.
+    let session = dir.path().join("bad-map.toml");
+    std::fs::write(&session, format!("{TINY}\n[env.map]\nlane_width = -1.0\n")).unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--workers",
+            "1",
+            "--steps",
+            "20",
+            "--eval-episodes",
+            "0",
+            "--config",
+        ])
+        .arg(&session)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    let log = out.join("workers").join("w1.log");
+    assert!(err.contains(&log.display().to_string()), "{err}");
+    // ... with the last lines of that log, which say why.
+    assert!(err.contains("  | ") && err.contains("lane_width"), "{err}");
+
+    // A log that cannot be created: refused before any worker starts, naming the path.
+    let tiny = dir.path().join("tiny.toml");
+    std::fs::write(&tiny, TINY).unwrap();
+    let blocked = dir.path().join("blocked");
+    std::fs::create_dir_all(&blocked).unwrap();
+    std::fs::write(blocked.join("workers"), b"not a folder").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args([
+            "online",
+            "--workers",
+            "1",
+            "--steps",
+            "20",
+            "--eval-episodes",
+            "0",
+            "--config",
+        ])
+        .arg(&tiny)
+        .arg("-o")
+        .arg(&blocked)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains(&blocked.join("workers").display().to_string()),
+        "{err}"
+    );
 }

@@ -319,3 +319,89 @@ fn train_refuses_unknown_algorithms_and_config_typos() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("proxy_bownd"));
 }
+
+#[test]
+fn eval_drives_each_seed_once_by_default_and_refuses_repeats_of_a_deterministic_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    let run = tmp.path().join("run");
+    synthetic_table(&table, 259, 2);
+    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
+    ok(&hdsac(&[
+        "train", "--algo", "bc", "--replay", t, "--steps", "5", "-o", r, "--json",
+    ]));
+
+    // No --episodes: one episode per seed of --scenarios (3 here; 10 on `test`).
+    let table = ok(&hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--scenarios",
+        "1000..1002",
+        "--horizon",
+        "10",
+    ]));
+    assert!(table.contains("x3 on seeds 1000-1002"), "{table}");
+    let episodes_row = table
+        .lines()
+        .find(|l| l.contains("episodes / steps"))
+        .unwrap_or_default();
+    assert!(episodes_row.contains("3 / "), "{table}");
+
+    // More episodes than seeds with the policy's mean: refused, saying why and what to do.
+    let o = hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--scenarios",
+        "1000..1001",
+        "--episodes",
+        "3",
+        "--horizon",
+        "10",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("--episodes 3") && err.contains("than seeds 1000-1001 has seeds (2)"),
+        "{err}"
+    );
+    // ... and so is the old default of 50 on the 10 `test` maps.
+    let o = hdsac(&["eval", "--ckpt", r, "--episodes", "50", "--horizon", "10"]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("than seeds 1000-1009 has seeds (10)"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    // Sampled actions differ between repeats: allowed, and the table says so.
+    let sampled = ok(&hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--scenarios",
+        "1000..1001",
+        "--episodes",
+        "3",
+        "--horizon",
+        "10",
+        "--stochastic",
+    ]));
+    assert!(
+        sampled.contains("stochastic, up to 2 draws per seed"),
+        "{sampled}"
+    );
+
+    // A set whose seed count does not fit is refused at parse time (no panic).
+    let o = hdsac(&[
+        "eval",
+        "--ckpt",
+        r,
+        "--scenarios",
+        "0..18446744073709551615",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("2^32"), "{err}");
+}

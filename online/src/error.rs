@@ -60,3 +60,75 @@ impl OnlineError {
         }
     }
 }
+
+/// Errors of a run folder and of the evaluations around a session ([`crate::run_dir`],
+/// [`crate::evaluation`], [`crate::validation`], [`crate::metadrive`]): what was being done,
+/// with the cause as the error's source (a program prints the chain, as `anyhow` does).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Options, a session file or a run folder this run cannot use; the message says what to
+    /// do instead.
+    #[error("{0}")]
+    Refused(String),
+    /// Something the run started failed (a worker, the MetaDrive bridge); the message says
+    /// where its output is.
+    #[error("{0}")]
+    Failed(String),
+    /// A step failed; `what` names it (`reading runs/x/summary.json`, `ingesting the session's
+    /// recording`).
+    #[error("{what}")]
+    Step {
+        what: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    #[error(transparent)]
+    Online(#[from] OnlineError),
+}
+
+impl RunError {
+    /// A [`RunError::Refused`].
+    pub fn refused(message: impl Into<String>) -> Self {
+        Self::Refused(message.into())
+    }
+}
+
+/// `result.context(|| "what was being done")`: the error as a [`RunError::Step`].
+pub trait Context<T> {
+    /// # Errors
+    /// The error of `self`, under `what`.
+    fn context<S: Into<String>>(self, what: impl FnOnce() -> S) -> Result<T, RunError>;
+}
+
+impl<T, E: std::error::Error + Send + Sync + 'static> Context<T> for Result<T, E> {
+    fn context<S: Into<String>>(self, what: impl FnOnce() -> S) -> Result<T, RunError> {
+        self.map_err(|e| RunError::Step {
+            what: what().into(),
+            source: Box::new(e),
+        })
+    }
+}
+
+impl From<hdsac_train::CheckpointError> for RunError {
+    fn from(e: hdsac_train::CheckpointError) -> Self {
+        Self::Online(e.into())
+    }
+}
+
+impl From<hdsac_train::RegistryError> for RunError {
+    fn from(e: hdsac_train::RegistryError) -> Self {
+        Self::Online(e.into())
+    }
+}
+
+impl From<hdsac_sim::SimError> for RunError {
+    fn from(e: hdsac_sim::SimError) -> Self {
+        Self::Online(e.into())
+    }
+}
+
+impl From<hdsac_schemas::VehicleIdError> for RunError {
+    fn from(e: hdsac_schemas::VehicleIdError) -> Self {
+        Self::Online(e.into())
+    }
+}

@@ -10,6 +10,7 @@
 //! still owes; it numbers its messages from 0 again, which the assembler takes as a new stream.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant};
@@ -39,8 +40,26 @@ pub struct WorkerSpec {
     pub incarnation: u32,
 }
 
-/// Builds the command of one worker process (the binary knows its own command line).
-pub type WorkerLauncher<'a> = dyn Fn(&WorkerSpec) -> Command + Sync + 'a;
+/// Starts worker processes: the command of one (the binary knows its own command line), and
+/// where its output goes. Any `Fn(&WorkerSpec) -> Command + Sync` is one (its output unknown);
+/// [`crate::workers::LoggedLauncher`] names each worker's log.
+pub trait Launch: Sync {
+    /// The command of the worker `spec` describes.
+    fn command(&self, spec: &WorkerSpec) -> Command;
+    /// The file the worker's stdout and stderr go to, for errors and reports to point at.
+    fn log(&self, _vehicle: &VehicleId) -> Option<PathBuf> {
+        None
+    }
+}
+
+impl<F: Fn(&WorkerSpec) -> Command + Sync> Launch for F {
+    fn command(&self, spec: &WorkerSpec) -> Command {
+        self(spec)
+    }
+}
+
+/// Builds the command of one worker process (see [`Launch`]).
+pub type WorkerLauncher<'a> = dyn Launch + 'a;
 
 /// Sizes a vehicle announced, as dims.
 #[must_use]
@@ -83,6 +102,9 @@ pub struct VehicleSummary {
     pub losses: Vec<Loss>,
     /// The session stopped trying (restarts used up, or a wrong descriptor after a restart).
     pub given_up: Option<String>,
+    /// Where a worker's output went (workers of a launcher that says so).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log: Option<PathBuf>,
 }
 
 /// The vehicles of a session.
@@ -236,10 +258,14 @@ impl Fleet {
             connect,
             incarnation: t.summary.restarts,
         };
-        let child = launcher(&spec).spawn().map_err(|source| OnlineError::Io {
-            path: format!("worker {}", t.id).into(),
-            source,
-        })?;
+        t.summary.log = launcher.log(&t.id);
+        let child = launcher
+            .command(&spec)
+            .spawn()
+            .map_err(|source| OnlineError::Io {
+                path: format!("worker {}", t.id).into(),
+                source,
+            })?;
         t.child = Some(child);
         t.phase = Phase::Waiting;
         t.since = Instant::now();
@@ -389,10 +415,18 @@ impl Fleet {
                 break;
             }
             if Instant::now() >= until {
+                let logs: Vec<String> = self
+                    .vehicles
+                    .iter()
+                    .filter(|t| t.descriptor.is_none())
+                    .filter_map(|t| t.summary.log.as_deref())
+                    .map(|log| format!("; {}", crate::workers::log_pointer(log)))
+                    .collect();
                 return Err(OnlineError::Handshake(format!(
-                    "no heartbeat with a stream descriptor from {} within {} ms",
+                    "no heartbeat with a stream descriptor from {} within {} ms{}",
                     missing.join(", "),
-                    self.cfg.handshake_timeout_ms
+                    self.cfg.handshake_timeout_ms,
+                    logs.concat()
                 )));
             }
             self.wait(Duration::from_millis(20));
@@ -429,8 +463,11 @@ impl Fleet {
             if let Some(c) = t.child.as_mut()
                 && let Ok(Some(status)) = c.try_wait()
             {
+                let log = t.summary.log.as_deref().map_or_else(String::new, |l| {
+                    format!("; {}", crate::workers::log_pointer(l))
+                });
                 return Err(OnlineError::Handshake(format!(
-                    "worker {} exited ({status}) before announcing itself",
+                    "worker {} exited ({status}) before announcing itself{log}",
                     t.id
                 )));
             }

@@ -19,25 +19,37 @@
 //!   [`scene`]: the top-down `foxglove.SceneUpdate` of the simulator.
 //! - [`session`]: all of them on one zenoh network, the vehicles embedded, as worker
 //!   processes, or elsewhere.
+//! - [`workers`]: worker processes' command lines and logs; [`metadrive`]: the MetaDrive bridge
+//!   as a worker, and a policy evaluated on it.
+//! - [`policy_driver`], [`evaluation`], [`validation`]: a policy driving the native simulator,
+//!   evaluations on a scenario set (never more episodes than seeds of a deterministic policy),
+//!   and choosing a session's policy on held-out maps.
+//! - [`run_dir`]: a session's run folder from options to summary ([`run_dir::SessionRun`]).
 
 pub mod actor;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod evaluation;
 pub mod fleet;
 pub mod human_input;
 pub mod human_map;
 pub mod human_node;
 pub mod learner;
+pub mod metadrive;
 pub mod net;
 pub mod policy;
+pub mod policy_driver;
 pub mod recorder;
+pub mod run_dir;
 pub mod scene;
 pub mod security;
 pub mod session;
+pub mod validation;
 pub mod vehicle;
 pub mod view;
+pub mod workers;
 
 pub use config::{ClockMode, SessionConfig};
-pub use error::OnlineError;
+pub use error::{OnlineError, RunError};
 pub use session::{SessionAlgo, SessionResult, run_session};

@@ -98,6 +98,30 @@ pub fn open(net: &NetConfig) -> Result<zenoh::Session, OnlineError> {
     })
 }
 
+/// Opens a zenoh *router* for `net`: what `zenohd` does, without its plugins, from the zenoh
+/// library this workspace already builds (so crossing hosts needs no separate install, and the
+/// router always speaks the sessions' zenoh version). Sessions that only `--connect` to it are
+/// its clients and it routes everything between them; TLS and access control as [`open`].
+///
+/// # Errors
+/// [`OnlineError::Zenoh`] when the config is invalid or an endpoint cannot be bound;
+/// [`OnlineError::Security`] as [`zenoh_config`]. A router with no listen endpoint is refused
+/// (nothing could reach it).
+pub fn open_router(net: &NetConfig) -> Result<zenoh::Session, OnlineError> {
+    if net.listen.is_empty() {
+        return Err(OnlineError::zenoh(
+            "open router",
+            "a router needs at least one listen endpoint (e.g. tcp/0.0.0.0:7447)",
+        ));
+    }
+    let mut c = zenoh_config(net)?;
+    c.insert_json5("mode", "\"router\"")
+        .map_err(|e| OnlineError::zenoh("config mode = router", e))?;
+    zenoh::open(c)
+        .wait()
+        .map_err(|e| OnlineError::zenoh("open router", e))
+}
+
 /// Closes a session, flushing what it still has to send.
 pub fn close(session: zenoh::Session) {
     // Closing only fails on a session already closed; nothing is lost then.

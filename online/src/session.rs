@@ -71,7 +71,7 @@ pub struct SessionResult {
 /// values assume 30k offline warm-start steps): the temperature's learning rate of the
 /// authors' real-vehicle setup, 5e-3, where training starts live. With the simulation value
 /// 3e-4 alpha stays above 0.7 for 12k steps and the sampled actions, too wide for the human,
-/// keep the takeover rate near 0.8 (docs/ARCHITECTURE.md has the measurements).
+/// keep the takeover rate near 0.8 (docs/experiments/temperature-rate.md has the measurements).
 pub const LIVE_ALGO_DEFAULTS: [(&str, f64); 1] = [("lr_alpha", 5e-3)];
 
 /// The algorithm of a session.
@@ -200,23 +200,13 @@ fn worker_endpoints(net: &crate::config::NetConfig) -> Vec<String> {
         .collect()
 }
 
-/// Runs a session: drives `cfg.steps` steps (over all vehicles), recording to `recording`,
-/// learning with `algo` (after the transitions and updates of `resume`, when continuing a
-/// session). `on_step` sees the vehicles' figures as they go (progress bars). `launcher`
-/// builds the worker processes' command (needed with `fleet.workers`).
-///
-/// # Errors
-/// Config, handshake, size, zenoh, simulator, recording or learner failures. Every node and
-/// worker is stopped and the recording closed before an error is returned.
-pub fn run_session(
+/// Where the vehicles of `cfg` come from, their ids and the mode's name; refuses what cannot
+/// be driven (both workers and outside vehicles, onboard actors on the embedded vehicle,
+/// workers without a launcher).
+fn plan(
     cfg: &SessionConfig,
-    recording: &Path,
-    algo: SessionAlgo,
-    resume: Option<Resume>,
-    on_step: &mut (dyn FnMut(&VehicleReport) + Send),
-    launcher: Option<&WorkerLauncher<'_>>,
-) -> Result<SessionResult, OnlineError> {
-    let started = Instant::now();
+    has_launcher: bool,
+) -> Result<(Mode, Vec<VehicleId>, &'static str), OnlineError> {
     let f = &cfg.fleet;
     let mode = match (f.workers, f.vehicles.is_empty()) {
         (0, true) => Mode::Embedded,
@@ -251,11 +241,33 @@ pub fn run_session(
                 .into(),
         ));
     }
-    if matches!(mode, Mode::Workers) && launcher.is_none() {
+    if matches!(mode, Mode::Workers) && !has_launcher {
         return Err(OnlineError::Config(
             "fleet.workers needs a way to start them (a worker launcher)".into(),
         ));
     }
+    Ok((mode, ids, mode_name))
+}
+
+/// Runs a session: drives `cfg.steps` steps (over all vehicles), recording to `recording`,
+/// learning with `algo` (after the transitions and updates of `resume`, when continuing a
+/// session). `on_step` sees the vehicles' figures as they go (progress bars). `launcher`
+/// builds the worker processes' command (needed with `fleet.workers`).
+///
+/// # Errors
+/// Config, handshake, size, zenoh, simulator, recording or learner failures. Every node and
+/// worker is stopped and the recording closed before an error is returned.
+pub fn run_session(
+    cfg: &SessionConfig,
+    recording: &Path,
+    algo: SessionAlgo,
+    resume: Option<Resume>,
+    on_step: &mut (dyn FnMut(&VehicleReport) + Send),
+    launcher: Option<&WorkerLauncher<'_>>,
+) -> Result<SessionResult, OnlineError> {
+    let started = Instant::now();
+    let f = &cfg.fleet;
+    let (mode, ids, mode_name) = plan(cfg, launcher.is_some())?;
     // Only workers are started (and restarted) by the session.
     let launcher = launcher.filter(|_| matches!(mode, Mode::Workers));
     let source = recording
@@ -330,21 +342,7 @@ pub fn run_session(
     let Some(Nodes { actors, learner }) = nodes else {
         return Err(OnlineError::Panicked("session"));
     };
-    let mut actor = ActorReport::default();
-    let mut actor_error = None;
-    for a in actors {
-        match a.stop() {
-            Ok(r) => {
-                actor.answered += r.answered;
-                actor.superseded += r.superseded;
-                actor.bad_observations += r.bad_observations;
-                actor.policy_updates += r.policy_updates;
-                actor.bad_updates += r.bad_updates;
-                actor.policy_version = actor.policy_version.max(r.policy_version);
-            }
-            Err(e) => actor_error = Some(e),
-        }
-    }
+    let (actor, actor_error) = stop_actors(actors);
     let learner = learner.stop();
     let recorder = recorder.stop();
     // Closing only fails on a session already closed; nothing is lost then.
@@ -370,6 +368,27 @@ pub fn run_session(
         locators,
         wall_seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Stops every actor: their reports together (`policy_version`: the newest), and the last
+/// error one of them returned.
+fn stop_actors(actors: Vec<ActorHandle>) -> (ActorReport, Option<OnlineError>) {
+    let mut actor = ActorReport::default();
+    let mut actor_error = None;
+    for a in actors {
+        match a.stop() {
+            Ok(r) => {
+                actor.answered += r.answered;
+                actor.superseded += r.superseded;
+                actor.bad_observations += r.bad_observations;
+                actor.policy_updates += r.policy_updates;
+                actor.bad_updates += r.bad_updates;
+                actor.policy_version = actor.policy_version.max(r.policy_version);
+            }
+            Err(e) => actor_error = Some(e),
+        }
+    }
+    (actor, actor_error)
 }
 
 struct Nodes {

@@ -26,7 +26,12 @@ impl ScenarioSet {
         last: 1059,
     };
 
-    /// Parses `"train"`, `"test"`, or an inclusive range `"A..B"` (A <= B).
+    /// The most seeds a parsed set may hold (2^32): a larger range is a typo or a wrapped
+    /// number, never a set of maps anyone drives.
+    pub const MAX_LEN: u64 = 1 << 32;
+
+    /// Parses `"train"`, `"test"`, or an inclusive range `"A..B"` (A <= B, at most
+    /// [`ScenarioSet::MAX_LEN`] seeds).
     ///
     /// # Errors
     /// [`SimError::InvalidScenarioSet`] for anything else.
@@ -47,15 +52,21 @@ impl ScenarioSet {
                 if first > last {
                     return Err(bad("A must not exceed B"));
                 }
-                Ok(Self { first, last })
+                let set = Self { first, last };
+                if set.len() > Self::MAX_LEN {
+                    return Err(bad("more seeds than any run can drive (at most 2^32)"));
+                }
+                Ok(set)
             }
         }
     }
 
-    /// Number of seeds in the set.
+    /// Number of seeds in the set: never 0, and `u64::MAX` for the one set that holds more
+    /// (`0..=u64::MAX`; [`ScenarioSet::parse`] refuses sets over [`ScenarioSet::MAX_LEN`]). A set
+    /// built with `first > last` counts as its first seed alone.
     #[must_use]
     pub fn len(&self) -> u64 {
-        self.last - self.first + 1
+        self.last.saturating_sub(self.first).saturating_add(1)
     }
 
     /// Never empty (kept for clippy's `len_without_is_empty`).
@@ -76,6 +87,17 @@ impl ScenarioSet {
     }
 }
 
+/// As people write a seed set: `seeds 1010-1059`, or `seed 1003` for one.
+impl std::fmt::Display for ScenarioSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.first == self.last {
+            write!(f, "seed {}", self.first)
+        } else {
+            write!(f, "seeds {}-{}", self.first, self.last)
+        }
+    }
+}
+
 impl std::str::FromStr for ScenarioSet {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -86,6 +108,12 @@ impl std::str::FromStr for ScenarioSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_set_is_written_as_people_write_it() {
+        assert_eq!(ScenarioSet::VALIDATION.to_string(), "seeds 1010-1059");
+        assert_eq!(ScenarioSet::parse("1003..1003").unwrap().to_string(), "seed 1003");
+    }
 
     #[test]
     fn parses_named_sets_and_ranges() {
@@ -102,6 +130,25 @@ mod tests {
         for bad in ["", "7..5", "x..3", "trainx", "1..", "..2"] {
             assert!(ScenarioSet::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn huge_sets_are_refused_and_never_overflow() {
+        let all = format!("0..{}", u64::MAX);
+        let e = ScenarioSet::parse(&all).unwrap_err().to_string();
+        assert!(e.contains("2^32"), "{e}");
+        assert!(ScenarioSet::parse(&format!("0..{}", ScenarioSet::MAX_LEN)).is_err());
+        let most = ScenarioSet::parse(&format!("5..{}", ScenarioSet::MAX_LEN + 4)).unwrap();
+        assert_eq!(most.len(), ScenarioSet::MAX_LEN);
+        // Built directly (a session file), the count saturates instead of wrapping to 0.
+        let wide = ScenarioSet {
+            first: 0,
+            last: u64::MAX,
+        };
+        assert_eq!(wide.len(), u64::MAX);
+        assert_eq!(wide.seed_for_episode(7), 7);
+        let backwards = ScenarioSet { first: 9, last: 3 };
+        assert_eq!((backwards.len(), backwards.seed_for_episode(4)), (1, 9));
     }
 
     #[test]

@@ -52,7 +52,7 @@ pub fn run(args: &BenchFleetArgs) -> Result<()> {
     if args.workers.is_empty() || args.workers.contains(&0) {
         bail!("--workers needs counts of at least 1");
     }
-    let base = super::online::read_config(args.config.as_deref())?;
+    let base = hdsac_online::run_dir::read_config(args.config.as_deref())?;
     let exe = std::env::current_exe().context("finding this program to start workers")?;
     let mut rows: Vec<FleetBench> = Vec::new();
     for &n in &args.workers {
@@ -63,7 +63,7 @@ pub fn run(args: &BenchFleetArgs) -> Result<()> {
         cfg.fleet.workers = n;
         cfg.fleet.vehicles.clear();
         std::fs::write(out.join("config.toml"), toml::to_string_pretty(&cfg)?)?;
-        let launcher = |spec: &WorkerSpec| super::online::worker_command(&exe, &out, spec);
+        let launcher = |spec: &WorkerSpec| hdsac_online::workers::worker_command(&exe, &out, spec);
         let bar = progress(cfg.steps, &format!("{n} workers"), args.json);
         let r = run_session(
             &cfg,

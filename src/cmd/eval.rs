@@ -1,15 +1,20 @@
 //! `hdsac eval`: drive the native simulator with a trained checkpoint's policy and print the
 //! same figures as `hdsac sim`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use hdsac_online::evaluation::{check_episodes, default_episodes, seed_count};
+use hdsac_online::run_dir::checkpoint_dir;
 use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::RunReport;
 use hdsac_train::registry;
 
-use super::sim::{EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human};
+use super::metadrive::VehicleKind;
+use crate::episodes::{
+    EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human,
+};
 use crate::policy_driver::PolicyDriver;
 
 /// Evaluation of a checkpoint on the native simulator.
@@ -22,9 +27,12 @@ pub struct EvalArgs {
     /// Scenario seeds: `train` (100..=119), `test` (1000..=1009) or an inclusive range `A..B`.
     #[arg(long, default_value = "test", value_parser = parse_scenarios)]
     pub scenarios: ScenarioSet,
-    /// Number of episodes (cycling through the scenarios in order).
-    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
-    pub episodes: u64,
+    /// Number of episodes, cycling through the scenarios in order [default: one per seed of
+    /// --scenarios, 10 on `test` (50 on MetaDrive's)]. More than the scenarios have seeds is
+    /// refused unless --stochastic: a deterministic policy drives a seed the same way every
+    /// time, so the repeats would only count the same episodes again.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: Option<u64>,
     #[command(flatten)]
     pub env: EnvArgs,
     /// Sample actions from the policy instead of acting with its mean (tanh of the mean).
@@ -48,8 +56,8 @@ pub struct EvalArgs {
     /// Where to drive: the native simulator, or the real MetaDrive through its bridge
     /// (`scripts/setup-metadrive.sh`; `test` then means MetaDrive's held-out seeds 1000..1049
     /// and the bridge's output goes to `eval-metadrive.log` beside the checkpoint).
-    #[arg(long, value_enum, default_value_t = super::metadrive::VehicleKind::Native)]
-    pub vehicle: super::metadrive::VehicleKind,
+    #[arg(long, value_enum, default_value_t = VehicleKind::Native)]
+    pub vehicle: VehicleKind,
     /// Record the drive to this MCAP file (native simulator only): the messages a live vehicle
     /// publishes plus a foxglove.SceneUpdate top-down view, to watch the policy's failures in
     /// Foxglove or turn them into a table with `hdsac ingest`.
@@ -57,12 +65,39 @@ pub struct EvalArgs {
     pub record: Option<PathBuf>,
 }
 
-/// The checkpoint directory behind `path`: itself when it holds a manifest, else `path/checkpoint`.
-pub(crate) fn checkpoint_dir(path: &Path) -> PathBuf {
-    if path.join("manifest.json").is_file() {
-        path.to_path_buf()
-    } else {
-        path.join("checkpoint")
+impl EvalArgs {
+    /// The episodes to drive: `--episodes`, or one per seed of `--scenarios`; refused when
+    /// more than its seeds with a deterministic policy.
+    ///
+    /// # Errors
+    /// As said, and a default over a huge set.
+    pub fn episodes(&self) -> Result<u64> {
+        let seeds = seed_count(self.scenarios, self.vehicle == VehicleKind::Metadrive);
+        let n = match self.episodes {
+            Some(n) => n,
+            None => default_episodes("--episodes", self.scenarios, seeds)?,
+        };
+        check_episodes("--episodes", self.scenarios, seeds, n, !self.stochastic).map_err(|e| {
+            anyhow::anyhow!("{e}, or pass --stochastic to sample the policy's actions")
+        })?;
+        Ok(n)
+    }
+
+    /// How the title says the policy acted: `stochastic` (with the draws per seed when the
+    /// seeds repeat) or nothing for its mean.
+    fn sampling(&self, episodes: u64) -> String {
+        if !self.stochastic {
+            return String::new();
+        }
+        let seeds = seed_count(self.scenarios, self.vehicle == VehicleKind::Metadrive);
+        if episodes > seeds {
+            format!(
+                " (stochastic, up to {} draws per seed)",
+                episodes.div_ceil(seeds.max(1))
+            )
+        } else {
+            " (stochastic)".to_owned()
+        }
     }
 }
 
@@ -71,11 +106,12 @@ pub(crate) fn checkpoint_dir(path: &Path) -> PathBuf {
 /// # Errors
 /// Unreadable checkpoints, a policy that does not fit the simulator, env failures.
 pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, String)> {
+    let episodes = args.episodes()?;
     let dir = checkpoint_dir(&args.ckpt);
     let (mut algo, manifest) = registry::from_checkpoint(&dir)
         .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
     let steps = algo.steps();
-    if args.vehicle == super::metadrive::VehicleKind::Metadrive {
+    if args.vehicle == VehicleKind::Metadrive {
         anyhow::ensure!(
             !args.takeover,
             "--takeover drives the native simulator's simulated human; it is not available with --vehicle metadrive"
@@ -88,17 +124,20 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
             args.env.env_config.is_none(),
             "--env-config sets the native simulator's environment; the MetaDrive bridge takes only --horizon"
         );
-        let summary = super::metadrive::evaluate(
+        let summary = hdsac_online::metadrive::evaluate(
             algo,
             args.scenarios,
-            args.episodes,
+            episodes,
             args.env.horizon()?,
             args.stochastic,
             &dir.join("eval-metadrive.log"),
         )?;
         let title = format!(
-            "eval on MetaDrive: {} after {} steps, x{}",
-            manifest.algorithm, steps, args.episodes
+            "eval on MetaDrive: {} after {} steps, x{}{}",
+            manifest.algorithm,
+            steps,
+            episodes,
+            args.sampling(episodes)
         );
         let report = RunReport {
             episodes: Vec::new(),
@@ -111,26 +150,25 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
     let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;
     let mut env = args.env.build()?;
-    let mut progress = Progress::new(args.episodes, !show_progress);
+    let mut progress = Progress::new(episodes, !show_progress);
     let report = run_recorded(
         &mut env,
         &mut driver,
         human.as_mut(),
         args.scenarios,
-        args.episodes,
+        episodes,
         &mut progress,
         args.record.as_deref(),
     )
     .context("running evaluation episodes")?;
     progress.bar.finish_and_clear();
     let title = format!(
-        "eval: {} after {} steps, x{} on {}..={}{}{}",
+        "eval: {} after {} steps, x{} on {}{}{}",
         manifest.algorithm,
         steps,
-        args.episodes,
-        args.scenarios.first,
-        args.scenarios.last,
-        if args.stochastic { " (stochastic)" } else { "" },
+        episodes,
+        args.scenarios,
+        args.sampling(episodes),
         if args.takeover { " + takeover" } else { "" }
     );
     Ok((report, title))

@@ -4,21 +4,20 @@
 pub mod bench;
 pub mod bench_fleet;
 pub mod bench_ingest;
+pub mod conform;
 pub mod eval;
 pub mod human;
 pub mod ingest;
 pub mod inspect;
 pub mod metadrive;
 pub mod online;
-pub mod online_curves;
 pub mod policy;
 pub mod record;
+pub mod router;
 pub mod schemas;
 pub mod serve;
 pub mod sim;
-pub mod sim_record;
 pub mod train;
-pub mod validation;
 pub mod view;
 
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
@@ -44,5 +43,25 @@ impl DriverChoice {
             Self::Random => Box::new(RandomDriver::new(seed)),
             Self::Zero => Box::new(ZeroDriver),
         }
+    }
+}
+
+/// The longest `--duration` any command takes: about 31 years, far inside what a
+/// `std::time::Duration` holds (a larger f64 panics there).
+pub const MAX_SECONDS: f64 = 1e9;
+
+/// A `--duration` in seconds: finite and within `0..=MAX_SECONDS`, refused at parse time
+/// otherwise (NaN would mean "forever", 1e20 a panic).
+///
+/// # Errors
+/// A message naming the allowed range.
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+    if v.is_finite() && (0.0..=MAX_SECONDS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{s} s is outside 0..={MAX_SECONDS:e} s"))
     }
 }

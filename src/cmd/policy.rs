@@ -12,7 +12,7 @@ use hdsac_online::policy::{algorithm_from_policy, write_initial_policy};
 use hdsac_online::session::build_algorithm;
 use hdsac_train::{AlgoKind, registry};
 
-use super::online::read_config;
+use hdsac_online::run_dir::{checkpoint_dir, read_config};
 
 #[derive(Debug, Args)]
 pub struct PolicyCommand {
@@ -89,7 +89,7 @@ pub fn run(c: &PolicyCommand) -> Result<()> {
         PolicySub::Init(a) => {
             let algo = match &a.init {
                 Some(dir) => {
-                    let ckpt = super::eval::checkpoint_dir(dir);
+                    let ckpt = checkpoint_dir(dir);
                     registry::from_checkpoint(&ckpt)
                         .with_context(|| format!("loading --init {}", ckpt.display()))?
                         .0

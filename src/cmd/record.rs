@@ -32,7 +32,7 @@ pub struct RecordArgs {
     #[arg(short = 'o', long = "output")]
     pub output: PathBuf,
     /// Stop after this many seconds instead of waiting for Ctrl-C.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::parse_seconds)]
     pub duration: Option<f64>,
     /// Print the summary as one JSON object.
     #[arg(long)]

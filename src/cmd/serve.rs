@@ -66,7 +66,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     }
     let vehicle = VehicleId::new(args.vehicle_id.as_str())
         .with_context(|| format!("--vehicle-id {:?}", args.vehicle_id))?;
-    let cfg = super::online::read_config(args.config.as_deref())?;
+    let cfg = hdsac_online::run_dir::read_config(args.config.as_deref())?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     // Ctrl-C and SIGTERM (the `termination` feature) both stop after the current step.

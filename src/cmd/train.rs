@@ -49,6 +49,11 @@ pub struct TrainArgs {
     /// transitions (0 = train on everything).
     #[arg(long)]
     pub holdout_every: Option<u64>,
+    /// H-DSAC's starting configuration: `default` (the best measured one) or `paper` (exactly
+    /// the authors' published H-DSAC); sets `[algo] preset`, whose other keys still apply on
+    /// top. Only with `--algo hdsac`.
+    #[arg(long, value_parser = super::online::parse_preset, conflicts_with = "resume")]
+    pub preset: Option<hdsac_train::Preset>,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -175,7 +180,16 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
                 args.out.display()
             );
         }
-        let overrides = file.algo.as_ref().map(toml_to_json).transpose()?;
+        let mut overrides = file.algo.as_ref().map(toml_to_json).transpose()?;
+        if let Some(p) = args.preset {
+            let preset = serde_json::Value::String(p.name().into());
+            match overrides.get_or_insert_with(|| serde_json::json!({})) {
+                serde_json::Value::Object(m) => {
+                    m.insert("preset".into(), preset);
+                }
+                _ => bail!("[algo] of the config file is not a table"),
+            }
+        }
         let mut config = registry::resolve_config(kind, overrides.as_ref())?;
         if let Some(obj) = config.as_object_mut() {
             obj.insert("seed".into(), serde_json::json!(seed));

@@ -33,7 +33,7 @@ pub struct ViewArgs {
     #[arg(long, default_value = "127.0.0.1")]
     pub host: String,
     /// Stop after this many seconds instead of waiting for Ctrl-C.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::parse_seconds)]
     pub duration: Option<f64>,
     /// Print the summary as one JSON object.
     #[arg(long)]

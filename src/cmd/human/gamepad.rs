@@ -147,6 +147,12 @@ fn apply(state: &mut PadState, event: EventType) -> bool {
     true
 }
 
+/// This build reads wheels and gamepads (the `gamepad` feature is on).
+#[allow(clippy::unnecessary_wraps)] // the same signature as the build without the feature
+pub fn available() -> Result<()> {
+    Ok(())
+}
+
 /// Drives with a wheel or gamepad until Ctrl-C, `--duration` or the device disconnects.
 pub fn run(
     publisher: &mut HumanPublisher,

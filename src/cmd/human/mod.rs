@@ -3,7 +3,40 @@
 //! the vehicle's human key at a fixed rate; the vehicle (with `human.source = "input"`) decides
 //! the takeover from it.
 
+#[cfg(feature = "gamepad")]
 mod gamepad;
+#[cfg(not(feature = "gamepad"))]
+mod gamepad {
+    //! Without the `gamepad` feature: every wheel/gamepad entry point says how to get one.
+    use anyhow::Result;
+
+    fn missing<T>() -> Result<T> {
+        anyhow::bail!(
+            "this hdsac was built without wheel/gamepad support: rebuild with \
+             `cargo build --release --features gamepad` (needs libudev-dev and pkg-config); \
+             `--device keyboard` works in every build"
+        )
+    }
+    pub(super) fn available() -> Result<()> {
+        missing()
+    }
+    pub(super) fn list() -> Result<()> {
+        missing()
+    }
+    pub(super) fn probe() -> Result<()> {
+        missing()
+    }
+    pub(super) fn run(
+        _publisher: &mut hdsac_online::human_node::HumanPublisher,
+        _args: &super::HumanArgs,
+        _kind: &str,
+        _mapping: hdsac_online::human_map::PadMapping,
+        _rate_hz: f64,
+        _stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<hdsac_online::human_node::HumanNodeReport> {
+        missing()
+    }
+}
 mod keyboard;
 
 use std::path::{Path, PathBuf};
@@ -55,7 +88,7 @@ pub struct HumanArgs {
     #[arg(long)]
     pub rate: Option<f64>,
     /// Stop after this many seconds (default: until quit or Ctrl-C).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::parse_seconds)]
     pub duration: Option<f64>,
     /// Print the connected wheels/gamepads and exit.
     #[arg(long)]
@@ -114,6 +147,10 @@ pub fn run(args: &HumanArgs) -> Result<()> {
     }
     if args.connect.is_empty() && args.listen.is_empty() {
         anyhow::bail!("no vehicle to reach: give --connect ENDPOINT and/or --listen ENDPOINT");
+    }
+    if args.device != Device::Keyboard {
+        // Before any connection: a build without the reader says so at once.
+        gamepad::available()?;
     }
     let stop = Arc::new(AtomicBool::new(false));
     if let Some(d) = args.duration.filter(|d| d.is_finite() && *d >= 0.0) {

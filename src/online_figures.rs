@@ -1,14 +1,77 @@
-//! The training curves of a live session: the learner's metrics (proxy values, losses,
-//! temperature) and the vehicle's windows (takeover rate, cost, policy-vs-human gap) over
-//! environment steps, written as CSV/Parquet and drawn as the paper's Fig. 5.
+//! What the program adds to a live session's run folder ([`Figures`], the online crate's
+//! [`RunFigures`]): the training curves (the learner's metrics: proxy values, losses,
+//! temperature; the vehicle's windows: takeover rate, cost, policy-vs-human gap) over
+//! environment steps, written as CSV/Parquet and drawn as the paper's Fig. 5, and the
+//! validation's figure (`validation.png/.svg`).
 
+use std::error::Error;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use hdsac_online::config::ValidationConfig;
+use hdsac_online::run_dir::RunFigures;
+use hdsac_online::session::SessionResult;
+use hdsac_online::validation::{Validation, ValidationPoint};
 use hdsac_online::vehicle::CurvePoint;
+use hdsac_sim::rollout::RunSummary;
 
 use crate::metrics::{MetricLog, MetricLogIo};
 use crate::plot::{Panel, plot_panels};
+
+/// The curves and figures of `hdsac online`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Figures;
+
+impl RunFigures for Figures {
+    fn session(
+        &mut self,
+        out: &Path,
+        steps_before: u64,
+        session: &SessionResult,
+    ) -> Result<(), Box<dyn Error + Send + Sync>> {
+        Ok(write_session_curves(
+            out,
+            steps_before,
+            &session.vehicle.curve,
+            &session.learner.metrics,
+        )?)
+    }
+
+    fn validation(
+        &mut self,
+        out: &Path,
+        validation: &Validation,
+        cfg: &ValidationConfig,
+    ) -> Result<(), Box<dyn Error + Send + Sync>> {
+        Ok(plot_validation(out, validation, cfg)?)
+    }
+}
+
+/// Draws `validation.png/.svg` in `out`: success rate, route completion and cost of every
+/// validated policy over the environment steps it had trained on.
+///
+/// # Errors
+/// Drawing or writing failures.
+pub fn plot_validation(out: &Path, v: &Validation, cfg: &ValidationConfig) -> Result<()> {
+    let x = |p: &ValidationPoint| p.transitions as f64;
+    let series = |f: fn(&RunSummary) -> f64| -> Vec<(f64, f64)> {
+        v.points.iter().map(|p| (x(p), f(&p.summary))).collect()
+    };
+    let panels = vec![
+        Panel::new("success rate", "environment step")
+            .line("success", series(|s| s.success_rate))
+            .line("route completion", series(|s| s.route_completion)),
+        Panel::new("episodic cost", "environment step").line("cost", series(|s| s.episodic_cost)),
+    ];
+    let title = format!(
+        "the policy alone on {} ({} episodes) over training",
+        cfg.scenarios, cfg.episodes
+    );
+    for ext in ["png", "svg"] {
+        plot_panels(&out.join(format!("validation.{ext}")), &title, &panels, 2)?;
+    }
+    Ok(())
+}
 
 const CURVE_HEADER: &str =
     "steps,window,human_steps,takeovers,takeover_rate,cost,action_gap,episodes_ended,successes";

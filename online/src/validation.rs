@@ -1,21 +1,21 @@
 //! Choosing a session's policy on held-out maps (`[validation]`): every snapshot the learner
 //! kept (`learner.snapshot_every`) and the final policy drive the validation scenarios alone
 //! (native simulator, no human, the policy's mean action); the best is the one `test` then
-//! judges. Written next to the results as `validation.csv` and `validation.png/.svg`.
+//! judges. Written next to the results as `validation.csv` ([`write_csv`]; the program draws
+//! `validation.png/.svg` from the same points).
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
-use hdsac_online::config::ValidationConfig;
-use hdsac_online::learner::PolicySnapshot;
-use hdsac_online::policy::apply_policy;
-use hdsac_online::session::clone_algorithm;
-use hdsac_sim::rollout::{NoObserver, RunSummary, run};
-use hdsac_sim::{Env, EnvConfig, ScenarioSet};
+use hdsac_sim::rollout::RunSummary;
+use hdsac_sim::{Env, EnvConfig};
 use hdsac_train::Algorithm;
 
-use crate::plot::{Panel, plot_panels};
-use crate::policy_driver::PolicyDriver;
+use crate::config::ValidationConfig;
+use crate::error::{Context, RunError};
+use crate::evaluation::{check_episodes, drive_alone};
+use crate::learner::PolicySnapshot;
+use crate::policy::apply_policy;
+use crate::session::clone_algorithm;
 
 /// One policy's validation.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -56,27 +56,6 @@ fn best_index(points: &[ValidationPoint]) -> usize {
     best
 }
 
-/// `episodes` episodes of `algo`'s deterministic policy alone (no human) on `scenarios`.
-///
-/// # Errors
-/// A policy that does not fit the simulator, env failures.
-pub fn drive_alone(
-    algo: &mut (dyn Algorithm + Send),
-    env: &mut Env,
-    scenarios: ScenarioSet,
-    episodes: u64,
-) -> Result<RunSummary> {
-    let mut driver = PolicyDriver::new(algo, true)?;
-    let r =
-        run(env, &mut driver, None, scenarios, episodes, &mut NoObserver).with_context(|| {
-            format!(
-                "running episodes on {}..={}",
-                scenarios.first, scenarios.last
-            )
-        })?;
-    Ok(r.summary)
-}
-
 /// Validates `snapshots` (each put into a copy of `last`) and then `last` itself, taken at
 /// `last_at` (transitions, updates).
 ///
@@ -88,13 +67,14 @@ pub fn validate(
     snapshots: &[PolicySnapshot],
     env: &EnvConfig,
     cfg: &ValidationConfig,
-) -> Result<Validation> {
+) -> Result<Validation, RunError> {
+    check(cfg)?;
     let mut env = Env::generated(env.clone())?;
     let mut points = Vec::with_capacity(snapshots.len() + 1);
     let mut copy = clone_algorithm(last)?;
     for s in snapshots {
         apply_policy(copy.as_mut(), &s.policy)
-            .with_context(|| format!("loading the policy snapshot of update {}", s.updates))?;
+            .context(|| format!("loading the policy snapshot of update {}", s.updates))?;
         points.push(ValidationPoint {
             transitions: s.transitions,
             updates: s.updates,
@@ -117,6 +97,24 @@ pub fn validate(
     Ok(Validation { points, best })
 }
 
+/// Refuses a `[validation]` of more episodes than its scenarios have seeds (the policy drives
+/// them deterministically: more would only repeat them).
+///
+/// # Errors
+/// [`RunError::Refused`].
+pub fn check(cfg: &ValidationConfig) -> Result<(), RunError> {
+    if cfg.episodes == 0 {
+        return Ok(());
+    }
+    check_episodes(
+        "[validation] episodes",
+        cfg.scenarios,
+        cfg.scenarios.len(),
+        cfg.episodes,
+        true,
+    )
+}
+
 /// A copy of `last` driving with the best point's policy (`None`: the final policy is best).
 ///
 /// # Errors
@@ -125,7 +123,7 @@ pub fn best_algorithm(
     last: &(dyn Algorithm + Send),
     validation: &Validation,
     snapshots: &[PolicySnapshot],
-) -> Result<Option<Box<dyn Algorithm + Send>>> {
+) -> Result<Option<Box<dyn Algorithm + Send>>, RunError> {
     let Some(best) = validation.best_point().filter(|p| !p.is_final) else {
         return Ok(None);
     };
@@ -133,18 +131,19 @@ pub fn best_algorithm(
         return Ok(None);
     };
     let mut copy = clone_algorithm(last)?;
-    apply_policy(copy.as_mut(), &snapshot.policy)?;
+    apply_policy(copy.as_mut(), &snapshot.policy)
+        .context(|| format!("loading the policy snapshot of update {}", snapshot.updates))?;
     Ok(Some(copy))
 }
 
 const HEADER: &str =
     "transitions,updates,final,best,success_rate,episodic_return,episodic_cost,route_completion";
 
-/// Writes `validation.csv` and draws `validation.png/.svg` in `out`.
+/// Writes `validation.csv` in `out`: a row per point, oldest first.
 ///
 /// # Errors
-/// IO or drawing failures.
-pub fn write(out: &Path, v: &Validation, cfg: &ValidationConfig) -> Result<()> {
+/// IO failures.
+pub fn write_csv(out: &Path, v: &Validation) -> Result<(), RunError> {
     let mut text = String::from(HEADER);
     text.push('\n');
     for (i, p) in v.points.iter().enumerate() {
@@ -162,23 +161,6 @@ pub fn write(out: &Path, v: &Validation, cfg: &ValidationConfig) -> Result<()> {
         ));
     }
     hdsac_train::checkpoint::write_atomic(&out.join("validation.csv"), text.as_bytes())?;
-    let x = |p: &ValidationPoint| p.transitions as f64;
-    let series = |f: fn(&RunSummary) -> f64| -> Vec<(f64, f64)> {
-        v.points.iter().map(|p| (x(p), f(&p.summary))).collect()
-    };
-    let panels = vec![
-        Panel::new("success rate", "environment step")
-            .line("success", series(|s| s.success_rate))
-            .line("route completion", series(|s| s.route_completion)),
-        Panel::new("episodic cost", "environment step").line("cost", series(|s| s.episodic_cost)),
-    ];
-    let title = format!(
-        "the policy alone on {}..={} ({} episodes) over training",
-        cfg.scenarios.first, cfg.scenarios.last, cfg.episodes
-    );
-    for ext in ["png", "svg"] {
-        plot_panels(&out.join(format!("validation.{ext}")), &title, &panels, 2)?;
-    }
     Ok(())
 }
 
@@ -214,7 +196,7 @@ mod tests {
     fn the_chosen_snapshot_is_the_policy_of_the_best_algorithm() {
         let early = tiny(1);
         let last = tiny(2);
-        let bytes = |a: &dyn Algorithm| hdsac_online::policy::update_bytes(a).unwrap();
+        let bytes = |a: &dyn Algorithm| crate::policy::update_bytes(a).unwrap();
         assert_ne!(bytes(early.as_ref()), bytes(last.as_ref()));
         let snapshots = vec![PolicySnapshot {
             transitions: 10,
@@ -249,7 +231,7 @@ mod tests {
         let snapshots = [5, 10].map(|u| PolicySnapshot {
             transitions: 2 * u,
             updates: u,
-            policy: hdsac_online::policy::update_bytes(tiny(u).as_ref()).unwrap(),
+            policy: crate::policy::update_bytes(tiny(u).as_ref()).unwrap(),
         });
         let env = EnvConfig {
             horizon: Some(20),
@@ -267,6 +249,18 @@ mod tests {
         let v = validate(last.as_mut(), (20, 10), &snapshots, &env, &cfg).unwrap();
         let at: Vec<_> = v.points.iter().map(|p| (p.updates, p.is_final)).collect();
         assert_eq!(at, [(5, false), (10, true)]);
+    }
+
+    #[test]
+    fn more_validation_episodes_than_seeds_are_refused() {
+        let cfg = ValidationConfig::default();
+        assert!(check(&cfg).is_ok(), "the default: 50 episodes on 50 seeds");
+        let more = ValidationConfig {
+            episodes: cfg.scenarios.len() + 1,
+            ..cfg
+        };
+        let e = check(&more).unwrap_err().to_string();
+        assert!(e.contains("[validation] episodes"), "{e}");
     }
 
     #[test]
