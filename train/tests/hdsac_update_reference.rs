@@ -5,7 +5,7 @@
 //! starts, interventions and terminal rows, the standard-normal draws of three updates
 //! ([`Hdsac::peek_update_draws`]), and the weights, Adam moments, temperature and running
 //! deviations after 1 and after 3 updates as `tests/fixtures/hdsac_update_reference.py`
-//! computes them in float64 numpy from the paper's, DSAC-T's and `algorithms.md`'s formulas.
+//! computes them in float64 numpy from the formulas of the paper, DSAC-T and the authors' code.
 //! These tests rebuild the learner from the fixture and compare; they need no Python.
 //!
 //! Regenerate (after a deliberate change of the method):
