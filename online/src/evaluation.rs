@@ -75,9 +75,8 @@ pub fn drive_alone(
 ) -> Result<RunSummary, RunError> {
     let mut driver =
         PolicyDriver::new(algo, true).context(|| "the policy cannot drive the native simulator")?;
-    let r = run(env, &mut driver, None, scenarios, episodes, &mut NoObserver).context(|| {
-        format!("running episodes on {scenarios}")
-    })?;
+    let r = run(env, &mut driver, None, scenarios, episodes, &mut NoObserver)
+        .context(|| format!("running episodes on {scenarios}"))?;
     Ok(r.summary)
 }
 

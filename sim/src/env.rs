@@ -344,12 +344,12 @@ impl Env {
         // Stream 1: the map generator may use stream 0 of the same seed.
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(1);
-        // MetaDrive draws both forces from one uniform: on seeds 100-109 every brake force was
-        // its engine force minus 670 (engine 756-841). The second draw is kept, unused, so
-        // that the traffic drawn after it stays as it was.
-        let engine: f64 = rng.random_range(750.0..=850.0);
+        // The forces are MetaDrive's own for this seed (`metadrive_vehicle_forces`); the two
+        // draws they once took from this stream are kept, unused, so that the traffic drawn
+        // after them stays as it was.
+        let _unused: f64 = rng.random_range(750.0..=850.0);
         let _unused: f64 = rng.random_range(80.0..=180.0);
-        let brake = engine - 670.0;
+        let (engine, brake) = metadrive_vehicle_forces(seed);
         self.params = VehicleParams::metadrive_default(engine, brake, self.config.max_speed_kmh);
         self.traffic.reset(
             &map,
@@ -945,6 +945,61 @@ pub fn metadrive_spawn_lane(seed: u64, lane_num: u32) -> u32 {
     rng.randint(lane_num)
 }
 
+/// The ego's engine and brake force per wheel (N; Bullet's engine force and brake value) for
+/// scenario `seed`, as MetaDrive 0.4.3's `SafeMetaDriveEnv` draws them (measured on all 160
+/// seeds 100-199 and 1000-1059, bit for bit after float32 rounding).
+///
+/// MetaDrive's engine is reseeded with `get_np_random(seed)` at every reset and hands every
+/// object it spawns `randint(0, 65536)` as its seed. Before the ego, it spawns the accident
+/// scenes' objects (cones, warning triangles, broken-down cars) of MetaDrive's own map, `k` of
+/// them; the ego's seed is the engine's draw `k`. `sample_parameters` then seeds the vehicle's
+/// parameter space with `get_np_random(vehicle_seed).randint(0, 10^6)`; every space of it is
+/// seeded alike, so both forces come from one uniform `u`: engine `850 - 100 u`, brake
+/// `180 - 100 u` (brake = engine - 670, as measured), rounded to float32.
+///
+/// `k` depends on MetaDrive's map generator and accident draws (accident_prob 0.8, 3 blocks),
+/// which the native map does not reproduce, so it is the measured count for the seeds in
+/// [`METADRIVE_OBJECTS_BEFORE_EGO`] (the `train`, `test` and `validation` sets are inside) and 0
+/// elsewhere (then a value from MetaDrive's distribution, not its value for that seed).
+#[must_use]
+pub fn metadrive_vehicle_forces(seed: u64) -> (f64, f64) {
+    let k = METADRIVE_OBJECTS_BEFORE_EGO
+        .iter()
+        .find_map(|&(first, ks)| {
+            let i = usize::try_from(seed.checked_sub(first)?).ok()?;
+            ks.get(i).copied()
+        })
+        .unwrap_or(0);
+    let mut engine_rng = np_rng::get_np_random(seed);
+    let mut vehicle_seed = 0;
+    for _ in 0..=k {
+        vehicle_seed = engine_rng.randint(65_536);
+    }
+    let space_seed = np_rng::get_np_random(u64::from(vehicle_seed)).randint(1_000_000);
+    let u = np_rng::get_np_random(u64::from(space_seed)).random_sample();
+    // float32, as MetaDrive's parameter space stores them.
+    #[allow(clippy::cast_possible_truncation)]
+    let f32_round = |v: f64| f64::from(v as f32);
+    (f32_round(850.0 - 100.0 * u), f32_round(180.0 - 100.0 * u))
+}
+
+/// For runs of scenario seeds (first seed, counts): how many objects MetaDrive 0.4.3's
+/// `SafeMetaDriveEnv` (accident_prob 0.8, the bridge's config) spawns before the ego at reset,
+/// measured with `conform.py --vehicle-forces` (the engine's seed draws logged).
+pub const METADRIVE_OBJECTS_BEFORE_EGO: [(u64, &[u32]); 2] =
+    [(100, &METADRIVE_K_100), (1000, &METADRIVE_K_1000)];
+const METADRIVE_K_100: [u32; 100] = [
+    24, 14, 2, 2, 4, 1, 13, 3, 2, 3, 12, 2, 4, 2, 3, 3, 0, 0, 4, 14, 2, 1, 13, 2, 0, 0, 13, 12, 5,
+    2, 2, 14, 0, 13, 0, 0, 15, 13, 25, 3, 14, 2, 1, 0, 14, 13, 2, 24, 12, 3, 25, 3, 1, 3, 1, 0, 5,
+    0, 0, 12, 4, 13, 0, 1, 12, 2, 1, 36, 12, 4, 15, 14, 2, 1, 12, 5, 2, 14, 14, 13, 36, 14, 3, 24,
+    3, 12, 13, 5, 12, 14, 12, 2, 3, 0, 15, 1, 3, 3, 15, 24,
+];
+const METADRIVE_K_1000: [u32; 60] = [
+    12, 0, 3, 12, 12, 12, 12, 0, 13, 0, 6, 0, 1, 12, 0, 1, 2, 1, 15, 0, 1, 12, 2, 0, 14, 1, 2, 14,
+    24, 2, 0, 4, 2, 15, 2, 4, 14, 15, 2, 1, 0, 12, 14, 3, 24, 3, 26, 4, 0, 1, 3, 2, 12, 2, 3, 12,
+    3, 3, 3, 0,
+];
+
 /// numpy's legacy `RandomState` as MetaDrive seeds it (`metadrive/utils/random_utils.py`).
 mod np_rng {
     const N: usize = 624;
@@ -1029,6 +1084,13 @@ mod np_rng {
             y ^= (y << 7) & 0x9d2c_5680;
             y ^= (y << 15) & 0xefc6_0000;
             y ^ (y >> 18)
+        }
+
+        /// `RandomState.random_sample()`: a 53-bit double from two words.
+        pub(super) fn random_sample(&mut self) -> f64 {
+            let a = f64::from(self.next_u32() >> 5);
+            let b = f64::from(self.next_u32() >> 6);
+            (a * 67_108_864.0 + b) / 9_007_199_254_740_992.0
         }
 
         /// `RandomState.randint(n)`: 0 for n <= 1, else masked rejection sampling.

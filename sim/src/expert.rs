@@ -39,11 +39,6 @@ const PROJECT_BAND: f64 = 10.0;
 /// Prediction step for traffic (s). With vehicle lengths >= 4.3 m and a corridor of ~2.6 m,
 /// a crossing vehicle at 30 km/h cannot step over the corridor between samples.
 const PREDICTION_DT: f64 = 0.5;
-/// Bullet's idle brake while throttling: 4 wheels x 2.0 N s per 0.02 s physics step
-/// (see `vehicle.rs`), a force the throttle has to overcome.
-const IDLE_RESIST_N: f64 = 4.0 * 2.0 / 0.02;
-/// Brake value per wheel becomes a force of `brake / 0.02` (see `vehicle.rs`).
-const BRAKE_FORCE_SCALE: f64 = 4.0 / 0.02;
 /// Traffic's free-road acceleration and target speed (`traffic.rs`), for predictions.
 const TRAFFIC_ACCEL: f64 = 2.5;
 const TRAFFIC_SPEED: f64 = 30.0 / 3.6;
@@ -795,14 +790,10 @@ fn predict_footprint(map: &Map, t: &TrafficVehicle, time: f64) -> Option<Oriente
     ))
 }
 
-/// The throttle/brake action that gives acceleration `a` (m/s^2) with these vehicle forces.
+/// The throttle/brake action that gives acceleration `a` (m/s^2) with these vehicle forces
+/// (the inverse of the vehicle's MetaDrive-fitted longitudinal model).
 fn throttle_for(a: f64, v: f64, p: &VehicleParams) -> f64 {
-    let force = p.mass * a;
-    if force >= -IDLE_RESIST_N || (v <= 0.0 && a >= 0.0) {
-        ((force + IDLE_RESIST_N) / (4.0 * p.engine_force)).clamp(0.0, 1.0)
-    } else {
-        (force / (BRAKE_FORCE_SCALE * p.brake_force)).clamp(-1.0, 0.0)
-    }
+    crate::vehicle::throttle_for_acceleration(p, a, v)
 }
 
 #[cfg(test)]

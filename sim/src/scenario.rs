@@ -112,7 +112,10 @@ mod tests {
     #[test]
     fn a_set_is_written_as_people_write_it() {
         assert_eq!(ScenarioSet::VALIDATION.to_string(), "seeds 1010-1059");
-        assert_eq!(ScenarioSet::parse("1003..1003").unwrap().to_string(), "seed 1003");
+        assert_eq!(
+            ScenarioSet::parse("1003..1003").unwrap().to_string(),
+            "seed 1003"
+        );
     }
 
     #[test]

@@ -5,17 +5,16 @@
 //! - throttle `t >= 0`: engine force `t * max_engine_force` (0 above the max speed) and brake 2.0;
 //! - throttle `t < 0`: engine force 0 and brake `|t| * max_brake_force`.
 //!
-//! In `btRaycastVehicle::updateFriction` the engine force becomes an impulse `force * dt`, but the
-//! brake value is used directly as the per-step cap of the rolling-friction *impulse*. With one
-//! Bullet step per 0.02 s physics step, the brake therefore acts as a force of `brake / 0.02` per
-//! wheel, opposing motion and never reversing it. That is the mapping here:
-//! - drive force `4 * t * engine_force` (N), engine force per wheel U(750, 850);
-//! - resisting force `4 * brake / 0.02` (N): 400 N when not braking (the 2.0 idle brake), and
-//!   `4 * |t| * brake_force / 0.02` with brake force U(80, 180) when braking;
-//! - both limited by tyre friction `mu * m * g` (mu = 0.9, MetaDrive's `wheel_friction`).
+//! The longitudinal model is fitted to MetaDrive as it runs (docs/experiments/
+//! metadrive-conformance.md, "Physics"; `longitudinal_forces`): throttle `4 t F` with nothing
+//! resisting, the idle brake's 400 N only when the engine force is 0, the brake `4 |t| B / 0.02`
+//! until the unloaded rear wheels slide. Engine force per wheel U(750, 850) and brake
+//! `engine - 670`, MetaDrive's own per seed (`env::metadrive_vehicle_forces`). MetaDrive reports
+//! the pose one physics step late; so does this state.
 //!
-//! Resulting figures (tested): full throttle reaches 80 km/h in about 9 s, full brake stops from
-//! 60 km/h in about 16 m (friction-limited, ~0.9 g). No air drag (Bullet has none).
+//! Resulting figures (tested): full throttle at 800 N reaches 80 km/h in 7.6 s, full brake at
+//! 130 stops from 60 km/h in about 10 m (rear wheels sliding, 1.4 g). No air drag (Bullet has
+//! none).
 //!
 //! Lateral: a dynamic bicycle model with linear tyres saturating at `mu` times the axle load,
 //! integrated implicitly (stiff tyres at low speed would make explicit Euler unstable at 0.02 s),
@@ -36,6 +35,10 @@ const GRAVITY: f64 = 9.81;
 /// Bullet's idle brake value set while throttling (impulse per wheel per physics step).
 const IDLE_BRAKE: f64 = 2.0;
 const WHEELS: f64 = 4.0;
+/// A rear wheel's brake impulse cap per physics step at deceleration `a`: `c0 - c1 a` (N s),
+/// fit on MetaDrive's brake runs (`longitudinal_forces`).
+const REAR_BRAKE_CAP_0: f64 = 84.96;
+const REAR_BRAKE_CAP_PER_DECEL: f64 = 4.575;
 /// Below this forward speed the model is purely kinematic (m/s).
 const KINEMATIC_BELOW: f64 = 1.0;
 /// Above this forward speed the model is purely dynamic (m/s).
@@ -94,6 +97,71 @@ impl VehicleParams {
 
     fn wheelbase(&self) -> f64 {
         self.front_wheelbase + self.rear_wheelbase
+    }
+}
+
+/// The drive and the resisting force (N, whole car) for a clipped throttle/brake value at the
+/// given speed, as measured on MetaDrive 0.4.3 (`DefaultVehicle`, seed 100, a straight road):
+/// - throttle `t > 0` below the max speed: `4 t F`, nothing resisting (Bullet uses a wheel's
+///   brake value as its rolling friction only when its engine force is 0): the speed rose by
+///   exactly `4 t F / m` per second for F in {750, 800, 850}, t in {0.3, 0.6, 1.0};
+/// - `t = 0`, or above the max speed: the idle brake 2.0 per wheel, 400 N (0.364 m/s^2);
+/// - `t < 0`: brake value `b = |t| B` per wheel, the impulse cap per 0.02 s physics step, so
+///   `b / 0.02` N per wheel, while each wheel's cap stays below its grip; then the rear wheels,
+///   unloaded by the pitch, slide at `c0 - c1 a` (a the deceleration; fit on 9 brake runs,
+///   B in {80, 130, 180} x |t| in {0.2, 0.5, 1.0}: c0 = 84.96 N s, c1 = 4.575 kg s, i.e. grip
+///   0.924 m g lf / L and a centre of mass 0.556 m high; steady deceleration within 0.06 m/s^2
+///   of MetaDrive's on every run, 2.9 to 17.0 m/s^2). The front wheels, loaded, never reach
+///   their cap for B <= 180.
+fn longitudinal_forces(p: &VehicleParams, throttle: f64, speed_kmh: f64) -> (f64, f64) {
+    let idle = WHEELS * IDLE_BRAKE / PHYSICS_DT;
+    if throttle > 0.0 {
+        if speed_kmh > p.max_speed_kmh {
+            (0.0, idle)
+        } else {
+            (WHEELS * throttle * p.engine_force, 0.0)
+        }
+    } else if throttle == 0.0 {
+        (0.0, idle)
+    } else {
+        let b = -throttle * p.brake_force;
+        let unsaturated = WHEELS * b / PHYSICS_DT;
+        let a = unsaturated / p.mass;
+        if b <= REAR_BRAKE_CAP_0 - REAR_BRAKE_CAP_PER_DECEL * a {
+            (0.0, unsaturated)
+        } else {
+            // 2 b + 2 (c0 - c1 a) = m a dt, per physics step.
+            let a = 2.0 * (b + REAR_BRAKE_CAP_0)
+                / (p.mass * PHYSICS_DT + 2.0 * REAR_BRAKE_CAP_PER_DECEL);
+            (0.0, p.mass * a)
+        }
+    }
+}
+
+/// The throttle/brake action that gives acceleration `a` (m/s^2) at forward speed `v` (m/s):
+/// the inverse of `longitudinal_forces` (the expert's controller uses it). A deceleration
+/// is asked of the brake (the idle brake's 400 N comes only at throttle 0).
+#[must_use]
+pub fn throttle_for_acceleration(p: &VehicleParams, a: f64, v: f64) -> f64 {
+    if a >= 0.0 {
+        // A hair of throttle holds the speed: any engine force lifts the idle brake.
+        return (p.mass * a / (WHEELS * p.engine_force)).clamp(1e-3, 1.0);
+    }
+    if v <= 0.0 {
+        return 0.0;
+    }
+    let decel = -a;
+    // Unsaturated: b = m a dt / 4; saturated: 2 b + 2 (c0 - c1 a) = m a dt.
+    let linear = p.mass * decel * PHYSICS_DT / WHEELS;
+    let b = if linear <= REAR_BRAKE_CAP_0 - REAR_BRAKE_CAP_PER_DECEL * decel {
+        linear
+    } else {
+        decel * (p.mass * PHYSICS_DT + 2.0 * REAR_BRAKE_CAP_PER_DECEL) / 2.0 - REAR_BRAKE_CAP_0
+    };
+    if p.brake_force > 0.0 {
+        (-b / p.brake_force).clamp(-1.0, 0.0)
+    } else {
+        -1.0
     }
 }
 
@@ -164,22 +232,26 @@ impl EgoState {
         let steer = action[0].clamp(-1.0, 1.0);
         let throttle = action[1].clamp(-1.0, 1.0);
         self.steering = steer * p.max_steering_rad;
-        let (drive, resist) = if throttle >= 0.0 {
-            let drive = if self.speed_kmh() > p.max_speed_kmh {
-                0.0
-            } else {
-                WHEELS * throttle * p.engine_force
-            };
-            (drive, WHEELS * IDLE_BRAKE / PHYSICS_DT)
-        } else {
-            (0.0, WHEELS * -throttle * p.brake_force / PHYSICS_DT)
-        };
+        let (drive, resist) = longitudinal_forces(p, throttle, self.speed_kmh());
         let grip = p.friction * p.mass * GRAVITY;
-        let (drive, resist) = (drive.min(grip), resist.min(grip));
+        let drive = drive.min(grip);
+        // MetaDrive reports the chassis pose one physics step late (Bullet's motion-state
+        // interpolation with latency: measured, the position under constant acceleration lags
+        // explicit Euler's by exactly one 0.02 s step, x = a dt^2 (5N - 1)(5N - 2) / 2 after N
+        // env steps, while the speed is current). The state holds that reported pose: the
+        // step restores the true pose, integrates, and reports one physics step back.
+        self.shift_pose(PHYSICS_DT);
         for _ in 0..SUBSTEPS {
             self.substep(p, drive, resist, grip);
         }
+        self.shift_pose(-PHYSICS_DT);
         self.heading = wrap_angle(self.heading);
+    }
+
+    /// Moves the pose along the current velocity for `dt` seconds (negative: back).
+    fn shift_pose(&mut self, dt: f64) {
+        self.position += self.velocity() * dt;
+        self.heading += self.yaw_rate * dt;
     }
 
     fn substep(&mut self, p: &VehicleParams, drive: f64, resist: f64, grip: f64) {
@@ -218,11 +290,11 @@ impl EgoState {
             vy = 0.0;
             r = 0.0;
         }
+        // Explicit Euler for the pose (the measured lag above fits it, not semi-implicit).
+        self.shift_pose(dt);
         self.vx = vx;
         self.vy = vy;
         self.yaw_rate = r;
-        self.heading += r * dt;
-        self.position += Vec2::new(vx, vy).rotate(self.heading) * dt;
     }
 
     /// One implicit-Euler step of the lateral/yaw dynamics with linear tyres; an axle whose force
@@ -300,7 +372,7 @@ mod tests {
             s.step(&p, [0.0, 1.0]);
             t += ENV_DT;
         }
-        assert!((6.0..14.0).contains(&t), "0-79 km/h took {t} s");
+        assert!((6.0..9.0).contains(&t), "0-79 km/h took {t} s");
         for _ in 0..200 {
             s.step(&p, [0.0, 1.0]);
         }
@@ -323,7 +395,9 @@ mod tests {
             steps += 1;
         }
         let d = s.position.x;
-        assert!((12.0..25.0).contains(&d), "stopping distance {d} m");
+        // MetaDrive at B = 130: 13.9 m/s^2 steady, about 10 m from 60 km/h (the old friction-
+        // limited model took 16 m; this range encoded it as 12-25 m).
+        assert!((9.0..12.0).contains(&d), "stopping distance {d} m");
         // no reverse
         for _ in 0..10 {
             s.step(&p, [0.0, -1.0]);

@@ -116,8 +116,12 @@ fn heading_feature_falls_when_the_nose_turns_towards_the_centre_line() {
     for steer in [0.5_f32, -0.5] {
         let (env, obs, _) = turn(steer);
         let ego = env.ego();
-        let lane = env.map().network.lane(ego.lane.unwrap().lane).unwrap();
-        let rel = wrap_angle(ego.state.heading - lane.heading_at(ego.lane.unwrap().longitudinal));
+        // The route's lane (the ego may have crossed onto the opposite road, whose heading is
+        // reversed: with MetaDrive's throttle the native ego now turns as far as MetaDrive's).
+        let road = env.map().network.road(env.map().route[0]).unwrap();
+        let lane = &road.lanes[0];
+        let (s_lane, _) = lane.local_coordinates(ego.state.position);
+        let rel = wrap_angle(ego.state.heading - lane.heading_at(s_lane));
         // MetaDrive: 0.5 - sin(heading - lane heading) / 2.
         let want = 0.5 - rel.sin() / 2.0;
         assert!(
@@ -263,10 +267,67 @@ fn engine_and_brake_forces_share_one_draw_as_in_metadrive() {
         let p = env.ego().params;
         assert!((750.0..=850.0).contains(&p.engine_force), "seed {seed}");
         assert!(
-            (p.engine_force - p.brake_force - 670.0).abs() < 1e-9,
+            // Each rounded to float32 apart, as MetaDrive stores them.
+            (p.engine_force - p.brake_force - 670.0).abs() < 1e-4,
             "seed {seed}: {} {}",
             p.engine_force,
             p.brake_force
+        );
+    }
+}
+
+/// MetaDrive's ego forces per seed (`SafeMetaDriveEnv`, the bridge's config: `agent.config`
+/// `max_engine_force` / `max_brake_force` after reset, float32), the train and test sets and a
+/// few more: the native episode uses exactly these.
+#[test]
+fn engine_and_brake_forces_are_metadrives_per_seed() {
+    let want: [(u64, f64, f64); 33] = [
+        (100, 799.2365112304688, 129.2365264892578),
+        (101, 756.3597412109375, 86.35974884033203),
+        (102, 820.0846557617188, 150.08465576171875),
+        (103, 761.7540283203125, 91.75404357910156),
+        (104, 811.0761108398438, 141.07614135742188),
+        (105, 840.6558227539062, 170.65582275390625),
+        (106, 826.9556884765625, 156.95570373535156),
+        (107, 838.6826782226562, 168.6826629638672),
+        (108, 804.2564697265625, 134.25648498535156),
+        (109, 804.6097412109375, 134.6097412109375),
+        (110, 792.77490234375, 122.77491760253906),
+        (111, 837.465087890625, 167.46510314941406),
+        (112, 776.165771484375, 106.1657485961914),
+        (113, 784.4618530273438, 114.46182250976562),
+        (114, 782.2080078125, 112.20797729492188),
+        (115, 799.0716552734375, 129.0716552734375),
+        (116, 806.5362548828125, 136.5362548828125),
+        (117, 797.4354248046875, 127.43543243408203),
+        (118, 799.4427490234375, 129.44271850585938),
+        (119, 781.453125, 111.453125),
+        (1000, 837.2841796875, 167.28419494628906),
+        (1001, 808.9774169921875, 138.97740173339844),
+        (1002, 753.5282592773438, 83.52824401855469),
+        (1003, 760.7349853515625, 90.73495483398438),
+        (1004, 816.2583618164062, 146.2583465576172),
+        (1005, 815.1331787109375, 145.1331787109375),
+        (1006, 806.875732421875, 136.87576293945312),
+        (1007, 835.429931640625, 165.42991638183594),
+        (1008, 801.4419555664062, 131.4419708251953),
+        (1009, 765.6846923828125, 95.6846694946289),
+        (1059, 808.209228515625, 138.20919799804688),
+        (150, 845.5631103515625, 175.56309509277344),
+        (199, 846.3856201171875, 176.38563537597656),
+    ];
+    let mut env = Env::generated(quiet()).unwrap();
+    for (seed, engine, brake) in want {
+        env.reset(seed).unwrap();
+        let p = env.ego().params;
+        assert_eq!(
+            (p.engine_force, p.brake_force),
+            (engine, brake),
+            "seed {seed}"
+        );
+        assert_eq!(
+            hdsac_sim::env::metadrive_vehicle_forces(seed),
+            (engine, brake)
         );
     }
 }

@@ -73,6 +73,18 @@ POSE_TOLERANCE = {"position_m": 0.5, "heading_rad": 0.05, "speed_kmh": 2.0}
 #: Bullet's, docs/experiments/metadrive-conformance.md): 7.9 m, 0.28 rad, 11.1 km/h. The pytest
 #: holds the dynamics below these ceilings so that they do not drift further apart unnoticed.
 ACTION_CEILING = {"position_m": 10.0, "heading_rad": 0.4, "speed_kmh": 14.0}
+#: What `action` mode holds per case after the physics slice (max over the first block, seeds
+#: 100-104 and 1000-1004, 80 steps: docs/experiments/metadrive-conformance.md, "Physics"), with
+#: about 1.5x margin: (position m, heading rad, speed km/h). `random` and `brake` keep the
+#: brake-onset transient and the standstill creep the native model lacks.
+ACTION_TOLERANCE: Dict[str, Tuple[float, float, float]] = {
+    "random": (1.2, 0.08, 3.5),
+    "left": (0.4, 0.02, 0.5),
+    "right": (0.4, 0.02, 0.5),
+    "sweep": (0.6, 0.03, 1.0),
+    "brake": (0.4, 0.005, 1.7),
+    "straight": (0.05, 0.005, 0.1),
+}
 
 #: The cases: name -> `hdsac sim conform` driver arguments ({seed} is the scenario seed).
 CASES: Dict[str, List[str]] = {
@@ -266,6 +278,94 @@ class MetaDrive:
                             nearest_fraction=float(lidar.min())))
             self.env.engine.clear_objects([cone.id])
         return out
+
+
+def vehicle_forces(seeds: Sequence[int]) -> Dict[int, dict]:
+    """MetaDrive's ego engine / brake force per seed and how it got them: the engine's seed draws
+    at reset are logged, and `objects_before_ego` is the index of the ego's seed among them (the
+    accident objects MetaDrive spawned first). The native `metadrive_vehicle_forces` holds these
+    counts (sim/src/env.rs)."""
+    from metadrive.base_class.randomizable import Randomizable
+    from metadrive.engine.base_engine import BaseEngine
+
+    orig = Randomizable.generate_seed
+    log: List[Tuple[bool, int]] = []
+
+    def logged(self):
+        v = orig(self)
+        log.append((isinstance(self, BaseEngine), v))
+        return v
+
+    Randomizable.generate_seed = logged
+    out = {}
+    try:
+        with MetaDrive(seeds) as md:
+            for s in seeds:
+                log.clear()
+                md.env.reset(seed=s)
+                a = md.env.agent
+                engine_draws = [v for is_engine, v in log if is_engine]
+                out[s] = dict(engine=float(a.config["max_engine_force"]), brake=float(a.config["max_brake_force"]),
+                              vehicle_seed=int(a.random_seed), objects_before_ego=engine_draws.index(a.random_seed))
+    finally:
+        Randomizable.generate_seed = orig
+    return out
+
+
+def dynamics_probe(out_path: str) -> None:
+    """Drives MetaDrive's DefaultVehicle on a straight 16-block map (seed 100, no traffic, no
+    accidents, no termination) through throttle, coast, brake and steering steps with its engine
+    / brake force set, and writes each run's actions and per-step pose, speed and velocity (the
+    traces the native sim/tests/dynamics.rs figures come from)."""
+    import random
+
+    import numpy as np
+
+    from .env import env_config, make_env
+
+    env = make_env(env_config(start_seed=100, num_scenarios=1, traffic_density=0.0, horizon=100000,
+                              accident_prob=0.0, extra=dict(map="S" * 16, out_of_road_done=False,
+                                                            crash_object_done=False, crash_vehicle_done=False)))
+    runs = {}
+
+    def add(name, actions, F=800.0, B=130.0):
+        env.reset(seed=100)
+        a = env.agent
+        a.config["max_engine_force"], a.config["max_brake_force"] = F, B
+        recs = []
+
+        def rec():
+            vel = a.velocity
+            recs.append(dict(x=float(a.position[0]), y=float(a.position[1]), h=float(a.heading_theta),
+                             v=float(a.speed_km_h), vx=float(vel[0]), vy=float(vel[1]), st=float(a.steering)))
+
+        rec()
+        for act in actions:
+            env.step(np.asarray(act, dtype=np.float32))
+            rec()
+        runs[name] = dict(actions=[list(map(float, x)) for x in actions], F=F, B=B, recs=recs)
+
+    try:
+        for F in (750.0, 800.0, 850.0):
+            for t in (1.0, 0.6, 0.3):
+                add(f"thr F{F:.0f} t{t}", [[0, t]] * 150, F=F)
+        for B in (80.0, 130.0, 180.0):
+            for t in (0.0, -0.2, -0.5, -1.0):
+                add(f"brk B{B:.0f} t{t}", [[0, 1]] * 50 + [[0, t]] * 60, B=B)
+        for t in (-1.0, -0.5):
+            add(f"brk20 B130 t{t}", [[0, 1]] * 20 + [[0, t]] * 50)
+        for n in (10, 25, 45):
+            for st in (0.1, 0.3, 0.6, 1.0):
+                add(f"str n{n} s{st}", [[0, 1]] * n + [[st, 0.2]] * 25)
+                add(f"strm n{n} s{st}", [[0, 1]] * n + [[-st, 0.2]] * 25)
+        r = random.Random(1)
+        add("rand1", [[r.uniform(-1, 1), r.uniform(-1, 1)] for _ in range(100)])
+        add("rand2", [[r.uniform(-1, 1), r.uniform(-0.2, 1)] for _ in range(100)])
+        add("sweep", [[0.5 * math.sin(2 * math.pi * i / 40), 0.5] for i in range(120)])
+    finally:
+        env.close()
+    with open(out_path, "w") as f:
+        json.dump(runs, f)
 
 
 def nav_probe(env, seed: int, steps: int = 400) -> List[dict]:
@@ -492,7 +592,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--spawn-lanes", metavar="SEEDS", help="only print MetaDrive's spawn lane per seed")
     p.add_argument("--lidar-probe", metavar="SEED", type=int, help="only run the lidar probe on SEED")
     p.add_argument("--nav-probe", metavar="SEEDS", help="only run the navigation probe on SEEDS")
+    p.add_argument("--vehicle-forces", metavar="SEEDS", help="only print MetaDrive's ego forces per seed")
+    p.add_argument("--dynamics-probe", metavar="OUT.json", help="only write MetaDrive's dynamics traces")
     args = p.parse_args(argv)
+    if args.vehicle_forces:
+        print(json.dumps(vehicle_forces(parse_seeds(args.vehicle_forces))))
+        return 0
+    if args.dynamics_probe:
+        dynamics_probe(args.dynamics_probe)
+        return 0
     if args.spawn_lanes:
         seeds = parse_seeds(args.spawn_lanes)
         with MetaDrive(seeds) as md:

@@ -7,7 +7,8 @@ docs/experiments/metadrive-conformance.md).
   within `conform.TOLERANCE` (the observation function: signs, spawn lane, checkpoints, lidar).
 - `action` mode: both drive the same actions; the spawn lane and the steering features must
   agree, and the pose/speed drift of the two dynamics models must stay below
-  `conform.ACTION_CEILING` (a known gap, not yet closed).
+  `conform.ACTION_CEILING`, and per case below `conform.ACTION_TOLERANCE` (what the physics
+  slice reached: e.g. 0.23 m, 0.011 rad, 0.28 km/h in `left`).
 """
 
 import pytest
@@ -71,3 +72,21 @@ def test_metadrive_lidar_rays_run_counter_clockwise_from_the_nose():
         probes = md.lidar_probe(102, [(10.0, 0.0), (0.0, 10.0), (0.0, -10.0)])
     assert [p["nearest"] for p in probes] == [0, 60, 180]
     assert all(abs(p["nearest_fraction"] - 0.196) < 0.005 for p in probes)
+
+
+def test_same_actions_keep_the_physics_slice_tolerances(rows):
+    bad = []
+    for r in rows:
+        if r["mode"] != "action":
+            continue
+        for k, tol in zip(("position_m", "heading_rad", "speed_kmh"), C.ACTION_TOLERANCE[r["case"]]):
+            if r["pose"][k]["max"] > tol:
+                bad.append(f"{_where(r)}: {k} {r['pose'][k]['max']:.3f} over {tol}")
+    assert not bad, "\n" + C.summary_table(rows) + "\n" + "\n".join(bad)
+
+
+def test_metadrive_ego_forces_are_the_native_ones():
+    # sim/tests/conformance.rs holds the native side to these (metadrive_vehicle_forces).
+    got = C.vehicle_forces([100, 102, 1000])
+    assert {s: (round(v["engine"], 3), round(v["brake"], 3), v["objects_before_ego"]) for s, v in got.items()} == {
+        100: (799.237, 129.237, 24), 102: (820.085, 150.085, 2), 1000: (837.284, 167.284, 12)}
