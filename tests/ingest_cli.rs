@@ -158,3 +158,141 @@ fn sigkilled_recorder_leaves_every_complete_chunk() {
     assert_eq!(file["scan"]["truncated"], true);
     assert_eq!(u(&rep, "transitions_added"), read.columns.len() as u64);
 }
+
+/// `hdsac sim` with the zero driver for one short episode, recorded to `name`.
+fn record_one(dir: &Path, name: &str, seed: &str) {
+    hdsac(
+        dir,
+        &[
+            "sim",
+            "--episodes",
+            "1",
+            "--driver",
+            "zero",
+            "--seed",
+            seed,
+            "--record",
+            name,
+            "--json",
+        ],
+    );
+}
+
+#[allow(clippy::expect_used)]
+fn hdsac_failing(dir: &Path, args: &[&str]) -> Output {
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .expect("run hdsac");
+    assert!(!o.status.success(), "hdsac {args:?} succeeded");
+    o
+}
+
+#[test]
+fn a_file_that_is_not_mcap_is_named_by_inspect_and_ingest_and_never_counted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    record_one(d, "a.mcap", "1");
+    std::fs::write(d.join("x.txt"), "hello, not a recording\n").unwrap();
+    let said = "x.txt is not an MCAP file (no MCAP magic)";
+
+    let o = hdsac_failing(d, &["inspect", "x.txt"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(said), "{err}");
+    assert!(o.stdout.is_empty());
+
+    let o = hdsac_failing(d, &["ingest", "x.txt", "-o", "replay"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(said), "{err}");
+    assert!(!d.join("replay").exists());
+
+    // Beside a good recording: the good one is ingested, the other reported.
+    let o = hdsac(d, &["ingest", "a.mcap", "x.txt", "-o", "replay", "--json"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(said), "{err}");
+    let rep = json(&o);
+    assert_eq!(rep["files"][0]["not_mcap"], false);
+    assert_eq!(rep["files"][1]["not_mcap"], true);
+    assert_eq!(rep["files"][1]["skipped_duplicate"], false);
+    assert_eq!(u(&rep["table"]["counts"], "recordings"), 1);
+    let tab = json(&hdsac(d, &["inspect", "replay", "--json"]));
+    assert_eq!(u(&tab, "recordings"), 1);
+    // The table view says so too.
+    let o = hdsac(
+        d,
+        &["ingest", "x.txt", "a.mcap", "-o", "replay", "--append"],
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("not an MCAP file"), "{out}");
+}
+
+/// Two `hdsac ingest --append` into `table` started while the test holds the table's lock:
+/// both say they wait, and both recordings are in the table once the lock is released.
+#[allow(clippy::expect_used)]
+fn two_ingests_at_once(d: &Path, table: &str, files: [&str; 2]) {
+    use std::io::BufRead as _;
+    let held = hdsac_dataset::table::TableLock::exclusive(&d.join(table), &mut |_| {})
+        .expect("lock the table");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let children: Vec<_> = files
+        .iter()
+        .map(|f| {
+            let mut child = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+                .current_dir(d)
+                .args(["ingest", f, "-o", table, "--append", "--json"])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("spawn hdsac ingest");
+            let stderr = child.stderr.take().expect("stderr");
+            let tx = tx.clone();
+            let reader = std::thread::spawn(move || {
+                let mut all = String::new();
+                for line in std::io::BufReader::new(stderr).lines() {
+                    let line = line.unwrap_or_default();
+                    if line.contains("waiting for the lock") {
+                        let _ = tx.send(());
+                    }
+                    all.push_str(&line);
+                    all.push('\n');
+                }
+                all
+            });
+            (child, reader)
+        })
+        .collect();
+    for _ in 0..2 {
+        rx.recv_timeout(Duration::from_secs(120))
+            .expect("each ingest says that it waits for the lock");
+    }
+    drop(held);
+    for (child, reader) in children {
+        let out = child.wait_with_output().expect("wait");
+        let err = reader.join().expect("stderr reader");
+        assert!(out.status.success(), "{err}");
+    }
+}
+
+#[test]
+fn two_appending_ingests_at_once_both_end_up_in_the_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (name, seed) in [
+        ("a.mcap", "1"),
+        ("b.mcap", "2"),
+        ("c.mcap", "3"),
+        ("e.mcap", "4"),
+    ] {
+        record_one(d, name, seed);
+    }
+    // Into an existing table ...
+    hdsac(d, &["ingest", "e.mcap", "-o", "old"]);
+    two_ingests_at_once(d, "old", ["a.mcap", "b.mcap"]);
+    let tab = json(&hdsac(d, &["inspect", "old", "--json"]));
+    assert_eq!(u(&tab, "recordings"), 3);
+    // ... and into a new path.
+    two_ingests_at_once(d, "new", ["b.mcap", "c.mcap"]);
+    let tab = json(&hdsac(d, &["inspect", "new", "--json"]));
+    assert_eq!(u(&tab, "recordings"), 2);
+}

@@ -405,3 +405,180 @@ fn eval_drives_each_seed_once_by_default_and_refuses_repeats_of_a_deterministic_
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("2^32"), "{err}");
 }
+
+/// [`synthetic_table`]'s rows with the reward of one novice row set to infinity (a table the
+/// dataset crate accepts, as a damaged or hand-made one could be).
+// A test fixture: failing to write it is a test failure.
+#[allow(clippy::unwrap_used)]
+fn table_with_one_infinite_reward(dir: &Path) {
+    let clean = dir.with_extension("clean");
+    synthetic_table(&clean, 6, 6);
+    let (info, mut cols) = hdsac_dataset::read_table(&clean).unwrap();
+    let row = (0..cols.len()).find(|&i| !cols.takeover[i]).unwrap();
+    cols.reward[row] = f32::INFINITY;
+    let provenance = RecordingProvenance {
+        blake3: "poisoned".into(),
+        ..info.recordings[0].clone()
+    };
+    write_table(
+        dir,
+        cols.dims(),
+        &[NewRecording {
+            provenance: &provenance,
+            columns: &cols,
+        }],
+    )
+    .unwrap();
+}
+
+#[test]
+fn train_stops_at_a_non_finite_loss_and_keeps_the_last_good_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    table_with_one_infinite_reward(&table);
+    let run = tmp.path().join("run");
+    // One novice row per batch: the infinite reward is drawn after some steps, not at once.
+    let cfg = tmp.path().join("algo.toml");
+    std::fs::write(
+        &cfg,
+        "[algo]\nhidden = [8, 8]\nbatch = { human = 1, novice = 1 }\n",
+    )
+    .unwrap();
+    let (t, r, c) = (
+        table.to_str().unwrap(),
+        run.to_str().unwrap(),
+        cfg.to_str().unwrap(),
+    );
+    let train = || {
+        hdsac(&[
+            "train",
+            "--algo",
+            "dsac",
+            "--replay",
+            t,
+            "--steps",
+            "5000",
+            "-o",
+            r,
+            "--config",
+            c,
+            "--checkpoint-every",
+            "5",
+            "--holdout-every",
+            "0",
+        ])
+    };
+    let o = train();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "{err}");
+    let step: u64 = err
+        .split("training stopped at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(':').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no step in: {err}"));
+    assert!(err.contains("td_loss = "), "{err}");
+    // The seed's stream draws the row well after the first checkpoint.
+    assert!(step >= 5, "{err}");
+    let kept = step - step % 5;
+    assert!(
+        err.contains(&format!("at step {kept}, is kept unchanged")),
+        "{err}"
+    );
+    let (state, manifest) =
+        hdsac_train::checkpoint::read_checkpoint(&run.join("checkpoint")).unwrap();
+    assert_eq!(manifest.state["steps"], serde_json::json!(kept));
+    assert!(
+        state
+            .tensors
+            .iter()
+            .all(|t| t.data.iter().all(|x| x.is_finite())),
+        "the kept checkpoint holds non-finite weights"
+    );
+    // Resuming meets the same row at the same step and again keeps the checkpoint.
+    let o = hdsac(&[
+        "train", "--algo", "dsac", "--replay", t, "--steps", "5000", "-o", r, "--resume",
+    ]);
+    let again = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{again}");
+    assert!(
+        again.contains(&format!("training stopped at step {step}:")),
+        "{again}"
+    );
+}
+
+#[test]
+fn train_refuses_out_of_range_and_non_finite_algorithm_values_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let table = tmp.path().join("replay");
+    synthetic_table(&table, 6, 2);
+    let t = table.to_str().unwrap();
+    for (algo, line, want) in [
+        (
+            "hdsac",
+            "gamma = 2.0",
+            "hdsac config: gamma = 2 is outside [0, 1)",
+        ),
+        (
+            "hdsac",
+            "gamma = 1e300",
+            "hdsac config: gamma = inf is outside [0, 1)",
+        ),
+        (
+            "hdsac",
+            "tau = -3.0",
+            "hdsac config: tau = -3 is outside (0, 1]",
+        ),
+        (
+            "hdsac",
+            "hidden = [0]",
+            "hdsac config: hidden[0] = 0 is outside [1, 16384]",
+        ),
+        (
+            "hdsac",
+            "lr_critic = 1e30",
+            "hdsac config: lr_critic = 1e30 is outside [0, 1]",
+        ),
+        (
+            "hdsac",
+            "batch = { human = 0, novice = 0 }",
+            "hdsac config: batch.human + batch.novice = 0 + 0 = 0 is outside [1, 65536]",
+        ),
+        (
+            "pvp",
+            "policy_delay = 0",
+            "pvp config: policy_delay = 0 is outside [1, 1e6]",
+        ),
+        (
+            "hdsac",
+            "gamma = nan",
+            "[algo] gamma = NaN is not a finite number",
+        ),
+        (
+            "hdsac",
+            "target_entropy = -inf",
+            "[algo] target_entropy = -inf is not a finite number",
+        ),
+    ] {
+        let cfg = tmp.path().join("algo.toml");
+        std::fs::write(&cfg, format!("[algo]\n{line}\n")).unwrap();
+        let run = tmp.path().join(format!("run-{algo}"));
+        let o = hdsac(&[
+            "train",
+            "--algo",
+            algo,
+            "--replay",
+            t,
+            "--steps",
+            "2",
+            "-o",
+            run.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{line}: {err}");
+        assert!(err.contains(want), "{line}: {err}");
+        assert!(!err.contains("panicked"), "{line}: {err}");
+    }
+}

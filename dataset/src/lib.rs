@@ -9,7 +9,7 @@ pub use buffer::{
     TransitionRef,
 };
 pub use table::{
-    AppendOutcome, NewRecording, RecordingProvenance, TableError, TableInfo, append_table,
-    read_info, read_table, write_table,
+    AppendOutcome, NewRecording, RecordingProvenance, TableError, TableInfo, TableLock, WriteMode,
+    append_table, read_info, read_table, write_table, write_table_with,
 };
 pub use transitions::{ColumnsError, Dims, TransitionColumns, TransitionRow};

@@ -8,6 +8,12 @@
 //! Every change builds the new version in a temporary directory beside the table and renames
 //! it into place, so a writer killed at any point leaves the previous version readable
 //! ([`recover`] finishes or undoes an interrupted swap).
+//!
+//! Writers take an exclusive advisory lock ([`TableLock`], a `flock` on `.<table>.lock`
+//! beside the table: the table directory itself is replaced whole by every change, so a lock
+//! file inside it would not outlive one) from reading the old version to the swap, so two
+//! writers at once take turns and neither's rows are lost. Readers take the lock shared, so
+//! they never see a swap half done.
 
 use std::fs::{self, File};
 use std::io::Write as _;
@@ -146,6 +152,135 @@ pub enum TableError {
     Ragged(#[from] ColumnsError),
     #[error("simulated failure at {0:?}")]
     Injected(FailPoint),
+    #[error("{path}: cannot lock the table: {source}")]
+    Lock {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// [`WriteMode::Create`] found a table already there (another writer made it first).
+    #[error("{0} already holds a replay table")]
+    Exists(PathBuf),
+}
+
+/// How long a writer tries for a busy lock before it says that it waits
+/// ([`TableLock::exclusive`]'s `on_wait`).
+pub const LOCK_NOTICE_AFTER: std::time::Duration = std::time::Duration::from_millis(300);
+
+/// The lock file of the table at `dir`: `.<name>.lock` beside it.
+#[must_use]
+pub fn lock_path(dir: &Path) -> PathBuf {
+    sibling(dir, "lock")
+}
+
+/// An advisory lock on a table (see the module docs), released when dropped. Advisory: it
+/// orders hdsac's own writers and readers; other programs that write into the table
+/// directory are not stopped by it.
+#[derive(Debug)]
+pub struct TableLock {
+    file: File,
+    path: PathBuf,
+}
+
+impl TableLock {
+    fn open(dir: &Path) -> Result<(File, PathBuf), TableError> {
+        let path = lock_path(dir);
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            fs::create_dir_all(parent).map_err(io_err(parent))?;
+        }
+        let file = fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io_err(&path))?;
+        Ok((file, path))
+    }
+
+    /// Takes the table's lock exclusively (for a writer), waiting while another holds it:
+    /// `on_wait(lock file)` is called once when the lock is still busy after
+    /// [`LOCK_NOTICE_AFTER`], so that the caller can say what it waits for.
+    ///
+    /// # Errors
+    /// [`TableError::Io`] when the lock file cannot be created, [`TableError::Lock`] when
+    /// locking fails.
+    pub fn exclusive(dir: &Path, on_wait: &mut dyn FnMut(&Path)) -> Result<Self, TableError> {
+        let (file, path) = Self::open(dir)?;
+        Self::take(file, path, true, on_wait)
+    }
+
+    /// Takes the table's lock shared (for a reader), waiting for a writer's commit to end
+    /// (`on_wait` as in [`TableLock::exclusive`]). `None` where the lock file cannot be created
+    /// (a read-only directory: nobody can write that table either).
+    ///
+    /// # Errors
+    /// [`TableError::Lock`] when locking an open lock file fails.
+    pub fn shared(dir: &Path, on_wait: &mut dyn FnMut(&Path)) -> Result<Option<Self>, TableError> {
+        let Ok((file, path)) = Self::open(dir) else {
+            return Ok(None);
+        };
+        Self::take(file, path, false, on_wait).map(Some)
+    }
+
+    fn take(
+        file: File,
+        path: PathBuf,
+        exclusive: bool,
+        on_wait: &mut dyn FnMut(&Path),
+    ) -> Result<Self, TableError> {
+        let lock_err = |source| TableError::Lock {
+            path: path.clone(),
+            source,
+        };
+        let started = std::time::Instant::now();
+        loop {
+            let tried = if exclusive {
+                file.try_lock()
+            } else {
+                file.try_lock_shared()
+            };
+            match tried {
+                Ok(()) => return Ok(Self { file, path }),
+                Err(fs::TryLockError::WouldBlock) if started.elapsed() < LOCK_NOTICE_AFTER => {
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                Err(fs::TryLockError::WouldBlock) => break,
+                Err(fs::TryLockError::Error(e)) => return Err(lock_err(e)),
+            }
+        }
+        on_wait(&path);
+        let locked = if exclusive {
+            file.lock()
+        } else {
+            file.lock_shared()
+        };
+        locked.map_err(lock_err)?;
+        Ok(Self { file, path })
+    }
+
+    /// The lock file.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for TableLock {
+    fn drop(&mut self) {
+        // Closing the file releases the lock too; unlocking first makes it immediate.
+        let _ = self.file.unlock();
+    }
+}
+
+/// What a write does with a table already at its path.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WriteMode {
+    /// Add to it (created if absent); recordings it already has are skipped.
+    Append,
+    /// Refuse it ([`TableError::Exists`]): only a new table is written.
+    Create,
+    /// Replace it with exactly the given recordings.
+    Replace,
 }
 
 /// Points where tests make a write fail, to check that the old table survives.
@@ -172,11 +307,21 @@ fn sibling(dir: &Path, suffix: &str) -> PathBuf {
 }
 
 /// Finishes or undoes a swap interrupted by a crash: after it, `dir` is the last complete
-/// version (or absent if there never was one).
+/// version (or absent if there never was one). Takes the table's lock while it works (a
+/// writer in the middle of a swap is waited for, not undone).
 ///
 /// # Errors
 /// [`TableError::Io`] when a rename or removal fails.
 pub fn recover(dir: &Path) -> Result<(), TableError> {
+    if !sibling(dir, "old").exists() {
+        return Ok(());
+    }
+    let _lock = TableLock::exclusive(dir, &mut |_| {})?;
+    recover_locked(dir)
+}
+
+/// [`recover`] for a caller that holds the exclusive lock.
+fn recover_locked(dir: &Path) -> Result<(), TableError> {
     let backup = sibling(dir, "old");
     if backup.exists() {
         if dir.exists() {
@@ -188,12 +333,40 @@ pub fn recover(dir: &Path) -> Result<(), TableError> {
     Ok(())
 }
 
+/// The shared lock of a reader of `dir`, after finishing a swap a crash interrupted; `None`
+/// when there is nothing to read (or the lock file cannot be made: read-only).
+fn read_lock(dir: &Path, on_wait: &mut dyn FnMut(&Path)) -> Result<Option<TableLock>, TableError> {
+    if sibling(dir, "old").exists() {
+        recover(dir)?;
+    }
+    if !dir.exists() {
+        return Ok(None);
+    }
+    TableLock::shared(dir, on_wait)
+}
+
 /// Reads `meta/info.json`, refusing a newer major format version before looking at the rest.
 ///
 /// # Errors
 /// [`TableError::NewerMajorVersion`], [`TableError::Info`], [`TableError::Io`].
 pub fn read_info(dir: &Path) -> Result<TableInfo, TableError> {
-    recover(dir)?;
+    read_info_waiting(dir, &mut |_| {})
+}
+
+/// [`read_info`] that calls `on_wait(lock file)` when a writer holds the table for longer
+/// than [`LOCK_NOTICE_AFTER`] (then waits for its commit to end).
+///
+/// # Errors
+/// As [`read_info`].
+pub fn read_info_waiting(
+    dir: &Path,
+    on_wait: &mut dyn FnMut(&Path),
+) -> Result<TableInfo, TableError> {
+    let _lock = read_lock(dir, on_wait)?;
+    read_info_unlocked(dir)
+}
+
+fn read_info_unlocked(dir: &Path) -> Result<TableInfo, TableError> {
     let path = dir.join(INFO_FILE);
     let text = fs::read_to_string(&path).map_err(io_err(&path))?;
     #[derive(serde::Deserialize)]
@@ -219,7 +392,8 @@ pub fn read_info(dir: &Path) -> Result<TableInfo, TableError> {
 /// # Errors
 /// See [`TableError`]; a part whose schema differs from the contract is refused.
 pub fn read_table(dir: &Path) -> Result<(TableInfo, TransitionColumns), TableError> {
-    let info = read_info(dir)?;
+    let _lock = read_lock(dir, &mut |_| {})?;
+    let info = read_info_unlocked(dir)?;
     let mut out = TransitionColumns::new(info.dims);
     for part in &info.parts {
         let path = dir.join(DATA_DIR).join(&part.file);
@@ -238,7 +412,41 @@ pub fn write_table(
     dims: Dims,
     recordings: &[NewRecording<'_>],
 ) -> Result<AppendOutcome, TableError> {
-    commit(dir, dims, None, recordings, None)
+    write_table_with(dir, dims, recordings, WriteMode::Replace, &mut |_| {})
+}
+
+/// Writes `recordings` to the table at `dir` as `mode` says, under the table's exclusive lock
+/// (waiting for another writer; `on_wait` as in [`TableLock::exclusive`]). The old version is
+/// read under the lock, so recordings another writer committed meanwhile are kept.
+///
+/// # Errors
+/// See [`TableError`]; [`TableError::Exists`] for [`WriteMode::Create`] over a table.
+pub fn write_table_with(
+    dir: &Path,
+    dims: Dims,
+    recordings: &[NewRecording<'_>],
+    mode: WriteMode,
+    on_wait: &mut dyn FnMut(&Path),
+) -> Result<AppendOutcome, TableError> {
+    let _lock = TableLock::exclusive(dir, on_wait)?;
+    write_locked(dir, dims, recordings, mode, None)
+}
+
+fn write_locked(
+    dir: &Path,
+    dims: Dims,
+    recordings: &[NewRecording<'_>],
+    mode: WriteMode,
+    fail: Option<FailPoint>,
+) -> Result<AppendOutcome, TableError> {
+    recover_locked(dir)?;
+    let exists = dir.join(INFO_FILE).exists();
+    let old = match mode {
+        WriteMode::Create if exists => return Err(TableError::Exists(dir.to_owned())),
+        WriteMode::Append if exists => Some(read_info_unlocked(dir)?),
+        _ => None,
+    };
+    commit(dir, dims, old, recordings, fail)
 }
 
 /// Adds `recordings` to the table at `dir` (created if absent). Recordings whose hash the
@@ -265,13 +473,8 @@ pub fn append_table_failing_at(
     recordings: &[NewRecording<'_>],
     fail: Option<FailPoint>,
 ) -> Result<AppendOutcome, TableError> {
-    recover(dir)?;
-    let old = if dir.join(INFO_FILE).exists() {
-        Some(read_info(dir)?)
-    } else {
-        None
-    };
-    commit(dir, dims, old, recordings, fail)
+    let _lock = TableLock::exclusive(dir, &mut |_| {})?;
+    write_locked(dir, dims, recordings, WriteMode::Append, fail)
 }
 
 fn commit(
@@ -821,6 +1024,136 @@ mod tests {
             .expect("retry");
             assert_eq!(read_table(&dir).expect("read").1.len(), 30);
         }
+    }
+
+    #[test]
+    fn concurrent_appends_all_end_up_in_the_table() {
+        // Eight writers at once into one new path, as eight `hdsac ingest --append` would.
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        let recordings: Vec<(RecordingProvenance, TransitionColumns)> = (0..8)
+            .map(|i| {
+                let c = rows(50 + i, i as u64);
+                (prov(&format!("h{i}"), &c), c)
+            })
+            .collect();
+        std::thread::scope(|s| {
+            for (p, c) in &recordings {
+                let dir = &dir;
+                s.spawn(move || {
+                    append_table(
+                        dir,
+                        c.dims(),
+                        &[NewRecording {
+                            provenance: p,
+                            columns: c,
+                        }],
+                    )
+                    .expect("append")
+                });
+            }
+        });
+        let (info, back) = read_table(&dir).expect("read");
+        assert_eq!(info.counts.recordings, 8);
+        assert_eq!(back.len(), (0..8).map(|i| 50 + i).sum::<usize>());
+        for (p, _) in &recordings {
+            assert!(info.has_recording(&p.blake3), "{} lost", p.blake3);
+        }
+    }
+
+    #[test]
+    fn a_second_writer_waits_for_the_lock_says_so_and_keeps_the_first_writers_rows() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        let (a, b) = (rows(10, 1), rows(20, 2));
+        let (pa, pb) = (prov("aa", &a), prov("bb", &b));
+        let held = TableLock::exclusive(&dir, &mut |_| {}).expect("lock");
+        assert_eq!(held.path(), tmp.path().join(".t.lock"));
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::scope(|s| {
+            let writer = s.spawn(|| {
+                write_table_with(
+                    &dir,
+                    b.dims(),
+                    &[NewRecording {
+                        provenance: &pb,
+                        columns: &b,
+                    }],
+                    WriteMode::Append,
+                    &mut |lock: &Path| {
+                        let _ = tx.send(lock.to_owned());
+                    },
+                )
+            });
+            // It says it waits (after LOCK_NOTICE_AFTER), and waits.
+            let said = rx
+                .recv_timeout(std::time::Duration::from_secs(10))
+                .expect("the writer says that it waits");
+            assert_eq!(said, lock_path(&dir));
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            assert!(!writer.is_finished());
+            // The holder commits first (as another ingest would), then lets go.
+            write_locked(
+                &dir,
+                a.dims(),
+                &[NewRecording {
+                    provenance: &pa,
+                    columns: &a,
+                }],
+                WriteMode::Append,
+                None,
+            )
+            .expect("first writer");
+            drop(held);
+            let outcome = writer.join().expect("thread").expect("second writer");
+            assert_eq!(outcome.info.counts.recordings, 2);
+        });
+        let (info, back) = read_table(&dir).expect("read");
+        assert_eq!(info.counts.recordings, 2);
+        assert_eq!(back.len(), 30);
+        // Create refuses the table that now exists, under the lock.
+        let err = write_table_with(
+            &dir,
+            a.dims(),
+            &[NewRecording {
+                provenance: &prov("cc", &a),
+                columns: &a,
+            }],
+            WriteMode::Create,
+            &mut |_| {},
+        );
+        assert!(matches!(err, Err(TableError::Exists(_))), "{err:?}");
+    }
+
+    #[test]
+    fn a_reader_waits_for_a_writer_instead_of_undoing_its_swap() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        let a = rows(10, 1);
+        let pa = prov("aa", &a);
+        append_table(
+            &dir,
+            a.dims(),
+            &[NewRecording {
+                provenance: &pa,
+                columns: &a,
+            }],
+        )
+        .expect("write");
+        // A writer between its two renames (the old version aside, the new not yet in).
+        let held = TableLock::exclusive(&dir, &mut |_| {}).expect("lock");
+        let backup = sibling(&dir, "old");
+        fs::rename(&dir, &backup).expect("aside");
+        std::thread::scope(|s| {
+            let reader = s.spawn(|| read_table(&dir));
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            assert!(!reader.is_finished(), "the reader must wait for the writer");
+            // The writer finishes its swap (here: puts the same version back) and lets go.
+            fs::rename(&backup, &dir).expect("back");
+            drop(held);
+            let (_, back) = reader.join().expect("thread").expect("read");
+            assert_eq!(back, a);
+        });
     }
 
     #[test]

@@ -130,6 +130,7 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
     let table_write_s = t.elapsed().as_secs_f64();
     let table_bytes = dir_size(&dir);
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_file(table::lock_path(&dir));
 
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
     let t = Instant::now();

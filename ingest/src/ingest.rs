@@ -3,12 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use hdsac_dataset::table::{self, NewRecording, RecordingProvenance, TableError, TableInfo};
+use hdsac_dataset::table::{
+    self, NewRecording, RecordingProvenance, TableError, TableInfo, WriteMode,
+};
 use hdsac_dataset::{Dims, TransitionColumns};
 
 use crate::assemble::{AssemblerConfig, AssemblyReport};
 use crate::decode::DecoderRegistry;
-use crate::mcap_read::{ReadLimits, ScanReport};
+use crate::mcap_read::{MAGIC, ReadLimits, ScanReport};
 use crate::pipeline::{DecodeReport, RecordingRead, read_recording};
 
 /// Ingest settings.
@@ -38,6 +40,8 @@ pub struct FileReport {
     pub blake3: String,
     /// Already in the table (append): not read.
     pub skipped_duplicate: bool,
+    /// Not an MCAP file (no MCAP magic at its start or its end): not read, not a recording.
+    pub not_mcap: bool,
     pub transitions: u64,
     pub scan: Option<ScanReport>,
     pub decode: Option<DecodeReport>,
@@ -70,8 +74,27 @@ pub enum IngestError {
     NoDims,
     #[error("{0} already holds a replay table; pass --append to add to it")]
     TableExists(PathBuf),
+    /// No input is an MCAP file (the report of a run with some is in [`FileReport::not_mcap`]).
+    #[error("{} (no MCAP magic)", not_mcap_text(paths))]
+    NotMcap { paths: Vec<PathBuf> },
     #[error(transparent)]
     Table(#[from] TableError),
+}
+
+fn not_mcap_text(paths: &[PathBuf]) -> String {
+    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    match names.as_slice() {
+        [one] => format!("{one} is not an MCAP file"),
+        many => format!("{} are not MCAP files", many.join(", ")),
+    }
+}
+
+/// Whether `bytes` look like an MCAP file: the MCAP magic at their start (a recording cut
+/// short by a crash keeps it) or at their end (one whose first bytes were damaged). Anything
+/// else (a text file, an image, an empty file) is not a recording at all.
+#[must_use]
+pub fn is_mcap(bytes: &[u8]) -> bool {
+    bytes.starts_with(MAGIC) || bytes.ends_with(MAGIC)
 }
 
 /// Provenance of one recording from what was read.
@@ -114,6 +137,7 @@ struct Loaded {
     path: PathBuf,
     bytes_len: u64,
     hash: String,
+    not_mcap: bool,
     read: Option<(RecordingProvenance, RecordingRead)>,
 }
 
@@ -127,7 +151,8 @@ fn load(
         source,
     })?;
     let hash = hash_bytes(&bytes);
-    let read = if skip(&hash) {
+    let not_mcap = !is_mcap(&bytes);
+    let read = if not_mcap || skip(&hash) {
         None
     } else {
         let source = path
@@ -146,13 +171,18 @@ fn load(
         path: path.to_owned(),
         bytes_len: bytes.len() as u64,
         hash,
+        not_mcap,
         read,
     })
 }
 
 /// Ingests `paths` into the table at `out_dir`: a new table, or with `append` added to the
 /// existing one (recordings already in it are skipped by hash). An existing table without
-/// `append` is an error.
+/// `append` is an error. A file that is not MCAP is left out and marked in the report
+/// ([`FileReport::not_mcap`]); when no input is MCAP, that is the error.
+///
+/// The table is written under its exclusive lock ([`table::TableLock`]): two ingests into one
+/// table at once take turns, and both recordings end up in it.
 ///
 /// # Errors
 /// See [`IngestError`]. Damage inside a recording is not an error: it is in the report.
@@ -174,6 +204,22 @@ pub fn ingest_files_with(
     append: bool,
     opts: &IngestOptions,
 ) -> Result<IngestReport, IngestError> {
+    ingest_files_waiting(paths, out_dir, append, opts, &mut |_| {})
+}
+
+/// [`ingest_files_with`] that calls `on_wait(lock file)` when another writer holds the
+/// table's lock for longer than [`table::LOCK_NOTICE_AFTER`] (then waits for it): when it
+/// reads the table's info, and again when it commits.
+///
+/// # Errors
+/// See [`IngestError`].
+pub fn ingest_files_waiting(
+    paths: &[PathBuf],
+    out_dir: &Path,
+    append: bool,
+    opts: &IngestOptions,
+    on_wait: &mut dyn FnMut(&Path),
+) -> Result<IngestReport, IngestError> {
     let started = Instant::now();
     let has_table = out_dir.join(table::INFO_FILE).exists();
     // Replacing a table silently would lose what earlier recordings added.
@@ -181,12 +227,18 @@ pub fn ingest_files_with(
         return Err(IngestError::TableExists(out_dir.to_owned()));
     }
     let existing = if has_table {
-        Some(table::read_info(out_dir)?)
+        Some(table::read_info_waiting(out_dir, on_wait)?)
     } else {
         None
     };
+    // Only to avoid decoding what is already there: the commit checks again under the lock.
     let skip = |hash: &str| existing.as_ref().is_some_and(|i| i.has_recording(hash));
     let loaded = load_all(paths, &skip, opts)?;
+    if !loaded.is_empty() && loaded.iter().all(|l| l.not_mcap) {
+        return Err(IngestError::NotMcap {
+            paths: loaded.into_iter().map(|l| l.path).collect(),
+        });
+    }
 
     let mut dims = existing.as_ref().map(|i| i.dims).or(opts.assembler.dims);
     for l in &loaded {
@@ -225,10 +277,15 @@ pub fn ingest_files_with(
             },
         })
         .collect();
-    let outcome = if append {
-        table::append_table(out_dir, dims, &new)?
+    // A table another ingest created meanwhile is appended to (`append`) or refused.
+    let mode = if append {
+        WriteMode::Append
     } else {
-        table::write_table(out_dir, dims, &new)?
+        WriteMode::Create
+    };
+    let outcome = match table::write_table_with(out_dir, dims, &new, mode, on_wait) {
+        Err(TableError::Exists(dir)) => return Err(IngestError::TableExists(dir)),
+        r => r?,
     };
     let added: std::collections::HashSet<&String> = outcome.added.iter().collect();
     let mut transitions_added = 0;
@@ -250,7 +307,8 @@ pub fn ingest_files_with(
                 None => (0, None, None, None),
             };
             FileReport {
-                skipped_duplicate: scan.is_none() || !added.contains(&l.hash),
+                skipped_duplicate: !l.not_mcap && (scan.is_none() || !added.contains(&l.hash)),
+                not_mcap: l.not_mcap,
                 path: l.path,
                 size_bytes: l.bytes_len,
                 blake3: l.hash,
@@ -415,6 +473,76 @@ mod tests {
         let (_, p) = table::read_table(&tmp.path().join("p")).unwrap();
         assert_eq!(s.len(), 4 * expected_stats(&cfg(0)).transitions as usize);
         assert_eq!(s, p);
+    }
+
+    #[test]
+    fn a_file_that_is_not_mcap_is_named_and_never_counted_as_a_recording() {
+        let tmp = tempfile::tempdir().unwrap();
+        let good = write(tmp.path(), "a.mcap", 1);
+        let text = tmp.path().join("x.txt");
+        std::fs::write(&text, "not a recording\n").unwrap();
+        let empty = tmp.path().join("empty.mcap");
+        std::fs::write(&empty, b"").unwrap();
+        let out = tmp.path().join("replay");
+        // Alone: an error naming it.
+        let err = ingest_files(std::slice::from_ref(&text), &out, false).unwrap_err();
+        assert!(matches!(err, IngestError::NotMcap { .. }), "{err}");
+        assert_eq!(
+            err.to_string(),
+            format!("{} is not an MCAP file (no MCAP magic)", text.display())
+        );
+        assert!(!out.join(table::INFO_FILE).exists());
+        let err = ingest_files(&[text.clone(), empty.clone()], &out, false).unwrap_err();
+        assert!(err.to_string().contains("are not MCAP files"), "{err}");
+        // Beside a good one: the good one is ingested, the others reported, not recorded.
+        let r = ingest_files(&[text.clone(), good, empty], &out, false).unwrap();
+        assert_eq!(r.table.counts.recordings, 1);
+        assert_eq!(r.table.recordings[0].file_name, "a.mcap");
+        assert_eq!(r.transitions_added, expected_stats(&cfg(1)).transitions);
+        let flags: Vec<(bool, bool)> = r
+            .files
+            .iter()
+            .map(|f| (f.not_mcap, f.skipped_duplicate))
+            .collect();
+        assert_eq!(flags, [(true, false), (false, false), (true, false)]);
+        assert!(r.files[0].scan.is_none());
+        // Inspect names it too.
+        let err = inspect_path(&text).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!("{} is not an MCAP file (no MCAP magic)", text.display())
+        );
+    }
+
+    #[test]
+    fn two_ingests_at_once_into_one_table_keep_both_recordings() {
+        for existing in [false, true] {
+            let tmp = tempfile::tempdir().unwrap();
+            let out = tmp.path().join("replay");
+            if existing {
+                let first = write(tmp.path(), "0.mcap", 9);
+                ingest_files(&[first], &out, false).unwrap();
+            }
+            let a = write(tmp.path(), "a.mcap", 1);
+            let b = write(tmp.path(), "b.mcap", 2);
+            std::thread::scope(|s| {
+                for p in [&a, &b] {
+                    let out = &out;
+                    s.spawn(move || ingest_files(std::slice::from_ref(p), out, true).unwrap());
+                }
+            });
+            let info = table::read_info(&out).unwrap();
+            assert_eq!(info.counts.recordings, 2 + u64::from(existing));
+            let names: Vec<&str> = info
+                .recordings
+                .iter()
+                .map(|r| r.file_name.as_str())
+                .collect();
+            assert!(
+                names.contains(&"a.mcap") && names.contains(&"b.mcap"),
+                "{names:?}"
+            );
+        }
     }
 
     #[test]

@@ -8,7 +8,7 @@ use hdsac_dataset::table::{self, TableError};
 
 use crate::assemble::AssemblerConfig;
 use crate::decode::DecoderRegistry;
-use crate::ingest::provenance;
+use crate::ingest::{is_mcap, provenance};
 use crate::mcap_read::ReadLimits;
 use crate::pipeline::read_recording;
 
@@ -48,6 +48,9 @@ pub enum InspectError {
     },
     #[error(transparent)]
     Table(#[from] TableError),
+    /// The file has no MCAP magic (at its start or its end): not a recording.
+    #[error("{} is not an MCAP file (no MCAP magic)", path.display())]
+    NotMcap { path: PathBuf },
 }
 
 fn ratio(a: u64, b: u64) -> f64 {
@@ -92,8 +95,8 @@ fn from_columns(kind: &'static str, path: &Path, c: &TransitionColumns, successe
 /// Summarises an MCAP file (a file) or a replay table (a directory).
 ///
 /// # Errors
-/// [`InspectError`] when the path cannot be read; damage inside a recording is counted in
-/// `issues`.
+/// [`InspectError`] when the path cannot be read or is not an MCAP file
+/// ([`InspectError::NotMcap`]); damage inside a recording is counted in `issues`.
 pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
     if path.is_dir() {
         let (info, columns) = table::read_table(path)?;
@@ -105,6 +108,11 @@ pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
         path: path.to_owned(),
         source,
     })?;
+    if !is_mcap(&bytes) {
+        return Err(InspectError::NotMcap {
+            path: path.to_owned(),
+        });
+    }
     let source = path
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use hdsac_ingest::ingest::{IngestReport, ingest_files};
+use hdsac_ingest::ingest::{IngestOptions, IngestReport, ingest_files_waiting};
 
 use crate::report::{Grid, Summary};
 
@@ -24,12 +24,38 @@ pub struct IngestArgs {
     pub json: bool,
 }
 
+/// Another ingest writing the same table is waited for (saying so on stderr); inputs that are
+/// not MCAP files are left out with a warning on stderr (all of them: an error).
+///
 /// # Errors
-/// Unreadable inputs, mismatched dimensions, an existing table without `--append`, or a
-/// failed table commit (the old table is then left as it was).
+/// Unreadable inputs, no MCAP input, mismatched dimensions, an existing table without
+/// `--append`, or a failed table commit (the old table is then left as it was).
 pub fn run(args: &IngestArgs) -> anyhow::Result<IngestReport> {
-    ingest_files(&args.inputs, &args.output, args.append)
-        .with_context(|| format!("ingesting into {}", args.output.display()))
+    let mut said = false;
+    let report = ingest_files_waiting(
+        &args.inputs,
+        &args.output,
+        args.append,
+        &IngestOptions::default(),
+        &mut |lock| {
+            if !said {
+                said = true;
+                eprintln!(
+                    "waiting for the lock on {} ({}): another ingest is writing it",
+                    args.output.display(),
+                    lock.display()
+                );
+            }
+        },
+    )
+    .with_context(|| format!("ingesting into {}", args.output.display()))?;
+    for f in report.files.iter().filter(|f| f.not_mcap) {
+        eprintln!(
+            "warning: {} is not an MCAP file (no MCAP magic): not ingested",
+            f.path.display()
+        );
+    }
+    Ok(report)
 }
 
 /// Prints the report as tables or JSON.
@@ -70,7 +96,9 @@ pub fn print(report: &IngestReport, json: bool) -> anyhow::Result<()> {
                 .as_ref()
                 .map_or_else(|| "-".into(), |s| s.messages.to_string()),
             f.transitions.to_string(),
-            if f.skipped_duplicate {
+            if f.not_mcap {
+                "not an MCAP file (no MCAP magic)".into()
+            } else if f.skipped_duplicate {
                 "already in table".into()
             } else if f.scan.as_ref().is_some_and(|s| s.truncated) {
                 "added (truncated)".into()

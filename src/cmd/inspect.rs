@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use hdsac_ingest::Summary as Inspection;
-use hdsac_ingest::inspect::inspect_path;
+use hdsac_ingest::inspect::{InspectError, inspect_path};
 
 use crate::report::Summary;
 
@@ -19,9 +19,14 @@ pub struct InspectArgs {
 }
 
 /// # Errors
-/// When the path cannot be read (damage inside a recording is counted, not an error).
+/// When the path cannot be read or is not an MCAP file (damage inside a recording is
+/// counted, not an error).
 pub fn run(args: &InspectArgs) -> anyhow::Result<Inspection> {
-    inspect_path(&args.path).with_context(|| format!("inspecting {}", args.path.display()))
+    match inspect_path(&args.path) {
+        // "x.txt is not an MCAP file (no MCAP magic)" already names the path.
+        Err(e @ InspectError::NotMcap { .. }) => Err(e.into()),
+        r => r.with_context(|| format!("inspecting {}", args.path.display())),
+    }
 }
 
 /// # Errors

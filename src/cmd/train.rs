@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hdsac_dataset::{ReplayBuffers, TransitionColumns, read_table};
-use hdsac_train::{AlgoKind, Algorithm, registry, save_checkpoint, train_offline};
+use hdsac_train::{AlgoKind, Algorithm, TrainError, registry, save_checkpoint, train_offline};
 
 use crate::metrics::{MetricLog, MetricLogIo};
 use crate::plot::{Panel, plot_panels};
@@ -233,17 +233,39 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     let bar = progress(todo, "train", args.json);
     let started = Instant::now();
     let mut done = 0;
+    // The step of the checkpoint on disk (a resumed run starts from one).
+    let mut saved = args.resume.then_some(start_step);
     while done < todo {
         let chunk = (checkpoint_every - algo.steps() % checkpoint_every).min(todo - done);
-        train_offline(algo.as_mut(), &buffers, chunk, seed, |step, m| {
+        let trained = train_offline(algo.as_mut(), &buffers, chunk, seed, |step, m| {
             log.add(step, m, log_every);
             bar.inc(1);
             if step.is_multiple_of(log_every) {
                 bar.set_message(log.last_message());
             }
-        })?;
+        });
+        if let Err(e @ TrainError::NonFinite { .. }) = trained {
+            // The failing step already changed the weights: they are not saved, and the
+            // checkpoint on disk (the last good state) stays as it is. The metrics up to the
+            // failure are kept for diagnosis (a resume truncates them to the checkpoint).
+            bar.abandon();
+            log.write_csv(&metrics_csv)?;
+            let kept = match saved {
+                Some(step) => format!(
+                    "the last good checkpoint, {} at step {step}, is kept unchanged (resume \
+                     from it with --resume after changing the config)",
+                    ckpt_dir.display()
+                ),
+                None => "no checkpoint was written (the run had not reached its first \
+                         checkpoint)"
+                    .to_owned(),
+            };
+            bail!("{e}; {kept}");
+        }
+        trained?;
         done += chunk;
         save_checkpoint(&ckpt_dir, algo.as_ref(), None, &provenance)?;
+        saved = Some(algo.steps());
         log.write_csv(&metrics_csv)?;
     }
     bar.finish_and_clear();
@@ -395,7 +417,25 @@ fn plot_run(log: &MetricLog, kind: AlgoKind, out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// `[algo]` as JSON. JSON has no NaN or infinity (serde_json would turn them into null, which
+/// an optional field reads as "absent"), so such a value is refused here, by name.
 fn toml_to_json(t: &toml::Table) -> Result<serde_json::Value> {
+    fn check(path: &str, v: &toml::Value) -> Result<()> {
+        match v {
+            toml::Value::Float(x) if !x.is_finite() => {
+                bail!("[algo] {path} = {x} is not a finite number")
+            }
+            toml::Value::Array(items) => items
+                .iter()
+                .enumerate()
+                .try_for_each(|(i, x)| check(&format!("{path}[{i}]"), x)),
+            toml::Value::Table(t) => t
+                .iter()
+                .try_for_each(|(k, x)| check(&format!("{path}.{k}"), x)),
+            _ => Ok(()),
+        }
+    }
+    t.iter().try_for_each(|(k, v)| check(k, v))?;
     Ok(serde_json::to_value(t)?)
 }
 

@@ -49,6 +49,29 @@ impl UpdateMetrics {
         "cql_penalty",
     ];
 
+    /// The metrics that are NaN or infinite, named, the loss terms first (`td_loss`,
+    /// `pv_loss`, `cql_penalty`, `bc_loss`), then their sums and the other figures: empty
+    /// after a healthy step.
+    #[must_use]
+    pub fn non_finite(&self) -> Vec<(&'static str, f32)> {
+        [
+            ("td_loss", self.td_loss),
+            ("pv_loss", self.pv_loss),
+            ("cql_penalty", self.cql_penalty),
+            ("bc_loss", self.bc_loss),
+            ("critic_loss", self.critic_loss),
+            ("policy_loss", self.policy_loss),
+            ("alpha", self.alpha),
+            ("entropy", self.entropy),
+            ("q_human", self.q_human),
+            ("q_novice", self.q_novice),
+            ("mean_std", self.mean_std),
+        ]
+        .into_iter()
+        .filter_map(|(name, v)| v.filter(|x| !x.is_finite()).map(|x| (name, x)))
+        .collect()
+    }
+
     /// Every metric in the order of [`UpdateMetrics::NAMES`].
     #[must_use]
     pub fn values(&self) -> [Option<f32>; 11] {
@@ -321,6 +344,234 @@ impl RngState {
         rng.set_stream(self.stream);
         rng.set_word_pos(self.word_pos);
         rng
+    }
+}
+
+/// A configuration value outside the range its algorithm accepts, found when the algorithm is
+/// built ([`crate::registry::build`], [`crate::registry::resolve_config`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// `field` holds `value`, which is not in `range` (e.g. `[0, 1)`, `(0, 1]`, `0 or [1, 1e6]`).
+    #[error("{algorithm} config: {field} = {value} is outside {range}")]
+    OutOfRange {
+        /// The algorithm's name ([`Algorithm::name`] of what the config builds).
+        algorithm: &'static str,
+        field: String,
+        /// The value as the user would write it (`2`, `1e30`, `NaN`, `inf`, `[256, 0]`).
+        value: String,
+        range: String,
+    },
+}
+
+/// A number as a user would write it in a config file, in the shorter of its plain and its
+/// exponent form: `2`, `0.5`, `1e3`, `16384`, `1e-4`, `1e30`, `NaN`, `inf`.
+pub(crate) fn show_number(x: f64) -> String {
+    shorter(format!("{x}"), format!("{x:e}"))
+}
+
+/// A user's f32 value in its own shortest digits (`1.1`, not `1.100000023841858`), plain
+/// unless that takes more than 8 characters (`5000`, `-0.001`, `1e30`, `1e-9`).
+pub(crate) fn show_f32(x: f32) -> String {
+    let plain = format!("{x}");
+    if plain.len() <= 8 {
+        plain
+    } else {
+        shorter(plain, format!("{x:e}"))
+    }
+}
+
+fn shorter(plain: String, exp: String) -> String {
+    if exp.len() < plain.len() { exp } else { plain }
+}
+
+/// The accepted values of one numeric config field: an interval, closed or open at each end.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Range {
+    lo: f64,
+    lo_open: bool,
+    hi: f64,
+    hi_open: bool,
+}
+
+impl Range {
+    /// `[lo, hi]`.
+    pub(crate) const fn closed(lo: f64, hi: f64) -> Self {
+        Self {
+            lo,
+            lo_open: false,
+            hi,
+            hi_open: false,
+        }
+    }
+    /// `[lo, hi)`.
+    pub(crate) const fn below(lo: f64, hi: f64) -> Self {
+        Self {
+            hi_open: true,
+            ..Self::closed(lo, hi)
+        }
+    }
+    /// `(lo, hi]`.
+    pub(crate) const fn above(lo: f64, hi: f64) -> Self {
+        Self {
+            lo_open: true,
+            ..Self::closed(lo, hi)
+        }
+    }
+
+    /// Whether `x` lies inside (never for NaN).
+    pub(crate) fn contains(&self, x: f64) -> bool {
+        let lo = if self.lo_open {
+            x > self.lo
+        } else {
+            x >= self.lo
+        };
+        let hi = if self.hi_open {
+            x < self.hi
+        } else {
+            x <= self.hi
+        };
+        lo && hi
+    }
+}
+
+impl std::fmt::Display for Range {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}{}, {}{}",
+            if self.lo_open { "(" } else { "[" },
+            show_number(self.lo),
+            show_number(self.hi),
+            if self.hi_open { ")" } else { "]" }
+        )
+    }
+}
+
+/// Range checks of one algorithm's config, each failure naming the field, its value and the
+/// accepted range. The ranges every algorithm shares are its associated constants.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ConfigCheck {
+    pub(crate) algorithm: &'static str,
+}
+
+impl ConfigCheck {
+    /// Discount factor: below 1 so that the values of an endless drive stay finite.
+    pub(crate) const GAMMA: Range = Range::below(0.0, 1.0);
+    /// Polyak / EMA rate: 0 would freeze the targets, above 1 overshoots (and diverges).
+    pub(crate) const TAU: Range = Range::above(0.0, 1.0);
+    /// Adam learning rates (0 freezes that part; Adam's steps are about `lr` per weight, so
+    /// above 1 only diverges).
+    pub(crate) const LR: Range = Range::closed(0.0, 1.0);
+    /// Initial log temperature (`exp(20)` is about 5e8).
+    pub(crate) const LOG_ALPHA: Range = Range::closed(-20.0, 20.0);
+    /// Target entropy (nats; the default is `-action_dim`).
+    pub(crate) const TARGET_ENTROPY: Range = Range::closed(-1e4, 1e4);
+    /// Bounds of the policy's log standard deviation.
+    pub(crate) const LOG_STD: Range = Range::closed(-50.0, 20.0);
+    /// Width of one hidden layer.
+    pub(crate) const WIDTH: Range = Range::closed(1.0, 16_384.0);
+    /// Hidden layers (0: a linear network).
+    pub(crate) const MAX_LAYERS: usize = 16;
+    /// Rows of one minibatch (human + novice).
+    pub(crate) const BATCH_ROWS: Range = Range::closed(1.0, 65_536.0);
+    /// Critic steps per policy step.
+    pub(crate) const POLICY_DELAY: Range = Range::closed(1.0, 1e6);
+    /// Loss weights and costs (0 turns the term off).
+    pub(crate) const WEIGHT: Range = Range::closed(0.0, 1e6);
+    /// Proxy-value bounds B.
+    pub(crate) const BOUND: Range = Range::above(0.0, 1e6);
+    /// Noise standard deviations and clips on actions in [-1, 1].
+    pub(crate) const ACTION_NOISE: Range = Range::closed(0.0, 10.0);
+
+    /// The error for `field` holding `value` outside `range`.
+    pub(crate) fn out_of_range(
+        &self,
+        field: &str,
+        value: String,
+        range: impl ToString,
+    ) -> ConfigError {
+        ConfigError::OutOfRange {
+            algorithm: self.algorithm,
+            field: field.to_owned(),
+            value,
+            range: range.to_string(),
+        }
+    }
+
+    /// `value` (an f32 field) must lie in `range`; NaN never does.
+    pub(crate) fn float(&self, field: &str, value: f32, range: Range) -> Result<(), ConfigError> {
+        if range.contains(f64::from(value)) {
+            Ok(())
+        } else {
+            Err(self.out_of_range(field, show_f32(value), range))
+        }
+    }
+
+    /// An optional f32 field: absent, or in `range`.
+    pub(crate) fn opt_float(
+        &self,
+        field: &str,
+        value: Option<f32>,
+        range: Range,
+    ) -> Result<(), ConfigError> {
+        value.map_or(Ok(()), |v| self.float(field, v, range))
+    }
+
+    /// An integer field in `range`.
+    pub(crate) fn int(&self, field: &str, value: u64, range: Range) -> Result<(), ConfigError> {
+        if range.contains(value as f64) {
+            Ok(())
+        } else {
+            Err(self.out_of_range(field, value.to_string(), range))
+        }
+    }
+
+    /// Hidden layer sizes: at most [`Self::MAX_LAYERS`], each in [`Self::WIDTH`].
+    pub(crate) fn hidden(&self, hidden: &[usize]) -> Result<(), ConfigError> {
+        if hidden.len() > Self::MAX_LAYERS {
+            return Err(self.out_of_range(
+                "hidden",
+                format!("{hidden:?} ({} layers)", hidden.len()),
+                format!("at most {} layers", Self::MAX_LAYERS),
+            ));
+        }
+        for (i, &w) in hidden.iter().enumerate() {
+            self.int(&format!("hidden[{i}]"), w as u64, Self::WIDTH)?;
+        }
+        Ok(())
+    }
+
+    /// A minibatch split: `human + novice` rows in [`Self::BATCH_ROWS`].
+    pub(crate) fn batch(&self, batch: hdsac_dataset::BatchSplit) -> Result<(), ConfigError> {
+        let total = batch.human.saturating_add(batch.novice) as u64;
+        if Self::BATCH_ROWS.contains(total as f64) {
+            Ok(())
+        } else {
+            Err(self.out_of_range(
+                "batch.human + batch.novice",
+                format!("{} + {} = {total}", batch.human, batch.novice),
+                Self::BATCH_ROWS,
+            ))
+        }
+    }
+
+    /// `log_std_min <= log_std_max`, both in [`Self::LOG_STD`].
+    pub(crate) fn log_std(&self, min: f32, max: f32) -> Result<(), ConfigError> {
+        self.float("log_std_min", min, Self::LOG_STD)?;
+        self.float("log_std_max", max, Self::LOG_STD)?;
+        if min <= max {
+            Ok(())
+        } else {
+            Err(self.out_of_range(
+                "log_std_min",
+                show_f32(min),
+                format!(
+                    "[{}, log_std_max = {}]",
+                    show_number(Self::LOG_STD.lo),
+                    show_f32(max)
+                ),
+            ))
+        }
     }
 }
 

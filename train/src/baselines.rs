@@ -7,7 +7,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::algo::{
-    AlgoState, Algorithm, PolicyHead, PolicySpec, RngState, UpdateMetrics, fill_obs_act,
+    AlgoState, Algorithm, ConfigCheck, ConfigError, PolicyHead, PolicySpec, Range, RngState,
+    UpdateMetrics, fill_obs_act,
 };
 use crate::checkpoint::CheckpointError;
 use crate::dist::TanhGaussian;
@@ -85,21 +86,32 @@ struct BaseScalars {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct SacConfig {
+    /// Hidden layer widths: at most 16 layers, each of width [1, 16384].
     pub hidden: Vec<usize>,
     pub activation: Activation,
+    /// Discount factor, in [0, 1).
     pub gamma: f32,
+    /// Polyak rate of the target critics, in (0, 1].
     pub tau: f32,
+    /// Critic learning rate, in [0, 1].
     pub lr_critic: f32,
+    /// Policy learning rate, in [0, 1].
     pub lr_policy: f32,
+    /// Temperature learning rate, in [0, 1].
     pub lr_alpha: f32,
+    /// log of the initial temperature, in [-20, 20].
     pub initial_log_alpha: f32,
+    /// `None`: -act_dim; else in [-1e4, 1e4].
     pub target_entropy: Option<f32>,
+    /// Lower bound of the policy's log std, in [-50, 20] and at most `log_std_max`.
     pub log_std_min: f32,
+    /// Upper bound of the policy's log std, in [-50, 20].
     pub log_std_max: f32,
+    /// Minibatch rows: `human + novice` in [1, 65536].
     pub batch: BatchSplit,
-    /// CQL(H) penalty weight; 0 is plain SAC.
+    /// CQL(H) penalty weight; 0 is plain SAC. In [0, 1e6].
     pub cql_weight: f32,
-    /// Uniform-random and policy actions per state in the CQL log-sum-exp.
+    /// Uniform-random and policy actions per state in the CQL log-sum-exp, in [1, 1024].
     pub cql_samples: usize,
     pub seed: u64,
 }
@@ -127,6 +139,42 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
+    /// Checks every field against the range its doc comment states.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] for the first field outside its range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        // The name the algorithm takes (`cql` with a penalty); NaN fails the check below.
+        let c = ConfigCheck {
+            algorithm: if self.cql_weight > 0.0 { "cql" } else { "sac" },
+        };
+        c.hidden(&self.hidden)?;
+        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
+        c.float("tau", self.tau, ConfigCheck::TAU)?;
+        c.float("lr_critic", self.lr_critic, ConfigCheck::LR)?;
+        c.float("lr_policy", self.lr_policy, ConfigCheck::LR)?;
+        c.float("lr_alpha", self.lr_alpha, ConfigCheck::LR)?;
+        c.float(
+            "initial_log_alpha",
+            self.initial_log_alpha,
+            ConfigCheck::LOG_ALPHA,
+        )?;
+        c.opt_float(
+            "target_entropy",
+            self.target_entropy,
+            ConfigCheck::TARGET_ENTROPY,
+        )?;
+        c.log_std(self.log_std_min, self.log_std_max)?;
+        c.batch(self.batch)?;
+        c.float("cql_weight", self.cql_weight, ConfigCheck::WEIGHT)?;
+        c.int(
+            "cql_samples",
+            self.cql_samples as u64,
+            Range::closed(1.0, 1024.0),
+        )?;
+        Ok(())
+    }
+
     /// CQL(H) with weight 5 (the CQL paper's offline default for continuous control).
     #[must_use]
     pub fn cql() -> Self {
@@ -466,20 +514,57 @@ impl Algorithm for Sac {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct PvpConfig {
+    /// Hidden layer widths: at most 16 layers, each of width [1, 16384].
     pub hidden: Vec<usize>,
     pub activation: Activation,
+    /// Discount factor, in [0, 1).
     pub gamma: f32,
+    /// Polyak rate of the targets, in (0, 1].
     pub tau: f32,
+    /// Learning rate of the policy and the critics, in [0, 1].
     pub lr: f32,
+    /// Policy and target updates every `policy_delay` critic steps, in [1, 1e6].
     pub policy_delay: u64,
+    /// Std of TD3's target policy smoothing noise, in [0, 10].
     pub target_noise: f32,
+    /// Clip of that noise, in [0, 10].
     pub target_noise_clip: f32,
-    /// Proxy value bound B.
+    /// Proxy value bound B, in (0, 1e6].
     pub proxy_bound: f32,
+    /// Minibatch rows: `human + novice` in [1, 65536].
     pub batch: BatchSplit,
-    /// Exploration noise std of the stochastic `act`.
+    /// Exploration noise std of the stochastic `act`, in [0, 10].
     pub exploration_noise: f32,
     pub seed: u64,
+}
+
+impl PvpConfig {
+    /// Checks every field against the range its doc comment states.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] for the first field outside its range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = ConfigCheck { algorithm: "pvp" };
+        c.hidden(&self.hidden)?;
+        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
+        c.float("tau", self.tau, ConfigCheck::TAU)?;
+        c.float("lr", self.lr, ConfigCheck::LR)?;
+        c.int("policy_delay", self.policy_delay, ConfigCheck::POLICY_DELAY)?;
+        c.float("target_noise", self.target_noise, ConfigCheck::ACTION_NOISE)?;
+        c.float(
+            "target_noise_clip",
+            self.target_noise_clip,
+            ConfigCheck::ACTION_NOISE,
+        )?;
+        c.float("proxy_bound", self.proxy_bound, ConfigCheck::BOUND)?;
+        c.batch(self.batch)?;
+        c.float(
+            "exploration_noise",
+            self.exploration_noise,
+            ConfigCheck::ACTION_NOISE,
+        )?;
+        Ok(())
+    }
 }
 
 impl Default for PvpConfig {
@@ -766,16 +851,21 @@ pub enum BcLoss {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct BcConfig {
+    /// Hidden layer widths: at most 16 layers, each of width [1, 16384].
     pub hidden: Vec<usize>,
     pub activation: Activation,
+    /// Learning rate, in [0, 1].
     pub lr: f32,
     pub target: BcTarget,
     pub loss: BcLoss,
     /// Weight of intervention rows with [`BcTarget::Behavior`]; `None` = IWR's automatic
-    /// weight (rows / intervention rows in the batch).
+    /// weight (rows / intervention rows in the batch); else in [0, 1e6].
     pub intervention_weight: Option<f32>,
+    /// Lower bound of the policy's log std, in [-50, 20] and at most `log_std_max`.
     pub log_std_min: f32,
+    /// Upper bound of the policy's log std, in [-50, 20].
     pub log_std_max: f32,
+    /// Minibatch rows: `human + novice` in [1, 65536].
     pub batch: BatchSplit,
     pub seed: u64,
 }
@@ -798,6 +888,37 @@ impl Default for BcConfig {
 }
 
 impl BcConfig {
+    /// The name of the algorithm this config builds: `hg_dagger` (human targets), `bc`
+    /// (behaviour targets, intervention weight 1) or `iwr`.
+    #[must_use]
+    pub fn algorithm(&self) -> &'static str {
+        match (self.target, self.intervention_weight) {
+            (BcTarget::Human, _) => "hg_dagger",
+            (BcTarget::Behavior, Some(1.0)) => "bc",
+            (BcTarget::Behavior, _) => "iwr",
+        }
+    }
+
+    /// Checks every field against the range its doc comment states.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] for the first field outside its range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = ConfigCheck {
+            algorithm: self.algorithm(),
+        };
+        c.hidden(&self.hidden)?;
+        c.float("lr", self.lr, ConfigCheck::LR)?;
+        c.opt_float(
+            "intervention_weight",
+            self.intervention_weight,
+            ConfigCheck::WEIGHT,
+        )?;
+        c.log_std(self.log_std_min, self.log_std_max)?;
+        c.batch(self.batch)?;
+        Ok(())
+    }
+
     #[must_use]
     pub fn hg_dagger() -> Self {
         Self {
@@ -873,11 +994,7 @@ impl Bc {
 
 impl Algorithm for Bc {
     fn name(&self) -> &'static str {
-        match (self.cfg.target, self.cfg.intervention_weight) {
-            (BcTarget::Human, _) => "hg_dagger",
-            (BcTarget::Behavior, Some(1.0)) => "bc",
-            (BcTarget::Behavior, _) => "iwr",
-        }
+        self.cfg.algorithm()
     }
     fn dims(&self) -> Dims {
         self.dims

@@ -1,7 +1,14 @@
 //! Checkpoints: a directory with `weights.safetensors` (every network, target and optimiser
 //! moment, f32, candle-style names) and `manifest.json` (algorithm, config, dims, counters,
-//! rng states, data provenance). Both are written atomically (temp file + rename); the
-//! manifest is written last, so a directory with a manifest has complete weights.
+//! rng states, data provenance, and the blake3 and size of the weights file).
+//!
+//! A save commits as one step: the new weights are written to a temporary file and fsynced,
+//! the weights they replace are kept as `weights.prev.safetensors`, the new ones renamed into
+//! place, then the manifest naming their hash is written the same way, last, and the
+//! directory fsynced; the previous weights are then removed. The manifest is the commit
+//! point: a save killed before it leaves the old manifest, whose hash names the previous
+//! weights, and a read falls back to them. Reads verify the hash, so weights that do not
+//! match their manifest (flipped bytes, files from two saves) are refused.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -45,6 +52,20 @@ pub enum CheckpointError {
     Dtype { name: String, found: String },
     #[error("manifest format version {found} is not supported (this build reads {supported})")]
     Version { found: u32, supported: u32 },
+    /// The weights file is not the one the manifest was written with (damaged, or from
+    /// another save), and no kept previous weights match it either.
+    #[error(
+        "checkpoint {dir}: weights do not match the manifest's blake3 ({found_bytes} bytes \
+         with blake3 {found}, the manifest names {expected_bytes} bytes with blake3 {expected}); \
+         the checkpoint is damaged or mixed from two saves"
+    )]
+    WeightsMismatch {
+        dir: PathBuf,
+        expected: String,
+        expected_bytes: u64,
+        found: String,
+        found_bytes: u64,
+    },
 }
 
 /// The JSON half of a checkpoint.
@@ -62,6 +83,13 @@ pub struct Manifest {
     pub provenance: Vec<String>,
     /// Tensor names in the weights file.
     pub tensors: Vec<String>,
+    /// blake3 (hex) of the weights file this manifest commits. Absent in checkpoints written
+    /// before it existed: those still load, unverified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_blake3: Option<String>,
+    /// Size in bytes of that weights file (absent with `weights_blake3`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_bytes: Option<u64>,
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
@@ -71,17 +99,59 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
+/// The weights a save replaces, kept until its manifest is committed.
+pub const PREVIOUS_WEIGHTS_FILE: &str = "weights.prev.safetensors";
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    PathBuf::from(tmp)
+}
+
+/// Writes `bytes` to `path`'s temporary sibling and fsyncs it; returns the temporary path.
+fn write_synced_tmp(path: &Path, bytes: &[u8]) -> Result<PathBuf, CheckpointError> {
+    use std::io::Write as _;
+    let tmp = tmp_path(path);
+    let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+    f.write_all(bytes).map_err(io_err(&tmp))?;
+    f.sync_all().map_err(io_err(&tmp))?;
+    Ok(tmp)
+}
+
+/// fsyncs the directory holding `path`, so that renames in it survive a power cut.
+fn sync_parent(path: &Path) -> Result<(), CheckpointError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    // Directories cannot be opened for syncing everywhere (Windows): there the rename is what
+    // the platform offers.
+    match std::fs::File::open(dir) {
+        Ok(d) => match d.sync_all() {
+            Ok(()) => Ok(()),
+            Err(e) if cfg!(unix) => Err(io_err(dir)(e)),
+            Err(_) => Ok(()),
+        },
+        Err(e) if cfg!(unix) => Err(io_err(dir)(e)),
+        Err(_) => Ok(()),
+    }
+}
+
 /// Writes `bytes` to `path` through a temporary file and a rename, so readers see the old file
-/// or the new one, never a torn write.
+/// or the new one, never a torn write; the file and its directory are fsynced, so the new file
+/// is on disk when this returns.
 ///
 /// # Errors
 /// [`CheckpointError::Io`] naming the path that failed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    let tmp = write_synced_tmp(path, bytes)?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))?;
+    sync_parent(path)
+}
+
+/// `(blake3 hex, size)` of some bytes, as a manifest names its weights.
+fn fingerprint(bytes: &[u8]) -> (String, u64) {
+    (blake3::hash(bytes).to_hex().to_string(), bytes.len() as u64)
 }
 
 /// Serialises an algorithm state's tensors to safetensors bytes.
@@ -162,7 +232,9 @@ pub fn weights_metadata(bytes: &[u8]) -> Result<HashMap<String, String>, Checkpo
     Ok(meta.metadata().clone().unwrap_or_default())
 }
 
-/// Writes `algo` (and optionally the sampler) to checkpoint directory `dir`.
+/// Writes `algo` (and optionally the sampler) to checkpoint directory `dir`, committing weights
+/// and manifest as one step (see the module docs): a save killed at any point leaves either
+/// the previous checkpoint or the new one readable, never a mix of the two.
 ///
 /// # Errors
 /// IO or serialisation errors.
@@ -172,11 +244,41 @@ pub fn save_checkpoint(
     sampler: Option<&Sampler>,
     provenance: &[String],
 ) -> Result<Manifest, CheckpointError> {
+    save_checkpoint_stopping_at(dir, algo, sampler, provenance, None)
+}
+
+/// Points inside [`save_checkpoint`] where crash-safety tests stop a save, as a kill would.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SaveStop {
+    /// The new weights are in place, the manifest is still the previous save's.
+    AfterWeightsRenamed,
+}
+
+/// [`save_checkpoint`] that returns early at `stop`, leaving the directory as a kill there
+/// would; for crash-safety tests.
+///
+/// # Errors
+/// As [`save_checkpoint`].
+#[doc(hidden)]
+pub fn save_checkpoint_stopping_at(
+    dir: &Path,
+    algo: &dyn Algorithm,
+    sampler: Option<&Sampler>,
+    provenance: &[String],
+    stop: Option<SaveStop>,
+) -> Result<Manifest, CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let state = algo.state();
     let meta = HashMap::from([("algorithm".to_owned(), state.algorithm.clone())]);
     let bytes = weights_bytes(&state, Some(meta))?;
-    write_atomic(&dir.join(WEIGHTS_FILE), &bytes)?;
+    let (hash, size) = fingerprint(&bytes);
+    let wpath = dir.join(WEIGHTS_FILE);
+    let prev = dir.join(PREVIOUS_WEIGHTS_FILE);
+    let tmp = write_synced_tmp(&wpath, &bytes)?;
+    keep_committed_weights(dir)?;
+    std::fs::rename(&tmp, &wpath).map_err(io_err(&wpath))?;
+    sync_parent(&wpath)?;
     let manifest = Manifest {
         format_version: FORMAT_VERSION,
         algorithm: state.algorithm.clone(),
@@ -186,16 +288,90 @@ pub fn save_checkpoint(
         sampler: sampler.map(Sampler::state),
         provenance: provenance.to_vec(),
         tensors: state.tensors.iter().map(|t| t.name.clone()).collect(),
+        weights_blake3: Some(hash),
+        weights_bytes: Some(size),
     };
+    if stop == Some(SaveStop::AfterWeightsRenamed) {
+        return Ok(manifest);
+    }
     let json = serde_json::to_vec_pretty(&manifest)?;
     write_atomic(&dir.join(MANIFEST_FILE), &json)?;
-    Ok(manifest)
+    // Committed: the previous weights are no longer named by anything.
+    match std::fs::remove_file(&prev) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_err(&prev)(e)),
+        _ => Ok(manifest),
+    }
 }
 
-/// Reads a checkpoint directory into an [`AlgoState`] plus its manifest.
+/// Before a save replaces `weights.safetensors`: makes sure the weights the current manifest
+/// commits stay readable as `weights.prev.safetensors` until the new manifest is written.
+/// Those are `weights.safetensors` itself (given a second name: a hard link, or a copy where
+/// links are not available), or, after an earlier save was interrupted before its manifest,
+/// the previous weights already kept (left as they are).
+fn keep_committed_weights(dir: &Path) -> Result<(), CheckpointError> {
+    let (wpath, prev) = (dir.join(WEIGHTS_FILE), dir.join(PREVIOUS_WEIGHTS_FILE));
+    let Ok(current) = std::fs::read(&wpath) else {
+        return Ok(());
+    };
+    let committed_hash = std::fs::read(dir.join(MANIFEST_FILE))
+        .ok()
+        .and_then(|m| serde_json::from_slice::<Manifest>(&m).ok())
+        .and_then(|m| m.weights_blake3);
+    if let Some(hash) = committed_hash
+        && fingerprint(&current).0 != hash
+    {
+        // Not what the manifest commits: the kept previous weights are (or nothing is).
+        return Ok(());
+    }
+    match std::fs::remove_file(&prev) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_err(&prev)(e)),
+        _ => {}
+    }
+    if std::fs::hard_link(&wpath, &prev).is_err() {
+        std::fs::write(&prev, &current).map_err(io_err(&prev))?;
+    }
+    Ok(())
+}
+
+/// The weights bytes `manifest` commits: `weights.safetensors` when it matches the manifest's
+/// hash, else the previous weights a save interrupted before its manifest left beside it.
+/// A manifest without a hash (written before there was one) takes the weights unverified.
+fn committed_weights(dir: &Path, manifest: &Manifest) -> Result<Vec<u8>, CheckpointError> {
+    let wpath = dir.join(WEIGHTS_FILE);
+    let bytes = std::fs::read(&wpath).map_err(io_err(&wpath))?;
+    let Some(expected) = &manifest.weights_blake3 else {
+        return Ok(bytes);
+    };
+    let expected_bytes = manifest.weights_bytes;
+    let matches = |b: &[u8]| {
+        let (hash, size) = fingerprint(b);
+        (&hash == expected && expected_bytes.is_none_or(|n| n == size)).then_some(hash)
+    };
+    if matches(&bytes).is_some() {
+        return Ok(bytes);
+    }
+    let prev = dir.join(PREVIOUS_WEIGHTS_FILE);
+    if let Ok(old) = std::fs::read(&prev)
+        && matches(&old).is_some()
+    {
+        return Ok(old);
+    }
+    let (found, found_bytes) = fingerprint(&bytes);
+    Err(CheckpointError::WeightsMismatch {
+        dir: dir.to_owned(),
+        expected: expected.clone(),
+        expected_bytes: expected_bytes.unwrap_or_default(),
+        found,
+        found_bytes,
+    })
+}
+
+/// Reads a checkpoint directory into an [`AlgoState`] plus its manifest, after checking that
+/// the weights are the ones the manifest commits (its blake3 and size).
 ///
 /// # Errors
-/// IO, format, or dtype errors.
+/// IO, format, or dtype errors; [`CheckpointError::WeightsMismatch`] when the weights are not
+/// the manifest's.
 pub fn read_checkpoint(dir: &Path) -> Result<(AlgoState, Manifest), CheckpointError> {
     let mpath = dir.join(MANIFEST_FILE);
     let manifest: Manifest =
@@ -206,8 +382,7 @@ pub fn read_checkpoint(dir: &Path) -> Result<(AlgoState, Manifest), CheckpointEr
             supported: FORMAT_VERSION,
         });
     }
-    let wpath = dir.join(WEIGHTS_FILE);
-    let bytes = std::fs::read(&wpath).map_err(io_err(&wpath))?;
+    let bytes = committed_weights(dir, &manifest)?;
     let tensors = weights_from_bytes(&bytes, Some(&manifest.tensors))?;
     let state = AlgoState {
         algorithm: manifest.algorithm.clone(),

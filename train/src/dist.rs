@@ -225,7 +225,13 @@ pub fn dsac_critic_term(
         let mu = out[2 * r];
         let raw = out[2 * r + 1];
         let sigma = softplus(raw);
-        let diff = (y_hat - mu).clamp(-bound, bound);
+        // f32::clamp panics on a NaN bound (a diverged critic's sigma_bar): the NaN goes on
+        // into the loss instead, where training stops with an error naming the term.
+        let diff = if bound >= 0.0 {
+            (y_hat - mu).clamp(-bound, bound)
+        } else {
+            f32::NAN
+        };
         let num = p.sigma_bar * p.sigma_bar + p.b;
         let (mut w_mu, mut w_sigma) = (
             num / (sigma * sigma + p.b),

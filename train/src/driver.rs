@@ -4,7 +4,7 @@ use hdsac_dataset::{Batch, BufferError, ReplayBuffers, Sampler};
 
 use crate::algo::{Algorithm, UpdateMetrics};
 
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TrainError {
     #[error(transparent)]
     Buffer(#[from] BufferError),
@@ -17,6 +17,28 @@ pub enum TrainError {
         model_obs: usize,
         model_action: usize,
     },
+    /// Gradient step `step` (the algorithm's count before it) gave a NaN or infinite loss or
+    /// figure: training stops there. The step has already changed the algorithm's weights, so
+    /// its state is not to be saved; the last checkpoint written before is the last good one.
+    #[error(
+        "training stopped at step {step}: {} not finite (the learner diverged; lower the \
+         learning rates or check the data)",
+        show_terms(terms)
+    )]
+    NonFinite {
+        step: u64,
+        /// Each non-finite metric's name and value ([`UpdateMetrics::non_finite`]).
+        terms: Vec<(&'static str, f32)>,
+    },
+}
+
+fn show_terms(terms: &[(&'static str, f32)]) -> String {
+    let list: Vec<String> = terms.iter().map(|(n, v)| format!("{n} = {v}")).collect();
+    format!(
+        "{} {}",
+        list.join(", "),
+        if terms.len() == 1 { "is" } else { "are" }
+    )
 }
 
 /// Runs `steps` gradient steps of `algo` on batches from `buffers`, calling
@@ -26,9 +48,12 @@ pub enum TrainError {
 /// The batch of algorithm step `t` is drawn from a stream that is a function of `(seed, t)`
 /// only, so N steps, checkpoint, load, M steps equals N + M steps straight.
 ///
+/// After each step its metrics are checked: a NaN or infinite one stops training with
+/// [`TrainError::NonFinite`] (that step's metrics are not passed to `on_metrics`).
+///
 /// # Errors
 /// [`TrainError::Dims`] when the buffers and the model disagree, [`TrainError::Buffer`] when
-/// both buffers are empty.
+/// both buffers are empty, [`TrainError::NonFinite`] when a step's loss is not finite.
 pub fn train_offline(
     algo: &mut dyn Algorithm,
     buffers: &ReplayBuffers,
@@ -55,6 +80,10 @@ pub fn train_offline(
         sampler.reseed_for_step(seed, t);
         sampler.sample_into(buffers, &mut batch)?;
         let m = algo.update(&batch);
+        let terms = m.non_finite();
+        if !terms.is_empty() {
+            return Err(TrainError::NonFinite { step: t, terms });
+        }
         on_metrics(t, &m);
     }
     Ok(())

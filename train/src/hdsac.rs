@@ -5,7 +5,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::algo::{AlgoState, Algorithm, PolicySpec, RngState, UpdateMetrics, fill_obs_act};
+use crate::algo::{
+    AlgoState, Algorithm, ConfigCheck, ConfigError, PolicySpec, Range, RngState, UpdateMetrics,
+    fill_obs_act, show_f32,
+};
 use crate::checkpoint::CheckpointError;
 use crate::dist::{CriticLossParams, TanhGaussian, Target, dsac_critic_term, softplus};
 use crate::nn::{Activation, Adam, InputNorm, Mlp, polyak};
@@ -66,35 +69,46 @@ impl std::str::FromStr for Preset {
 pub struct HdsacConfig {
     /// Which preset the values not given explicitly came from (recorded with the results).
     pub preset: Preset,
+    /// Hidden layer widths of the policy and the critics: at most 16 layers, each of width
+    /// [1, 16384] (none: linear networks).
     pub hidden: Vec<usize>,
     pub activation: Activation,
+    /// Discount factor, in [0, 1).
     pub gamma: f32,
-    /// Polyak rate of the targets, also the EMA rate of sigma_bar.
+    /// Polyak rate of the targets, also the EMA rate of sigma_bar, in (0, 1].
     pub tau: f32,
+    /// Critic learning rate, in [0, 1] (0 freezes the critics).
     pub lr_critic: f32,
+    /// Policy learning rate, in [0, 1].
     pub lr_policy: f32,
+    /// Temperature learning rate, in [0, 1] (0 keeps `initial_log_alpha`).
     pub lr_alpha: f32,
-    /// Policy, temperature and target updates every `policy_delay` critic steps.
+    /// Policy, temperature and target updates every `policy_delay` critic steps, in [1, 1e6].
     pub policy_delay: u64,
+    /// log of the initial temperature alpha, in [-20, 20].
     pub initial_log_alpha: f32,
-    /// `None`: -act_dim.
+    /// `None`: -act_dim; else in [-1e4, 1e4].
     pub target_entropy: Option<f32>,
-    /// Proxy value bound B (sim 5, real vehicle 1).
+    /// Proxy value bound B (sim 5, real vehicle 1), in (0, 1e6].
     pub proxy_bound: f32,
-    /// DSAC-T's `b` in `(sigma^2 + b)`.
+    /// DSAC-T's `b` in `(sigma^2 + b)`, in [0, 1e6].
     pub variance_b: f32,
-    /// `y_hat - mu` clipped to `+- target_clip_sigmas * sigma_bar`.
+    /// `y_hat - mu` clipped to `+- target_clip_sigmas * sigma_bar`, in [0, 1e3].
     pub target_clip_sigmas: f32,
-    /// The standard-normal sample of the target distribution is clipped to `+- eps_clip`.
+    /// The standard-normal sample of the target distribution is clipped to `+- eps_clip`, in
+    /// [0, 1e3].
     pub eps_clip: f32,
     /// The per-sample variance ratios `(sigma_bar^2 + b) / (sigma^2 + b)` and
     /// `(sigma_bar^2 + b) / (sigma^3 + b)` of the critic loss are clamped to `[1/c, c]`: this
     /// project's variant, after DSAC-T's later revision, which clamps its ratio to [0.1, 10]
     /// in a Huber form; `0` is the published H-DSAC form, whose unbounded ratios let the critic
-    /// diverge in live sessions (docs/experiments/variance-ratio-clamp.md).
+    /// diverge in live sessions (docs/experiments/variance-ratio-clamp.md). 0 or [1, 1e6].
     pub variance_ratio_clamp: f32,
+    /// Lower bound of the policy's log std, in [-50, 20] and at most `log_std_max`.
     pub log_std_min: f32,
+    /// Upper bound of the policy's log std, in [-50, 20].
     pub log_std_max: f32,
+    /// Minibatch rows from the human and the novice buffer: `human + novice` in [1, 65536].
     pub batch: BatchSplit,
     /// The proxy-value terms (false: DSAC).
     pub proxy_values: bool,
@@ -104,7 +118,7 @@ pub struct HdsacConfig {
     pub mask_takeover_start: bool,
     /// Weight of a behaviour-cloning term on the human's actions, added to the policy loss:
     /// `bc_weight * mean over takeover rows of ||tanh(mean(s)) - a_h||^2` (pvp4real's optional
-    /// BC loss; 0 = the paper's H-DSAC).
+    /// BC loss; 0 = the paper's H-DSAC). In [0, 1e6].
     pub bc_weight: f32,
     /// Standardise every observation feature with the mean and deviation of the data present
     /// at the first gradient step (fixed afterwards, stored as `policy.obs_shift|obs_scale`),
@@ -112,7 +126,7 @@ pub struct HdsacConfig {
     /// different spreads (heading 0.04, lidar 0.2): unscaled, lane keeping is learned slowly.
     pub normalize_obs: bool,
     /// Smallest deviation used by `normalize_obs` (caps the gain at 1/floor for a feature that
-    /// hardly varied in the first data, e.g. a lidar ray that saw nothing yet).
+    /// hardly varied in the first data, e.g. a lidar ray that saw nothing yet), in (0, 1e6].
     pub obs_std_floor: f32,
     /// With `normalize_obs`: the last this many observation features are the rays of one
     /// lidar (MetaDrive's layout: 240) and share one mean and deviation, so an object moves the
@@ -120,7 +134,8 @@ pub struct HdsacConfig {
     pub obs_shared_tail: usize,
     /// Gaussian noise added to every batch observation (not the next one) before each step, in
     /// units of each feature's fitted deviation (of the raw value without `normalize_obs`): a
-    /// regulariser against fitting the exact positions of a few training maps; 0 = off.
+    /// regulariser against fitting the exact positions of a few training maps; 0 = off. In
+    /// [0, 100].
     pub obs_noise: f32,
     /// The last this many observation features are the rays of one lidar (MetaDrive: 240),
     /// min-pooled in sectors of `obs_pool_width` rays before every network (the nearest object
@@ -128,15 +143,16 @@ pub struct HdsacConfig {
     /// stood on a training map mostly falls in the same sector; 0 = off. The statistics of
     /// `normalize_obs` are those of the pooled features.
     pub obs_pool_tail: usize,
-    /// Rays per pooled sector (1 = no pooling).
+    /// Rays per pooled sector (1 = no pooling), in [1, 65536].
     pub obs_pool_width: usize,
     /// Decoupled weight decay (AdamW) of the policy's and the critics' optimisers: each step
     /// shrinks every weight by `lr * weight_decay` of itself; 0 = plain Adam (the paper's).
+    /// In [0, 1e6], with `lr_critic * weight_decay` and `lr_policy * weight_decay` at most 1.
     pub weight_decay: f32,
     /// A cost for needing the human (HACO's intervention cost, here in the reward-free TD
     /// term): the novice transition that led into a takeover gets reward `-takeover_cost`, so
     /// the critics learn which states end in a takeover and the policy learns to keep out of
-    /// them before the human has to step in; 0 = off (the paper's H-DSAC).
+    /// them before the human has to step in; 0 = off (the paper's H-DSAC). In [0, 1e6].
     pub takeover_cost: f32,
     /// Apply the proxy-value terms on a takeover's first step too. The authors' code excludes
     /// it (its `intervention` mask is takeover and not takeover_start), yet that step holds
@@ -236,6 +252,74 @@ impl HdsacConfig {
             obs_pool_width: 1,
             ..Self::default()
         }
+    }
+}
+
+impl HdsacConfig {
+    /// Checks every field against the range its doc comment states.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] for the first field outside its range, e.g.
+    /// "hdsac config: gamma = 2 is outside [0, 1)".
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = ConfigCheck {
+            algorithm: if self.proxy_values { "hdsac" } else { "dsac" },
+        };
+        c.hidden(&self.hidden)?;
+        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
+        c.float("tau", self.tau, ConfigCheck::TAU)?;
+        c.float("lr_critic", self.lr_critic, ConfigCheck::LR)?;
+        c.float("lr_policy", self.lr_policy, ConfigCheck::LR)?;
+        c.float("lr_alpha", self.lr_alpha, ConfigCheck::LR)?;
+        c.int("policy_delay", self.policy_delay, ConfigCheck::POLICY_DELAY)?;
+        c.float(
+            "initial_log_alpha",
+            self.initial_log_alpha,
+            ConfigCheck::LOG_ALPHA,
+        )?;
+        c.opt_float(
+            "target_entropy",
+            self.target_entropy,
+            ConfigCheck::TARGET_ENTROPY,
+        )?;
+        c.float("proxy_bound", self.proxy_bound, ConfigCheck::BOUND)?;
+        c.float("variance_b", self.variance_b, Range::closed(0.0, 1e6))?;
+        let clip = Range::closed(0.0, 1e3);
+        c.float("target_clip_sigmas", self.target_clip_sigmas, clip)?;
+        c.float("eps_clip", self.eps_clip, clip)?;
+        let ratio_clamp = Range::closed(1.0, 1e6);
+        let r = self.variance_ratio_clamp;
+        if r != 0.0 && !ratio_clamp.contains(f64::from(r)) {
+            return Err(c.out_of_range(
+                "variance_ratio_clamp",
+                show_f32(r),
+                format!("0 (off) or {ratio_clamp}"),
+            ));
+        }
+        c.log_std(self.log_std_min, self.log_std_max)?;
+        c.batch(self.batch)?;
+        c.float("bc_weight", self.bc_weight, ConfigCheck::WEIGHT)?;
+        c.float("obs_std_floor", self.obs_std_floor, Range::above(0.0, 1e6))?;
+        c.float("obs_noise", self.obs_noise, Range::closed(0.0, 100.0))?;
+        c.int(
+            "obs_pool_width",
+            self.obs_pool_width as u64,
+            Range::closed(1.0, 65_536.0),
+        )?;
+        // Each step keeps `1 - lr * weight_decay` of every weight: at most all of it.
+        let fastest = f64::from(self.lr_critic.max(self.lr_policy));
+        // 1 / lr in 6 significant digits (5e-4 as an f32 is not quite 5e-4).
+        let most = format!("{:.5e}", 1.0 / fastest).parse().unwrap_or(1e6);
+        let decay = Range::closed(0.0, f64::min(most, 1e6));
+        if !decay.contains(f64::from(self.weight_decay)) {
+            return Err(c.out_of_range(
+                "weight_decay",
+                show_f32(self.weight_decay),
+                format!("{decay} (lr_critic and lr_policy times weight_decay at most 1)"),
+            ));
+        }
+        c.float("takeover_cost", self.takeover_cost, ConfigCheck::WEIGHT)?;
+        Ok(())
     }
 }
 

@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use hdsac_dataset::Dims;
 
-use crate::algo::Algorithm;
+use crate::algo::{Algorithm, ConfigError};
 use crate::baselines::{Bc, BcConfig, Pvp, PvpConfig, Sac, SacConfig};
 use crate::checkpoint::{CheckpointError, Manifest, read_checkpoint};
 use crate::hdsac::{Hdsac, HdsacConfig, Preset};
@@ -113,6 +113,9 @@ pub enum RegistryError {
         preset: String,
         reason: String,
     },
+    /// A value outside its range, e.g. "hdsac config: gamma = 2 is outside [0, 1)".
+    #[error(transparent)]
+    OutOfRange(#[from] ConfigError),
     #[error("the checkpoint holds no observation/action dimensions")]
     NoDims,
     #[error(transparent)]
@@ -124,7 +127,8 @@ pub enum RegistryError {
 /// ignored.
 ///
 /// # Errors
-/// [`RegistryError::UnknownKey`] or [`RegistryError::BadConfig`].
+/// [`RegistryError::UnknownKey`], [`RegistryError::BadConfig`] or
+/// [`RegistryError::OutOfRange`].
 pub fn resolve_config(
     kind: AlgoKind,
     overrides: Option<&serde_json::Value>,
@@ -175,36 +179,47 @@ fn preset_config(
     })
 }
 
-/// Builds `kind` for `dims` from a full config (see [`resolve_config`]).
+/// Builds `kind` for `dims` from a full config (see [`resolve_config`]), after checking every
+/// value against its documented range (`validate` of the config types).
 ///
 /// # Errors
-/// [`RegistryError::BadConfig`] when `config` does not deserialise.
+/// [`RegistryError::BadConfig`] when `config` does not deserialise,
+/// [`RegistryError::OutOfRange`] when a value lies outside its range.
 pub fn build(
     kind: AlgoKind,
     dims: Dims,
     config: &serde_json::Value,
 ) -> Result<Box<dyn Algorithm + Send>, RegistryError> {
-    let bad = |source| RegistryError::BadConfig {
-        algorithm: kind.name(),
-        source,
-    };
+    fn typed<T: serde::de::DeserializeOwned>(
+        kind: AlgoKind,
+        config: &serde_json::Value,
+    ) -> Result<T, RegistryError> {
+        serde_json::from_value(config.clone()).map_err(|source| RegistryError::BadConfig {
+            algorithm: kind.name(),
+            source,
+        })
+    }
     Ok(match kind {
-        AlgoKind::Hdsac | AlgoKind::Dsac => Box::new(Hdsac::new(
-            dims,
-            serde_json::from_value(config.clone()).map_err(bad)?,
-        )),
-        AlgoKind::Sac | AlgoKind::Cql => Box::new(Sac::new(
-            dims,
-            serde_json::from_value(config.clone()).map_err(bad)?,
-        )),
-        AlgoKind::Pvp => Box::new(Pvp::new(
-            dims,
-            serde_json::from_value(config.clone()).map_err(bad)?,
-        )),
-        AlgoKind::Bc | AlgoKind::HgDagger | AlgoKind::Iwr => Box::new(Bc::new(
-            dims,
-            serde_json::from_value(config.clone()).map_err(bad)?,
-        )),
+        AlgoKind::Hdsac | AlgoKind::Dsac => {
+            let cfg: HdsacConfig = typed(kind, config)?;
+            cfg.validate()?;
+            Box::new(Hdsac::new(dims, cfg))
+        }
+        AlgoKind::Sac | AlgoKind::Cql => {
+            let cfg: SacConfig = typed(kind, config)?;
+            cfg.validate()?;
+            Box::new(Sac::new(dims, cfg))
+        }
+        AlgoKind::Pvp => {
+            let cfg: PvpConfig = typed(kind, config)?;
+            cfg.validate()?;
+            Box::new(Pvp::new(dims, cfg))
+        }
+        AlgoKind::Bc | AlgoKind::HgDagger | AlgoKind::Iwr => {
+            let cfg: BcConfig = typed(kind, config)?;
+            cfg.validate()?;
+            Box::new(Bc::new(dims, cfg))
+        }
     })
 }
 
@@ -254,6 +269,290 @@ mod tests {
             resolve_config(AlgoKind::Hdsac, Some(&wrong_type)),
             Err(RegistryError::BadConfig { .. })
         ));
+    }
+
+    /// `resolve_config(kind, overrides)`'s error text, or a panic when it is accepted.
+    fn refused(kind: AlgoKind, overrides: serde_json::Value) -> String {
+        match resolve_config(kind, Some(&overrides)) {
+            Ok(_) => panic!("{kind} accepted {overrides}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_naming_the_field_and_its_range() {
+        use serde_json::json;
+        let cases = [
+            (
+                AlgoKind::Hdsac,
+                json!({"gamma": 2.0}),
+                "hdsac config: gamma = 2 is outside [0, 1)",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"gamma": 1.0}),
+                "hdsac config: gamma = 1 is outside [0, 1)",
+            ),
+            // 1e300 does not fit an f32: it arrives as inf.
+            (
+                AlgoKind::Hdsac,
+                json!({"gamma": 1e300}),
+                "hdsac config: gamma = inf is outside [0, 1)",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"tau": -3.0}),
+                "hdsac config: tau = -3 is outside (0, 1]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"tau": 0.0}),
+                "hdsac config: tau = 0 is outside (0, 1]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"lr_critic": 1e30}),
+                "hdsac config: lr_critic = 1e30 is outside [0, 1]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"hidden": [256, 0]}),
+                "hdsac config: hidden[1] = 0 is outside [1, 16384]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"hidden": [0]}),
+                "hdsac config: hidden[0] = 0 is outside [1, 16384]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"batch": {"human": 0, "novice": 0}}),
+                "hdsac config: batch.human + batch.novice = 0 + 0 = 0 is outside [1, 65536]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"policy_delay": 0}),
+                "hdsac config: policy_delay = 0 is outside [1, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"obs_pool_width": 0}),
+                "hdsac config: obs_pool_width = 0 is outside [1, 65536]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"bc_weight": -1.0}),
+                "hdsac config: bc_weight = -1 is outside [0, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"takeover_cost": -0.5}),
+                "hdsac config: takeover_cost = -0.5 is outside [0, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"proxy_bound": -5.0}),
+                "hdsac config: proxy_bound = -5 is outside (0, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"eps_clip": -1.0}),
+                "hdsac config: eps_clip = -1 is outside [0, 1e3]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"variance_ratio_clamp": 0.5}),
+                "hdsac config: variance_ratio_clamp = 0.5 is outside 0 (off) or [1, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"log_std_min": 1.0}),
+                "hdsac config: log_std_min = 1 is outside [-50, log_std_max = 0.5]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"target_entropy": 1e9}),
+                "hdsac config: target_entropy = 1e9 is outside [-1e4, 1e4]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"obs_std_floor": 0.0}),
+                "hdsac config: obs_std_floor = 0 is outside (0, 1e6]",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"weight_decay": -1.0}),
+                "hdsac config: weight_decay = -1 is outside [0, 2e3] (lr_critic and lr_policy \
+                 times weight_decay at most 1)",
+            ),
+            (
+                AlgoKind::Hdsac,
+                json!({"weight_decay": 5000.0}),
+                "hdsac config: weight_decay = 5000 is outside [0, 2e3] (lr_critic and \
+                 lr_policy times weight_decay at most 1)",
+            ),
+            (
+                AlgoKind::Dsac,
+                json!({"gamma": 1.1}),
+                "dsac config: gamma = 1.1 is outside [0, 1)",
+            ),
+            (
+                AlgoKind::Sac,
+                json!({"tau": 2.0}),
+                "sac config: tau = 2 is outside (0, 1]",
+            ),
+            (
+                AlgoKind::Cql,
+                json!({"cql_samples": 0}),
+                "cql config: cql_samples = 0 is outside [1, 1024]",
+            ),
+            (
+                AlgoKind::Sac,
+                json!({"cql_weight": -1.0}),
+                "sac config: cql_weight = -1 is outside [0, 1e6]",
+            ),
+            (
+                AlgoKind::Pvp,
+                json!({"policy_delay": 0}),
+                "pvp config: policy_delay = 0 is outside [1, 1e6]",
+            ),
+            (
+                AlgoKind::Pvp,
+                json!({"lr": 5.0}),
+                "pvp config: lr = 5 is outside [0, 1]",
+            ),
+            (
+                AlgoKind::Pvp,
+                json!({"target_noise_clip": -0.5}),
+                "pvp config: target_noise_clip = -0.5 is outside [0, 10]",
+            ),
+            (
+                AlgoKind::Bc,
+                json!({"batch": {"human": 0, "novice": 0}}),
+                "bc config: batch.human + batch.novice = 0 + 0 = 0 is outside [1, 65536]",
+            ),
+            (
+                AlgoKind::Iwr,
+                json!({"intervention_weight": -2.0}),
+                "iwr config: intervention_weight = -2 is outside [0, 1e6]",
+            ),
+            (
+                AlgoKind::HgDagger,
+                json!({"lr": -1e-3}),
+                "hg_dagger config: lr = -0.001 is outside [0, 1]",
+            ),
+        ];
+        for (kind, over, want) in cases {
+            assert_eq!(refused(kind, over.clone()), want, "{kind} {over}");
+        }
+        // Too many layers.
+        let deep = refused(AlgoKind::Sac, json!({"hidden": vec![8; 17]}));
+        assert!(
+            deep.contains("hidden") && deep.contains("at most 16 layers"),
+            "{deep}"
+        );
+    }
+
+    #[test]
+    fn nan_is_refused_in_every_float_field_of_every_algorithm() {
+        // JSON has no NaN: build from typed configs, which is what a caller of Hdsac::new etc.
+        // would hold. Every f32 field set to NaN fails validate, naming that field.
+        type Set = fn(&mut HdsacConfig);
+        let fields: Vec<(&str, Set)> = vec![
+            ("gamma", |c| c.gamma = f32::NAN),
+            ("tau", |c| c.tau = f32::NAN),
+            ("lr_critic", |c| c.lr_critic = f32::NAN),
+            ("lr_policy", |c| c.lr_policy = f32::NAN),
+            ("lr_alpha", |c| c.lr_alpha = f32::NAN),
+            ("initial_log_alpha", |c| c.initial_log_alpha = f32::NAN),
+            ("target_entropy", |c| c.target_entropy = Some(f32::NAN)),
+            ("proxy_bound", |c| c.proxy_bound = f32::NAN),
+            ("variance_b", |c| c.variance_b = f32::NAN),
+            ("target_clip_sigmas", |c| c.target_clip_sigmas = f32::NAN),
+            ("eps_clip", |c| c.eps_clip = f32::NAN),
+            ("variance_ratio_clamp", |c| {
+                c.variance_ratio_clamp = f32::NAN
+            }),
+            ("log_std_min", |c| c.log_std_min = f32::NAN),
+            ("log_std_max", |c| c.log_std_max = f32::NAN),
+            ("bc_weight", |c| c.bc_weight = f32::NAN),
+            ("obs_std_floor", |c| c.obs_std_floor = f32::NAN),
+            ("obs_noise", |c| c.obs_noise = f32::NAN),
+            ("weight_decay", |c| c.weight_decay = f32::NAN),
+            ("takeover_cost", |c| c.takeover_cost = f32::NAN),
+        ];
+        for (name, set) in &fields {
+            let mut c = HdsacConfig::default();
+            set(&mut c);
+            let e = c.validate().unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("{name} = NaN is outside")),
+                "{name}: {e}"
+            );
+        }
+        assert!(HdsacConfig::default().validate().is_ok());
+        let nan = f32::NAN;
+        let sac = SacConfig {
+            lr_alpha: nan,
+            ..SacConfig::default()
+        };
+        assert!(
+            sac.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("lr_alpha = NaN")
+        );
+        let pvp = PvpConfig {
+            exploration_noise: nan,
+            ..PvpConfig::default()
+        };
+        assert!(
+            pvp.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("exploration_noise = NaN")
+        );
+        let bc = BcConfig {
+            log_std_max: nan,
+            ..BcConfig::default()
+        };
+        assert!(
+            bc.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("log_std_max = NaN")
+        );
+        // NaN inside a checkpoint's config (serde_json writes it as null: refused by type).
+        let mut cfg = serde_json::to_value(HdsacConfig::default()).unwrap();
+        cfg["gamma"] = serde_json::to_value(f32::NAN).unwrap();
+        assert!(matches!(
+            build(AlgoKind::Hdsac, Dims { obs: 2, action: 1 }, &cfg),
+            Err(RegistryError::BadConfig { .. })
+        ));
+    }
+
+    #[test]
+    fn every_default_and_preset_and_the_edges_of_each_range_are_accepted() {
+        use serde_json::json;
+        for kind in AlgoKind::ALL {
+            resolve_config(kind, None).unwrap();
+        }
+        resolve_config(AlgoKind::Hdsac, Some(&json!({"preset": "paper"}))).unwrap();
+        for over in [
+            json!({"gamma": 0.0, "tau": 1.0, "lr_critic": 1.0, "lr_policy": 0.0, "lr_alpha": 0.0}),
+            json!({"gamma": 0.999_999, "policy_delay": 1, "hidden": [], "batch": {"human": 1, "novice": 0}}),
+            json!({"variance_ratio_clamp": 0.0, "variance_b": 0.0, "eps_clip": 0.0, "bc_weight": 0.0}),
+            json!({"variance_ratio_clamp": 1.0, "log_std_min": 0.5, "obs_pool_width": 1}),
+            json!({"hidden": [16384], "batch": {"human": 32768, "novice": 32768}}),
+        ] {
+            resolve_config(AlgoKind::Hdsac, Some(&over)).unwrap_or_else(|e| panic!("{over}: {e}"));
+        }
+        resolve_config(
+            AlgoKind::Pvp,
+            Some(&json!({"target_noise": 0.0, "exploration_noise": 10.0})),
+        )
+        .unwrap();
+        resolve_config(AlgoKind::Iwr, Some(&json!({"intervention_weight": null}))).unwrap();
     }
 
     #[test]
