@@ -6,8 +6,10 @@ use std::io::IsTerminal;
 use tracing_subscriber::EnvFilter;
 
 /// What is shown without `RUST_LOG`: warnings and errors of every crate, so a refused TLS
-/// handshake or access-control rule is never silent.
-pub const DEFAULT_FILTER: &str = "warn";
+/// handshake or access-control rule is never silent; but for zenoh's peer-routing notice that
+/// gossip is off, which every hdsac session says at start (hdsac turns gossip off on purpose:
+/// a session discovers nothing it was not told).
+pub const DEFAULT_FILTER: &str = "warn,zenoh::net::routing::hat::peer=error";
 
 /// Installs the stderr logger once (later calls, e.g. from tests, do nothing). A `RUST_LOG`
 /// that does not parse falls back to [`DEFAULT_FILTER`] with a warning saying so.
@@ -27,6 +29,6 @@ pub fn init() {
         .try_init()
         .is_ok();
     if let (true, Some(bad)) = (installed, bad) {
-        tracing::warn!("RUST_LOG {bad}; logging warnings and errors only");
+        tracing::warn!("RUST_LOG {bad}; logging with {DEFAULT_FILTER:?}");
     }
 }

@@ -115,31 +115,60 @@ pub struct TrainSummary {
     pub out: PathBuf,
 }
 
-pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
-    let file: ConfigFile = match &args.config {
-        Some(p) => toml::from_str(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        )
-        .with_context(|| format!("parsing {}", p.display()))?,
-        None => ConfigFile::default(),
-    };
-    let kind: AlgoKind = args.algo.parse()?;
-    let seed = args.seed.or(file.train.seed).unwrap_or(0);
-    let log_every = args
-        .log_every
-        .or(file.train.log_every)
-        .unwrap_or(100)
-        .max(1);
-    let checkpoint_every = args
-        .checkpoint_every
-        .or(file.train.checkpoint_every)
-        .unwrap_or(5_000)
-        .max(1);
-    let holdout_every = args
-        .holdout_every
-        .or(file.train.holdout_every)
-        .unwrap_or(10);
+/// The run's settings: flags over the config file's `[train]` over the defaults.
+struct Settings {
+    file: ConfigFile,
+    kind: AlgoKind,
+    seed: u64,
+    log_every: u64,
+    checkpoint_every: u64,
+    holdout_every: u64,
+}
 
+impl Settings {
+    fn of(args: &TrainArgs) -> Result<Self> {
+        let file: ConfigFile = match &args.config {
+            Some(p) => toml::from_str(
+                &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            )
+            .with_context(|| format!("parsing {}", p.display()))?,
+            None => ConfigFile::default(),
+        };
+        let kind: AlgoKind = args.algo.parse()?;
+        let seed = args.seed.or(file.train.seed).unwrap_or(0);
+        let log_every = args
+            .log_every
+            .or(file.train.log_every)
+            .unwrap_or(100)
+            .max(1);
+        let checkpoint_every = args
+            .checkpoint_every
+            .or(file.train.checkpoint_every)
+            .unwrap_or(5_000)
+            .max(1);
+        let holdout_every = args
+            .holdout_every
+            .or(file.train.holdout_every)
+            .unwrap_or(10);
+        Ok(Self {
+            file,
+            kind,
+            seed,
+            log_every,
+            checkpoint_every,
+            holdout_every,
+        })
+    }
+}
+
+/// The table's rows: the training buffers and the held-out episodes.
+struct Data {
+    info: hdsac_dataset::TableInfo,
+    buffers: ReplayBuffers,
+    heldout: TransitionColumns,
+}
+
+fn load_data(args: &TrainArgs, holdout_every: u64) -> Result<Data> {
     let (info, columns) = read_table(&args.replay)
         .with_context(|| format!("reading replay table {}", args.replay.display()))?;
     if columns.is_empty() {
@@ -157,10 +186,23 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     if buffers.is_empty() {
         bail!("nothing left to train on after holding out every {holdout_every}th episode");
     }
+    Ok(Data {
+        info,
+        buffers,
+        heldout,
+    })
+}
 
+/// The algorithm and its metric log: resumed from `--out`'s checkpoint, or fresh from the
+/// config file's `[algo]` (and `--preset`) over the algorithm's defaults.
+fn open_algorithm(
+    args: &TrainArgs,
+    set: &Settings,
+    dims: hdsac_dataset::Dims,
+) -> Result<(Box<dyn Algorithm + Send>, MetricLog)> {
+    let kind = set.kind;
     let ckpt_dir = args.out.join("checkpoint");
-    let metrics_csv = args.out.join("metrics.csv");
-    let (mut algo, mut log) = if args.resume {
+    if args.resume {
         let (algo, manifest) = registry::from_checkpoint(&ckpt_dir)
             .with_context(|| format!("resuming from {}", ckpt_dir.display()))?;
         if manifest.algorithm != kind.name() {
@@ -171,55 +213,62 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
                 manifest.algorithm
             );
         }
-        let log = MetricLog::read_csv(&metrics_csv)?.truncated_to(algo.steps());
-        (algo, log)
-    } else {
-        if ckpt_dir.join("manifest.json").exists() {
-            bail!(
-                "{} already holds a run; pass --resume to continue it or choose another --out",
-                args.out.display()
-            );
-        }
-        let mut overrides = file.algo.as_ref().map(toml_to_json).transpose()?;
-        if let Some(p) = args.preset {
-            let preset = serde_json::Value::String(p.name().into());
-            match overrides.get_or_insert_with(|| serde_json::json!({})) {
-                serde_json::Value::Object(m) => {
-                    m.insert("preset".into(), preset);
-                }
-                _ => bail!("[algo] of the config file is not a table"),
+        let log = MetricLog::read_csv(&args.out.join("metrics.csv"))?.truncated_to(algo.steps());
+        return Ok((algo, log));
+    }
+    if ckpt_dir.join("manifest.json").exists() {
+        bail!(
+            "{} already holds a run; pass --resume to continue it or choose another --out",
+            args.out.display()
+        );
+    }
+    let mut overrides = set.file.algo.as_ref().map(toml_to_json).transpose()?;
+    if let Some(p) = args.preset {
+        let preset = serde_json::Value::String(p.name().into());
+        match overrides.get_or_insert_with(|| serde_json::json!({})) {
+            serde_json::Value::Object(m) => {
+                m.insert("preset".into(), preset);
             }
+            _ => bail!("[algo] of the config file is not a table"),
         }
-        let mut config = registry::resolve_config(kind, overrides.as_ref())?;
-        if let Some(obj) = config.as_object_mut() {
-            obj.insert("seed".into(), serde_json::json!(seed));
-        }
-        (registry::build(kind, dims, &config)?, MetricLog::new())
-    };
+    }
+    let mut config = registry::resolve_config(kind, overrides.as_ref())?;
+    if let Some(obj) = config.as_object_mut() {
+        obj.insert("seed".into(), serde_json::json!(set.seed));
+    }
+    Ok((registry::build(kind, dims, &config)?, MetricLog::new()))
+}
+
+pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
+    let set = Settings::of(args)?;
+    let data = load_data(args, set.holdout_every)?;
+    let dims = data.buffers.dims();
+    let (mut algo, mut log) = open_algorithm(args, &set, dims)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
 
     let provenance: Vec<String> = std::iter::once(format!("table:{}", args.replay.display()))
         .chain(
-            info.recordings
+            data.info
+                .recordings
                 .iter()
                 .map(|r| format!("{}:{}", r.file_name, r.blake3)),
         )
         .collect();
     let run_config = RunConfig {
         hdsac_version: env!("CARGO_PKG_VERSION").into(),
-        algo: kind,
+        algo: set.kind,
         replay: args.replay.clone(),
         steps: args.steps,
-        seed,
-        log_every,
-        checkpoint_every,
-        holdout_every,
+        seed: set.seed,
+        log_every: set.log_every,
+        checkpoint_every: set.checkpoint_every,
+        holdout_every: set.holdout_every,
         obs_dim: dims.obs,
         action_dim: dims.action,
-        human_rows: buffers.human.len(),
-        novice_rows: buffers.novice.len(),
-        heldout_rows: heldout.len(),
+        human_rows: data.buffers.human.len(),
+        novice_rows: data.buffers.novice.len(),
+        heldout_rows: data.heldout.len(),
         recordings: provenance.clone(),
         algo_config: json_to_toml(&algo.state().config)?,
     };
@@ -228,19 +277,72 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         toml::to_string_pretty(&run_config)?.as_bytes(),
     )?;
 
+    let started = Instant::now();
+    let done = train_loop(
+        args,
+        &set,
+        algo.as_mut(),
+        &data.buffers,
+        &mut log,
+        &provenance,
+    )?;
+    let wall = started.elapsed().as_secs_f64();
+    log.close_window(algo.steps());
+    log.write_csv(&args.out.join("metrics.csv"))?;
+    log.write_parquet(&args.out.join("metrics.parquet"))?;
+    if log.rows().is_empty() {
+        eprintln!("no metrics were logged (no steps taken): curves not drawn");
+    } else {
+        plot_run(&log, set.kind, &args.out)?;
+    }
+
+    let held = heldout_q(algo.as_mut(), &data.heldout);
+    let summary = TrainSummary {
+        algo: set.kind.name().into(),
+        steps: algo.steps(),
+        steps_this_run: done,
+        wall_seconds: wall,
+        grad_steps_per_second: if wall > 0.0 { done as f64 / wall } else { 0.0 },
+        train_rows: data.buffers.len(),
+        heldout_rows: data.heldout.len(),
+        heldout_q_human: held.map(|h| h.0),
+        heldout_q_novice: held.map(|h| h.1),
+        heldout_human_preferred: held.map(|h| h.2),
+        last: log.last_json(),
+        out: args.out.clone(),
+    };
+    hdsac_train::checkpoint::write_atomic(
+        &args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+/// Trains to `--steps` in chunks that end at each checkpoint; returns the steps taken. A
+/// non-finite loss stops it with the last good checkpoint left as it was.
+fn train_loop(
+    args: &TrainArgs,
+    set: &Settings,
+    algo: &mut (dyn Algorithm + Send),
+    buffers: &ReplayBuffers,
+    log: &mut MetricLog,
+    provenance: &[String],
+) -> Result<u64> {
+    let ckpt_dir = args.out.join("checkpoint");
+    let metrics_csv = args.out.join("metrics.csv");
     let start_step = algo.steps();
     let todo = args.steps.saturating_sub(start_step);
     let bar = progress(todo, "train", args.json);
-    let started = Instant::now();
     let mut done = 0;
     // The step of the checkpoint on disk (a resumed run starts from one).
     let mut saved = args.resume.then_some(start_step);
     while done < todo {
-        let chunk = (checkpoint_every - algo.steps() % checkpoint_every).min(todo - done);
-        let trained = train_offline(algo.as_mut(), &buffers, chunk, seed, |step, m| {
-            log.add(step, m, log_every);
+        let every = set.checkpoint_every;
+        let chunk = (every - algo.steps() % every).min(todo - done);
+        let trained = train_offline(algo, buffers, chunk, set.seed, |step, m| {
+            log.add(step, m, set.log_every);
             bar.inc(1);
-            if step.is_multiple_of(log_every) {
+            if step.is_multiple_of(set.log_every) {
                 bar.set_message(log.last_message());
             }
         });
@@ -264,41 +366,12 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         }
         trained?;
         done += chunk;
-        save_checkpoint(&ckpt_dir, algo.as_ref(), None, &provenance)?;
+        save_checkpoint(&ckpt_dir, algo, None, provenance)?;
         saved = Some(algo.steps());
         log.write_csv(&metrics_csv)?;
     }
     bar.finish_and_clear();
-    let wall = started.elapsed().as_secs_f64();
-    log.close_window(algo.steps());
-    log.write_csv(&metrics_csv)?;
-    log.write_parquet(&args.out.join("metrics.parquet"))?;
-    if log.rows().is_empty() {
-        eprintln!("no metrics were logged (no steps taken): curves not drawn");
-    } else {
-        plot_run(&log, kind, &args.out)?;
-    }
-
-    let held = heldout_q(algo.as_mut(), &heldout);
-    let summary = TrainSummary {
-        algo: kind.name().into(),
-        steps: algo.steps(),
-        steps_this_run: done,
-        wall_seconds: wall,
-        grad_steps_per_second: if wall > 0.0 { done as f64 / wall } else { 0.0 },
-        train_rows: buffers.len(),
-        heldout_rows: heldout.len(),
-        heldout_q_human: held.map(|h| h.0),
-        heldout_q_novice: held.map(|h| h.1),
-        heldout_human_preferred: held.map(|h| h.2),
-        last: log.last_json(),
-        out: args.out.clone(),
-    };
-    hdsac_train::checkpoint::write_atomic(
-        &args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?.as_bytes(),
-    )?;
-    Ok(summary)
+    Ok(done)
 }
 
 pub fn print(summary: &TrainSummary, json: bool) -> Result<()> {
