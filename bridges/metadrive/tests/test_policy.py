@@ -90,8 +90,10 @@ def test_the_observation_map_is_applied_as_the_rust_actor_does(hdsac_bin, tmp_pa
     tensors, meta = read_safetensors(f.read_bytes())
     assert np.all(tensors["policy.obs_shift"] == 0) and np.all(tensors["policy.obs_scale"] == 1)
     rng = np.random.default_rng(3)
-    tensors["policy.obs_shift"] = rng.uniform(0.0, 1.0, OBS_DIM).astype(np.float32)
-    tensors["policy.obs_scale"] = rng.uniform(1.0, 20.0, OBS_DIM).astype(np.float32)
+    # The map is over the networks' input: the default H-DSAC pools the lidar first (49 of 259).
+    width = tensors["policy.obs_shift"].shape[0]
+    tensors["policy.obs_shift"] = rng.uniform(0.0, 1.0, width).astype(np.float32)
+    tensors["policy.obs_scale"] = rng.uniform(1.0, 20.0, width).astype(np.float32)
     mapped = tmp_path / "mapped.safetensors"
     mapped.write_bytes(write_safetensors(tensors, meta))
     obs, eps = observations()
