@@ -153,7 +153,8 @@ pub fn run(args: &HumanArgs) -> Result<()> {
         gamepad::available()?;
     }
     let stop = Arc::new(AtomicBool::new(false));
-    if let Some(d) = args.duration.filter(|d| d.is_finite() && *d >= 0.0) {
+    // `parse_seconds` already refused NaN, negatives and durations too long to hold.
+    if let Some(d) = args.duration {
         let flag = Arc::clone(&stop);
         std::thread::spawn(move || {
             std::thread::sleep(Duration::from_secs_f64(d));
