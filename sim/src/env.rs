@@ -366,11 +366,7 @@ impl Env {
         self.map = map;
         self.seed = seed;
         self.ego = ego;
-        self.loc = localise(&self.map, &self.route, 0, ego.position);
-        self.activate_current_block();
-        self.progress = self
-            .route
-            .progress(&self.map, self.loc.route_index, ego.position);
+        self.locate_ego(0);
         self.last_action = [0.0; 2];
         self.heading_change = 0.0;
         self.info = StepInfo {
@@ -388,6 +384,15 @@ impl Env {
         } else {
             0.0
         }
+    }
+
+    /// Finds the lane under the ego's position (route roads from `route_index` on winning),
+    /// activates its block and updates the route progress: after every move of the ego.
+    fn locate_ego(&mut self, route_index: usize) {
+        let p = self.ego.position;
+        self.loc = localise(&self.map, &self.route, route_index, p);
+        self.activate_current_block();
+        self.progress = self.route.progress(&self.map, self.loc.route_index, p);
     }
 
     fn activate_current_block(&mut self) {
@@ -458,11 +463,7 @@ impl Env {
         self.ego = next;
         self.heading_change = next.heading - prev.heading;
 
-        self.loc = localise(&self.map, &self.route, self.loc.route_index, next.position);
-        self.activate_current_block();
-        self.progress = self
-            .route
-            .progress(&self.map, self.loc.route_index, next.position);
+        self.locate_ego(self.loc.route_index);
 
         // Dense reward on the lane MetaDrive uses: the ego's lane if it is a reference lane of
         // the current route road, else that road's lane 0; both positions on the same lane.
@@ -497,11 +498,7 @@ impl Env {
         } else {
             dense
         };
-        let cost = if out_of_road || crash_vehicle || crash_object {
-            1.0
-        } else {
-            0.0
-        };
+        let cost = safety_cost(out_of_road, crash_vehicle, crash_object);
         let terminated = arrive_dest
             || out_of_road
             || (crash_vehicle && cfg.crash_vehicle_done)
@@ -564,11 +561,7 @@ impl Env {
             });
         }
         self.ego = state;
-        self.loc = localise(&self.map, &self.route, self.loc.route_index, state.position);
-        self.activate_current_block();
-        self.progress = self
-            .route
-            .progress(&self.map, self.loc.route_index, state.position);
+        self.locate_ego(self.loc.route_index);
         self.last_action = [action[0].clamp(-1.0, 1.0), action[1].clamp(-1.0, 1.0)];
         self.heading_change = heading_change;
         let fp = state.footprint(&self.params);
@@ -578,11 +571,7 @@ impl Env {
         self.info.crash_object = touched.object;
         self.info.out_of_road = out_of_road;
         self.info.arrive_dest = self.arrived(state.position);
-        self.info.cost = if out_of_road || self.info.crash_vehicle || self.info.crash_object {
-            1.0
-        } else {
-            0.0
-        };
+        self.info.cost = safety_cost(out_of_road, self.info.crash_vehicle, touched.object);
         self.info.route_completion = self.route_completion();
         self.info.speed_kmh = state.speed_kmh();
         self.info.speed_ms = state.speed();
@@ -891,6 +880,15 @@ fn separates(before: &OrientedBox, after: &OrientedBox, traffic: &Traffic) -> bo
     traffic.vehicles().iter().all(|v| away(&v.footprint()))
 }
 
+/// The safety cost of a step: 1 when the ego is out of road or touches a vehicle or an object.
+fn safety_cost(out_of_road: bool, crash_vehicle: bool, crash_object: bool) -> f64 {
+    if out_of_road || crash_vehicle || crash_object {
+        1.0
+    } else {
+        0.0
+    }
+}
+
 /// How much longer than the ego's body MetaDrive's line contact box is (m), and how near a
 /// solid line it reacts (m): fitted to 1932 steps of SafeMetaDriveEnv on the first block (seeds
 /// 100, 101, 102, 104, constant steering -0.8..0.8 into the centre line and the road edge,
@@ -985,7 +983,10 @@ pub fn metadrive_vehicle_forces(seed: u64) -> (f64, f64) {
 
 /// For runs of scenario seeds (first seed, counts): how many objects MetaDrive 0.4.3's
 /// `SafeMetaDriveEnv` (accident_prob 0.8, the bridge's config) spawns before the ego at reset,
-/// measured with `conform.py --vehicle-forces` (the engine's seed draws logged).
+/// measured with `conform.py --vehicle-forces` (the engine's seed draws logged). Each count is
+/// the `objects_before_ego` of its seed in seed order; to regenerate, in bridges/metadrive with
+/// the MetaDrive venv: `python conform.py --vehicle-forces 100..199` and `... 1000..1059`
+/// (`sim/tests/conformance.rs` holds the forces they give for 33 seeds).
 pub const METADRIVE_OBJECTS_BEFORE_EGO: [(u64, &[u32]); 2] =
     [(100, &METADRIVE_K_100), (1000, &METADRIVE_K_1000)];
 const METADRIVE_K_100: [u32; 100] = [

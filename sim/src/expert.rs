@@ -24,7 +24,7 @@ use crate::env::Env;
 use crate::geom::{OrientedBox, Vec2, wrap_angle};
 use crate::map::{Lane, LaneId, LineType, Map};
 use crate::traffic::TrafficVehicle;
-use crate::vehicle::VehicleParams;
+use crate::vehicle::throttle_for_acceleration;
 use std::collections::HashMap;
 
 /// Path pieces kept (lanes are at least ~10 m long, the path at most ~100 m).
@@ -429,7 +429,7 @@ impl Expert {
         let steer = self.steering(env, &path);
         let v0 = self.speed_limit(&path);
         let a = self.idm(v, v0, blocker);
-        let throttle = throttle_for(a, v, p);
+        let throttle = throttle_for_acceleration(p, a, v);
         self.debug = ExpertDebug {
             target: Some(target),
             blocker: blocker.map(|b| (b.gap, b.speed)),
@@ -790,12 +790,6 @@ fn predict_footprint(map: &Map, t: &TrafficVehicle, time: f64) -> Option<Oriente
     ))
 }
 
-/// The throttle/brake action that gives acceleration `a` (m/s^2) with these vehicle forces
-/// (the inverse of the vehicle's MetaDrive-fitted longitudinal model).
-fn throttle_for(a: f64, v: f64, p: &VehicleParams) -> f64 {
-    crate::vehicle::throttle_for_acceleration(p, a, v)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -958,9 +952,9 @@ mod tests {
 
     #[test]
     fn throttle_mapping_inverts_the_vehicle_forces() {
-        let p = VehicleParams::metadrive_default(800.0, 130.0, 80.0);
+        let p = crate::vehicle::VehicleParams::metadrive_default(800.0, 130.0, 80.0);
         for a in [-6.0, -2.0, -0.2, 0.0, 0.5, 2.0] {
-            let t = throttle_for(a, 10.0, &p);
+            let t = throttle_for_acceleration(&p, a, 10.0);
             let mut s = crate::vehicle::EgoState::at_rest(Vec2::ZERO, 0.0);
             s.vx = 10.0;
             s.step(&p, [0.0, t]);

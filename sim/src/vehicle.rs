@@ -127,7 +127,7 @@ fn longitudinal_forces(p: &VehicleParams, throttle: f64, speed_kmh: f64) -> (f64
         let b = -throttle * p.brake_force;
         let unsaturated = WHEELS * b / PHYSICS_DT;
         let a = unsaturated / p.mass;
-        if b <= REAR_BRAKE_CAP_0 - REAR_BRAKE_CAP_PER_DECEL * a {
+        if b <= rear_brake_cap(a) {
             (0.0, unsaturated)
         } else {
             // 2 b + 2 (c0 - c1 a) = m a dt, per physics step.
@@ -136,6 +136,11 @@ fn longitudinal_forces(p: &VehicleParams, throttle: f64, speed_kmh: f64) -> (f64
             (0.0, p.mass * a)
         }
     }
+}
+
+/// A rear wheel's brake impulse cap per physics step (N s) at deceleration `decel` (m/s^2).
+fn rear_brake_cap(decel: f64) -> f64 {
+    REAR_BRAKE_CAP_0 - REAR_BRAKE_CAP_PER_DECEL * decel
 }
 
 /// The throttle/brake action that gives acceleration `a` (m/s^2) at forward speed `v` (m/s):
@@ -153,7 +158,7 @@ pub fn throttle_for_acceleration(p: &VehicleParams, a: f64, v: f64) -> f64 {
     let decel = -a;
     // Unsaturated: b = m a dt / 4; saturated: 2 b + 2 (c0 - c1 a) = m a dt.
     let linear = p.mass * decel * PHYSICS_DT / WHEELS;
-    let b = if linear <= REAR_BRAKE_CAP_0 - REAR_BRAKE_CAP_PER_DECEL * decel {
+    let b = if linear <= rear_brake_cap(decel) {
         linear
     } else {
         decel * (p.mass * PHYSICS_DT + 2.0 * REAR_BRAKE_CAP_PER_DECEL) / 2.0 - REAR_BRAKE_CAP_0
@@ -165,7 +170,8 @@ pub fn throttle_for_acceleration(p: &VehicleParams, a: f64, v: f64) -> f64 {
     }
 }
 
-/// The dynamic state of the ego vehicle (world frame pose, body frame velocities).
+/// The dynamic state of the ego vehicle (world frame pose, body frame velocities). The pose is
+/// the one MetaDrive reports, one physics step behind the velocities (see [`EgoState::step`]).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EgoState {
     /// Centre of the body.

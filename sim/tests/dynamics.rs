@@ -100,31 +100,25 @@ fn heading_answers_a_steering_step_as_late_as_metadrives() {
         (
             26.182,
             0.3,
-            [
+            &[
                 (1, 0.0058),
                 (2, 0.0357),
                 (3, 0.0860),
                 (5, 0.204),
                 (12, 0.638),
-            ],
+            ][..],
         ),
         (
             10.473,
             0.1,
-            [
-                (1, 0.0020),
-                (2, 0.0085),
-                (3, 0.0165),
-                (10, 0.080),
-                (10, 0.080),
-            ],
+            &[(1, 0.0020), (2, 0.0085), (3, 0.0165), (10, 0.080)],
         ),
     ] {
         let p = params(800.0, 130.0);
         let mut s = EgoState::at_rest(Vec2::ZERO, 0.0);
         s.vx = v0 / 3.6;
         let mut done = 0;
-        for (steps, heading) in want {
+        for &(steps, heading) in want {
             drive(&p, &mut s, [steer, 0.2], steps - done);
             done = steps;
             // The yaw builds a little faster natively in the second step (0.044 against

@@ -17,7 +17,7 @@ fn replay_metadrive_traces() {
         return;
     };
     let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines().peekable();
+    let mut lines = text.lines();
     let filter = std::env::var("HDSAC_FIT_FILTER").unwrap_or_default();
     let (mut tot_p, mut tot_h) = (0.0, 0.0);
     while let Some(head) = lines.next() {
@@ -79,7 +79,6 @@ fn replay_metadrive_traces() {
                 println!("   dh native/md {}", d.join(" "));
             }
         }
-        let _ = lines.peek();
     }
     println!("TOTAL pos {tot_p:.3} head {tot_h:.3}");
 }

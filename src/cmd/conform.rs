@@ -161,13 +161,16 @@ fn record(env: &Env, step: u32, s: Option<&Step>) -> Record {
     }
 }
 
-/// Reads `[[s, t], ...]` or `{"actions": [[s, t], ...], ...}`.
-fn read_actions(path: &Path) -> anyhow::Result<Vec<[f32; 2]>> {
+/// Reads and parses one JSON file.
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    let list = match value {
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Reads `[[s, t], ...]` or `{"actions": [[s, t], ...], ...}`.
+fn read_actions(path: &Path) -> anyhow::Result<Vec<[f32; 2]>> {
+    let list = match read_json(path)? {
         serde_json::Value::Object(mut o) => o
             .remove("actions")
             .with_context(|| format!("{}: no `actions` array", path.display()))?,
@@ -198,11 +201,7 @@ struct Poses {
 }
 
 fn read_poses(path: &Path) -> anyhow::Result<Vec<Pose>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let p: Poses =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(p.poses)
+    Ok(read_json::<Poses>(path)?.poses)
 }
 
 /// The action source of a run without --actions.

@@ -56,22 +56,13 @@ GROUPS: List[Tuple[str, int, int]] = [
 #: breaks it within a few steps (the heading sign gave 0.04-0.84, the spawn lane 0.39). The same
 #: bounds flag (`*`) the `action` mode's differences, which also hold the two dynamics models'
 #: drift.
-TOLERANCE: Dict[str, float] = {
-    "side": 0.005,
-    "heading": 0.005,
-    "speed": 0.005,
-    "steering": 0.005,
-    "yaw_rate": 0.005,
-    "lateral": 0.005,
-    "nav1": 0.005,
-    "nav2": 0.005,
-    "lidar": 0.005,
-}
+TOLERANCE: Dict[str, float] = {g: 0.005 for g, _, _ in GROUPS}
 #: Pose/speed tolerances (m, rad, km/h) in `action` mode: where a dynamics gap starts.
 POSE_TOLERANCE = {"position_m": 0.5, "heading_rad": 0.05, "speed_kmh": 2.0}
-#: What `action` mode reaches today over 80 steps on seeds 100-104 (the native dynamics against
-#: Bullet's, docs/experiments/metadrive-conformance.md): 7.9 m, 0.28 rad, 11.1 km/h. The pytest
-#: holds the dynamics below these ceilings so that they do not drift further apart unnoticed.
+#: A coarse bound on the `action` mode's drift, set above what it reached before the physics
+#: slice over 80 steps on seeds 100-104 (7.9 m, 0.28 rad, 11.1 km/h: the old dynamics against
+#: Bullet's, docs/experiments/metadrive-conformance.md). Every case's `ACTION_TOLERANCE` is now
+#: far below it, so the pytest's ceiling check fails only where the per-case one fails too.
 ACTION_CEILING = {"position_m": 10.0, "heading_rad": 0.4, "speed_kmh": 14.0}
 #: What `action` mode holds per case after the physics slice (max over the first block, seeds
 #: 100-104 and 1000-1004, 80 steps: docs/experiments/metadrive-conformance.md, "Physics"), with
@@ -102,6 +93,11 @@ FIRST_BLOCK_ROADS = {(">", ">>"): 0, (">>", ">>>"): 1}
 #: Groups compared only while both egos are on the first road: the second checkpoint of the
 #: main road lies in the next block, where the two maps differ.
 FIRST_ROAD_ONLY = {"nav2"}
+
+
+def wrap(angle: float) -> float:
+    """`angle` wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def frame_shift_y(lane_num: int = 3, lane_width: float = 3.5) -> float:
@@ -139,7 +135,7 @@ def poses_of(md: dict, shift_y: float = FRAME_SHIFT_Y) -> List[dict]:
     out = []
     for t in range(1, len(recs)):
         r, prev = recs[t], recs[t - 1]
-        change = (r["heading"] - prev["heading"] + math.pi) % (2 * math.pi) - math.pi
+        change = wrap(r["heading"] - prev["heading"])
         out.append(dict(x=r["x"], y=r["y"] - shift_y, heading=r["heading"], speed_kmh=r["speed_kmh"],
                         action=md["actions"][t - 1], heading_change=change))
     return out
@@ -390,7 +386,7 @@ def nav_probe(env, seed: int, steps: int = 400) -> List[dict]:
             lane = lanes[0]
             h0 = lane.heading_theta_at(0.0)
             h1 = lane.heading_theta_at(lane.length)
-            turn = (h1 - h0 + math.pi) % (2 * math.pi) - math.pi
+            turn = wrap(h1 - h0)
             key = (k, round(float(lane.length), 3))
             if key not in seen:
                 seen[key] = dict(checkpoint=k, bend=float(obs[base + 2]), direction=float(obs[base + 3]),
@@ -457,6 +453,7 @@ def compare(native: dict, md: dict, shift_y: float = FRAME_SHIFT_Y, first_block_
     per_step: Dict[str, List[float]] = {g: [] for g, _, _ in GROUPS}
     first_over: Dict[str, Optional[int]] = {g: None for g, _, _ in GROUPS}
     argmax_index: Dict[str, Optional[int]] = {g: None for g, _, _ in GROUPS}
+    per_step_max: Dict[str, float] = {g: 0.0 for g, _, _ in GROUPS}
     pose = {"position_m": [], "heading_rad": [], "speed_kmh": []}
     pose_first_over: Dict[str, Optional[int]] = {k: None for k in pose}
     flags = {"cost": None, "crash_vehicle": None, "crash_object": None, "out_of_road": None, "terminated": None}
@@ -471,13 +468,14 @@ def compare(native: dict, md: dict, shift_y: float = FRAME_SHIFT_Y, first_block_
                 continue
             diffs = [abs(oa[i] - ob[i]) for i in range(lo, hi)]
             d = max(diffs)
-            if per_step[g] == [] or d > max(per_step[g]):
+            if argmax_index[g] is None or d > per_step_max[g]:
                 argmax_index[g] = lo + diffs.index(d)
+                per_step_max[g] = d
             per_step[g].append(d)
             if d > TOLERANCE[g] and first_over[g] is None:
                 first_over[g] = t
         dp = math.hypot(a["x"] - b["x"], a["y"] + shift_y - b["y"])
-        dh = abs((a["heading"] - b["heading"] + math.pi) % (2 * math.pi) - math.pi)
+        dh = abs(wrap(a["heading"] - b["heading"]))
         dv = abs(a["speed_kmh"] - b["speed_kmh"])
         for k, d in (("position_m", dp), ("heading_rad", dh), ("speed_kmh", dv)):
             pose[k].append(d)
