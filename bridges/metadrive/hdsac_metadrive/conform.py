@@ -511,6 +511,22 @@ def compare(native: dict, md: dict, shift_y: float = FRAME_SHIFT_Y, first_block_
 MODES = ("action", "pose")
 
 
+def action_gaps_over_tolerance(row: dict) -> List[str]:
+    """An `action`-mode row's pose/speed gaps over its case's `ACTION_TOLERANCE`, as text."""
+    keys = ("position_m", "heading_rad", "speed_kmh")
+    return [f"{k} {row['pose'][k]['max']:.3f} over {tol}"
+            for k, tol in zip(keys, ACTION_TOLERANCE[row["case"]]) if row["pose"][k]["max"] > tol]
+
+
+def holds(row: dict) -> bool:
+    """What the suite holds: every feature group in `pose` mode (the observation of the same
+    pose), the per-case pose/speed tolerances in `action` mode (the dynamics drift, whose
+    observation groups are expected to part)."""
+    if row.get("mode", "action") == "pose":
+        return bool(row["ok"])
+    return not action_gaps_over_tolerance(row)
+
+
 def run_cases(hdsac: str, seeds: Sequence[int], cases: Sequence[str], steps: int,
               traffic_density: Optional[float] = None, keep: Optional[str] = None,
               modes: Sequence[str] = MODES) -> List[dict]:
@@ -627,7 +643,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump(dict(rows=rows, case_maxima=case_maxima(rows)), f)
-    return 0 if all(r["ok"] for r in rows) else 1
+    return 0 if all(holds(r) for r in rows) else 1
 
 
 if __name__ == "__main__":

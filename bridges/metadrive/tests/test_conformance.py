@@ -79,9 +79,7 @@ def test_same_actions_keep_the_physics_slice_tolerances(rows):
     for r in rows:
         if r["mode"] != "action":
             continue
-        for k, tol in zip(("position_m", "heading_rad", "speed_kmh"), C.ACTION_TOLERANCE[r["case"]]):
-            if r["pose"][k]["max"] > tol:
-                bad.append(f"{_where(r)}: {k} {r['pose'][k]['max']:.3f} over {tol}")
+        bad += [f"{_where(r)}: {gap}" for gap in C.action_gaps_over_tolerance(r)]
     assert not bad, "\n" + C.summary_table(rows) + "\n" + "\n".join(bad)
 
 
