@@ -9,12 +9,17 @@ use serde_json::Value;
 
 // Test helpers: failing to start the binary or parse its output is a test failure.
 #[allow(clippy::expect_used)]
-fn hdsac(dir: &Path, args: &[&str]) -> Output {
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+fn run_hdsac(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hdsac"))
         .current_dir(dir)
         .args(args)
         .output()
-        .expect("run hdsac");
+        .expect("run hdsac")
+}
+
+/// `hdsac args` in `dir`, which must succeed.
+fn hdsac(dir: &Path, args: &[&str]) -> Output {
+    let o = run_hdsac(dir, args);
     assert!(
         o.status.success(),
         "hdsac {args:?} failed: {}",
@@ -178,13 +183,9 @@ fn record_one(dir: &Path, name: &str, seed: &str) {
     );
 }
 
-#[allow(clippy::expect_used)]
+/// `hdsac args` in `dir`, which must fail.
 fn hdsac_failing(dir: &Path, args: &[&str]) -> Output {
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .current_dir(dir)
-        .args(args)
-        .output()
-        .expect("run hdsac");
+    let o = run_hdsac(dir, args);
     assert!(!o.status.success(), "hdsac {args:?} succeeded");
     o
 }

@@ -2,7 +2,7 @@
 //! replay table written with the dataset crate (the table format is tested there; here the
 //! commands are).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use hdsac_dataset::table::{NewRecording, RecordingProvenance, write_table};
@@ -28,8 +28,6 @@ fn ok(o: &Output) -> String {
 
 /// A table of `episodes` x 40 transitions with `obs_dim` observations; in every other step a
 /// human intervened with the action (0.5, 0.5) where the novice did (-0.5, -0.5).
-// A test fixture: failing to write it is a test failure.
-#[allow(clippy::unwrap_used)]
 fn synthetic_table(dir: &Path, obs_dim: usize, episodes: u64) {
     let dims = Dims {
         obs: obs_dim,
@@ -77,15 +75,36 @@ fn synthetic_table(dir: &Path, obs_dim: usize, episodes: u64) {
         successes: 0,
         issues: 0,
     };
+    write_recording(dir, &provenance, &cols);
+}
+
+/// Writes a table at `dir` holding `columns` as its one recording, `provenance`.
+// A test fixture: failing to write it is a test failure.
+#[allow(clippy::unwrap_used)]
+fn write_recording(dir: &Path, provenance: &RecordingProvenance, columns: &TransitionColumns) {
     write_table(
         dir,
-        dims,
+        columns.dims(),
         &[NewRecording {
-            provenance: &provenance,
-            columns: &cols,
+            provenance,
+            columns,
         }],
     )
     .unwrap();
+}
+
+/// `hdsac train --algo bc` for 5 steps on a 2-episode [`synthetic_table`] with `obs_dim`
+/// observations, both in `dir`; returns the run directory.
+// A test fixture: a path that is not UTF-8 is a test failure.
+#[allow(clippy::unwrap_used)]
+fn bc_run(dir: &Path, obs_dim: usize) -> PathBuf {
+    let (table, run) = (dir.join("replay"), dir.join("run"));
+    synthetic_table(&table, obs_dim, 2);
+    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
+    ok(&hdsac(&[
+        "train", "--algo", "bc", "--replay", t, "--steps", "5", "-o", r, "--json",
+    ]));
+    run
 }
 
 #[test]
@@ -257,13 +276,8 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
 #[test]
 fn eval_refuses_a_policy_of_other_dimensions_and_a_missing_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
-    let table = tmp.path().join("replay");
-    let run = tmp.path().join("run");
-    synthetic_table(&table, 7, 2);
-    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
-    ok(&hdsac(&[
-        "train", "--algo", "bc", "--replay", t, "--steps", "5", "-o", r, "--json",
-    ]));
+    let run = bc_run(tmp.path(), 7);
+    let r = run.to_str().unwrap();
 
     let o = hdsac(&["eval", "--ckpt", r, "--episodes", "1"]);
     assert!(!o.status.success());
@@ -323,13 +337,8 @@ fn train_refuses_unknown_algorithms_and_config_typos() {
 #[test]
 fn eval_drives_each_seed_once_by_default_and_refuses_repeats_of_a_deterministic_policy() {
     let tmp = tempfile::tempdir().unwrap();
-    let table = tmp.path().join("replay");
-    let run = tmp.path().join("run");
-    synthetic_table(&table, 259, 2);
-    let (t, r) = (table.to_str().unwrap(), run.to_str().unwrap());
-    ok(&hdsac(&[
-        "train", "--algo", "bc", "--replay", t, "--steps", "5", "-o", r, "--json",
-    ]));
+    let run = bc_run(tmp.path(), 259);
+    let r = run.to_str().unwrap();
 
     // No --episodes: one episode per seed of --scenarios (3 here; 10 on `test`).
     let table = ok(&hdsac(&[
@@ -420,15 +429,7 @@ fn table_with_one_infinite_reward(dir: &Path) {
         blake3: "poisoned".into(),
         ..info.recordings[0].clone()
     };
-    write_table(
-        dir,
-        cols.dims(),
-        &[NewRecording {
-            provenance: &provenance,
-            columns: &cols,
-        }],
-    )
-    .unwrap();
+    write_recording(dir, &provenance, &cols);
 }
 
 #[test]

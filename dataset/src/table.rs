@@ -336,9 +336,7 @@ fn recover_locked(dir: &Path) -> Result<(), TableError> {
 /// The shared lock of a reader of `dir`, after finishing a swap a crash interrupted; `None`
 /// when there is nothing to read (or the lock file cannot be made: read-only).
 fn read_lock(dir: &Path, on_wait: &mut dyn FnMut(&Path)) -> Result<Option<TableLock>, TableError> {
-    if sibling(dir, "old").exists() {
-        recover(dir)?;
-    }
+    recover(dir)?;
     if !dir.exists() {
         return Ok(None);
     }
@@ -890,6 +888,17 @@ mod tests {
         c
     }
 
+    /// One recording to write: `provenance`'s `columns`.
+    fn one<'a>(
+        provenance: &'a RecordingProvenance,
+        columns: &'a TransitionColumns,
+    ) -> [NewRecording<'a>; 1] {
+        [NewRecording {
+            provenance,
+            columns,
+        }]
+    }
+
     fn prov(hash: &str, c: &TransitionColumns) -> RecordingProvenance {
         RecordingProvenance {
             file_name: format!("{hash}.mcap"),
@@ -909,15 +918,7 @@ mod tests {
         let dir = tmp.path().join("table");
         let c = rows(70_000, 1);
         let p = prov("aa", &c);
-        let out = write_table(
-            &dir,
-            c.dims(),
-            &[NewRecording {
-                provenance: &p,
-                columns: &c,
-            }],
-        )
-        .expect("write");
+        let out = write_table(&dir, c.dims(), &one(&p, &c)).expect("write");
         assert_eq!(out.info.counts.transitions, 70_000);
         let (info, back) = read_table(&dir).expect("read");
         assert_eq!(info, out.info);
@@ -990,38 +991,14 @@ mod tests {
             let dir = tmp.path().join("t");
             let (a, b) = (rows(10, 1), rows(20, 2));
             let (pa, pb) = (prov("aa", &a), prov("bb", &b));
-            append_table(
-                &dir,
-                a.dims(),
-                &[NewRecording {
-                    provenance: &pa,
-                    columns: &a,
-                }],
-            )
-            .expect("first");
-            let err = append_table_failing_at(
-                &dir,
-                a.dims(),
-                &[NewRecording {
-                    provenance: &pb,
-                    columns: &b,
-                }],
-                Some(fail),
-            );
+            append_table(&dir, a.dims(), &one(&pa, &a)).expect("first");
+            let err = append_table_failing_at(&dir, a.dims(), &one(&pb, &b), Some(fail));
             assert!(matches!(err, Err(TableError::Injected(f)) if f == fail));
             let (info, back) = read_table(&dir).expect("old table readable");
             assert_eq!(back, a, "{fail:?}");
             assert_eq!(info.recordings.len(), 1);
             // The interrupted append can simply be run again.
-            append_table(
-                &dir,
-                a.dims(),
-                &[NewRecording {
-                    provenance: &pb,
-                    columns: &b,
-                }],
-            )
-            .expect("retry");
+            append_table(&dir, a.dims(), &one(&pb, &b)).expect("retry");
             assert_eq!(read_table(&dir).expect("read").1.len(), 30);
         }
     }
@@ -1040,17 +1017,7 @@ mod tests {
         std::thread::scope(|s| {
             for (p, c) in &recordings {
                 let dir = &dir;
-                s.spawn(move || {
-                    append_table(
-                        dir,
-                        c.dims(),
-                        &[NewRecording {
-                            provenance: p,
-                            columns: c,
-                        }],
-                    )
-                    .expect("append")
-                });
+                s.spawn(move || append_table(dir, c.dims(), &one(p, c)).expect("append"));
             }
         });
         let (info, back) = read_table(&dir).expect("read");
@@ -1075,10 +1042,7 @@ mod tests {
                 write_table_with(
                     &dir,
                     b.dims(),
-                    &[NewRecording {
-                        provenance: &pb,
-                        columns: &b,
-                    }],
+                    &one(&pb, &b),
                     WriteMode::Append,
                     &mut |lock: &Path| {
                         let _ = tx.send(lock.to_owned());
@@ -1093,17 +1057,8 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_millis(100));
             assert!(!writer.is_finished());
             // The holder commits first (as another ingest would), then lets go.
-            write_locked(
-                &dir,
-                a.dims(),
-                &[NewRecording {
-                    provenance: &pa,
-                    columns: &a,
-                }],
-                WriteMode::Append,
-                None,
-            )
-            .expect("first writer");
+            write_locked(&dir, a.dims(), &one(&pa, &a), WriteMode::Append, None)
+                .expect("first writer");
             drop(held);
             let outcome = writer.join().expect("thread").expect("second writer");
             assert_eq!(outcome.info.counts.recordings, 2);
@@ -1115,10 +1070,7 @@ mod tests {
         let err = write_table_with(
             &dir,
             a.dims(),
-            &[NewRecording {
-                provenance: &prov("cc", &a),
-                columns: &a,
-            }],
+            &one(&prov("cc", &a), &a),
             WriteMode::Create,
             &mut |_| {},
         );
@@ -1131,15 +1083,7 @@ mod tests {
         let dir = tmp.path().join("t");
         let a = rows(10, 1);
         let pa = prov("aa", &a);
-        append_table(
-            &dir,
-            a.dims(),
-            &[NewRecording {
-                provenance: &pa,
-                columns: &a,
-            }],
-        )
-        .expect("write");
+        append_table(&dir, a.dims(), &one(&pa, &a)).expect("write");
         // A writer between its two renames (the old version aside, the new not yet in).
         let held = TableLock::exclusive(&dir, &mut |_| {}).expect("lock");
         let backup = sibling(&dir, "old");
@@ -1162,15 +1106,7 @@ mod tests {
         let dir = tmp.path().join("t");
         let a = rows(3, 1);
         let pa = prov("aa", &a);
-        write_table(
-            &dir,
-            a.dims(),
-            &[NewRecording {
-                provenance: &pa,
-                columns: &a,
-            }],
-        )
-        .expect("write");
+        write_table(&dir, a.dims(), &one(&pa, &a)).expect("write");
         let path = dir.join(INFO_FILE);
         let text = fs::read_to_string(&path).expect("info");
         let newer = text.replace(&format!("\"{TABLE_FORMAT_VERSION}\""), "\"2.0\"");
@@ -1197,26 +1133,11 @@ mod tests {
         let dir = tmp.path().join("t");
         let a = rows(3, 1);
         let pa = prov("aa", &a);
-        append_table(
-            &dir,
-            a.dims(),
-            &[NewRecording {
-                provenance: &pa,
-                columns: &a,
-            }],
-        )
-        .expect("write");
+        append_table(&dir, a.dims(), &one(&pa, &a)).expect("write");
         let other = Dims { obs: 4, action: 2 };
         let c = TransitionColumns::new(other);
         let pc = prov("cc", &c);
-        let err = append_table(
-            &dir,
-            other,
-            &[NewRecording {
-                provenance: &pc,
-                columns: &c,
-            }],
-        );
+        let err = append_table(&dir, other, &one(&pc, &c));
         assert!(matches!(err, Err(TableError::DimsMismatch { .. })));
     }
 }

@@ -59,6 +59,18 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
+impl TrainArgs {
+    /// The run's checkpoint directory under `--out`.
+    fn checkpoint_dir(&self) -> PathBuf {
+        self.out.join("checkpoint")
+    }
+
+    /// The run's metric log under `--out`.
+    fn metrics_csv(&self) -> PathBuf {
+        self.out.join("metrics.csv")
+    }
+}
+
 /// `[train]` section of the config file; command-line flags win over it.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -201,7 +213,7 @@ fn open_algorithm(
     dims: hdsac_dataset::Dims,
 ) -> Result<(Box<dyn Algorithm + Send>, MetricLog)> {
     let kind = set.kind;
-    let ckpt_dir = args.out.join("checkpoint");
+    let ckpt_dir = args.checkpoint_dir();
     if args.resume {
         let (algo, manifest) = registry::from_checkpoint(&ckpt_dir)
             .with_context(|| format!("resuming from {}", ckpt_dir.display()))?;
@@ -213,7 +225,7 @@ fn open_algorithm(
                 manifest.algorithm
             );
         }
-        let log = MetricLog::read_csv(&args.out.join("metrics.csv"))?.truncated_to(algo.steps());
+        let log = MetricLog::read_csv(&args.metrics_csv())?.truncated_to(algo.steps());
         return Ok((algo, log));
     }
     if ckpt_dir.join("manifest.json").exists() {
@@ -288,7 +300,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     )?;
     let wall = started.elapsed().as_secs_f64();
     log.close_window(algo.steps());
-    log.write_csv(&args.out.join("metrics.csv"))?;
+    log.write_csv(&args.metrics_csv())?;
     log.write_parquet(&args.out.join("metrics.parquet"))?;
     if log.rows().is_empty() {
         eprintln!("no metrics were logged (no steps taken): curves not drawn");
@@ -328,8 +340,7 @@ fn train_loop(
     log: &mut MetricLog,
     provenance: &[String],
 ) -> Result<u64> {
-    let ckpt_dir = args.out.join("checkpoint");
-    let metrics_csv = args.out.join("metrics.csv");
+    let (ckpt_dir, metrics_csv) = (args.checkpoint_dir(), args.metrics_csv());
     let start_step = algo.steps();
     let todo = args.steps.saturating_sub(start_step);
     let bar = progress(todo, "train", args.json);

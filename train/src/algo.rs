@@ -555,6 +555,42 @@ impl ConfigCheck {
         }
     }
 
+    /// What every actor-critic here checks first: its networks ([`Self::hidden`]), `gamma`
+    /// and `tau`.
+    pub(crate) fn networks_and_discount(
+        &self,
+        hidden: &[usize],
+        gamma: f32,
+        tau: f32,
+    ) -> Result<(), ConfigError> {
+        self.hidden(hidden)?;
+        self.float("gamma", gamma, Self::GAMMA)?;
+        self.float("tau", tau, Self::TAU)
+    }
+
+    /// SAC's three learning rates, `lr_critic`, `lr_policy` and `lr_alpha`, in [`Self::LR`].
+    pub(crate) fn sac_learning_rates(
+        &self,
+        lr_critic: f32,
+        lr_policy: f32,
+        lr_alpha: f32,
+    ) -> Result<(), ConfigError> {
+        self.float("lr_critic", lr_critic, Self::LR)?;
+        self.float("lr_policy", lr_policy, Self::LR)?;
+        self.float("lr_alpha", lr_alpha, Self::LR)
+    }
+
+    /// SAC's temperature: `initial_log_alpha` in [`Self::LOG_ALPHA`], `target_entropy` absent
+    /// or in [`Self::TARGET_ENTROPY`].
+    pub(crate) fn temperature(
+        &self,
+        initial_log_alpha: f32,
+        target_entropy: Option<f32>,
+    ) -> Result<(), ConfigError> {
+        self.float("initial_log_alpha", initial_log_alpha, Self::LOG_ALPHA)?;
+        self.opt_float("target_entropy", target_entropy, Self::TARGET_ENTROPY)
+    }
+
     /// `log_std_min <= log_std_max`, both in [`Self::LOG_STD`].
     pub(crate) fn log_std(&self, min: f32, max: f32) -> Result<(), ConfigError> {
         self.float("log_std_min", min, Self::LOG_STD)?;

@@ -148,22 +148,9 @@ impl SacConfig {
         let c = ConfigCheck {
             algorithm: if self.cql_weight > 0.0 { "cql" } else { "sac" },
         };
-        c.hidden(&self.hidden)?;
-        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
-        c.float("tau", self.tau, ConfigCheck::TAU)?;
-        c.float("lr_critic", self.lr_critic, ConfigCheck::LR)?;
-        c.float("lr_policy", self.lr_policy, ConfigCheck::LR)?;
-        c.float("lr_alpha", self.lr_alpha, ConfigCheck::LR)?;
-        c.float(
-            "initial_log_alpha",
-            self.initial_log_alpha,
-            ConfigCheck::LOG_ALPHA,
-        )?;
-        c.opt_float(
-            "target_entropy",
-            self.target_entropy,
-            ConfigCheck::TARGET_ENTROPY,
-        )?;
+        c.networks_and_discount(&self.hidden, self.gamma, self.tau)?;
+        c.sac_learning_rates(self.lr_critic, self.lr_policy, self.lr_alpha)?;
+        c.temperature(self.initial_log_alpha, self.target_entropy)?;
         c.log_std(self.log_std_min, self.log_std_max)?;
         c.batch(self.batch)?;
         c.float("cql_weight", self.cql_weight, ConfigCheck::WEIGHT)?;
@@ -545,9 +532,7 @@ impl PvpConfig {
     /// [`ConfigError::OutOfRange`] for the first field outside its range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let c = ConfigCheck { algorithm: "pvp" };
-        c.hidden(&self.hidden)?;
-        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
-        c.float("tau", self.tau, ConfigCheck::TAU)?;
+        c.networks_and_discount(&self.hidden, self.gamma, self.tau)?;
         c.float("lr", self.lr, ConfigCheck::LR)?;
         c.int("policy_delay", self.policy_delay, ConfigCheck::POLICY_DELAY)?;
         c.float("target_noise", self.target_noise, ConfigCheck::ACTION_NOISE)?;

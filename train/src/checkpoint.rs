@@ -126,14 +126,17 @@ fn sync_parent(path: &Path) -> Result<(), CheckpointError> {
     };
     // Directories cannot be opened for syncing everywhere (Windows): there the rename is what
     // the platform offers.
-    match std::fs::File::open(dir) {
-        Ok(d) => match d.sync_all() {
-            Ok(()) => Ok(()),
-            Err(e) if cfg!(unix) => Err(io_err(dir)(e)),
-            Err(_) => Ok(()),
-        },
+    match std::fs::File::open(dir).and_then(|d| d.sync_all()) {
         Err(e) if cfg!(unix) => Err(io_err(dir)(e)),
-        Err(_) => Ok(()),
+        _ => Ok(()),
+    }
+}
+
+/// Removes `path`; one that is not there is no error.
+fn remove_if_present(path: &Path) -> Result<(), CheckpointError> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_err(path)(e)),
+        _ => Ok(()),
     }
 }
 
@@ -274,7 +277,6 @@ pub fn save_checkpoint_stopping_at(
     let bytes = weights_bytes(&state, Some(meta))?;
     let (hash, size) = fingerprint(&bytes);
     let wpath = dir.join(WEIGHTS_FILE);
-    let prev = dir.join(PREVIOUS_WEIGHTS_FILE);
     let tmp = write_synced_tmp(&wpath, &bytes)?;
     keep_committed_weights(dir)?;
     std::fs::rename(&tmp, &wpath).map_err(io_err(&wpath))?;
@@ -297,10 +299,8 @@ pub fn save_checkpoint_stopping_at(
     let json = serde_json::to_vec_pretty(&manifest)?;
     write_atomic(&dir.join(MANIFEST_FILE), &json)?;
     // Committed: the previous weights are no longer named by anything.
-    match std::fs::remove_file(&prev) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_err(&prev)(e)),
-        _ => Ok(manifest),
-    }
+    remove_if_present(&dir.join(PREVIOUS_WEIGHTS_FILE))?;
+    Ok(manifest)
 }
 
 /// Before a save replaces `weights.safetensors`: makes sure the weights the current manifest
@@ -323,10 +323,7 @@ fn keep_committed_weights(dir: &Path) -> Result<(), CheckpointError> {
         // Not what the manifest commits: the kept previous weights are (or nothing is).
         return Ok(());
     }
-    match std::fs::remove_file(&prev) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_err(&prev)(e)),
-        _ => {}
-    }
+    remove_if_present(&prev)?;
     if std::fs::hard_link(&wpath, &prev).is_err() {
         std::fs::write(&prev, &current).map_err(io_err(&prev))?;
     }
@@ -345,14 +342,13 @@ fn committed_weights(dir: &Path, manifest: &Manifest) -> Result<Vec<u8>, Checkpo
     let expected_bytes = manifest.weights_bytes;
     let matches = |b: &[u8]| {
         let (hash, size) = fingerprint(b);
-        (&hash == expected && expected_bytes.is_none_or(|n| n == size)).then_some(hash)
+        &hash == expected && expected_bytes.is_none_or(|n| n == size)
     };
-    if matches(&bytes).is_some() {
+    if matches(&bytes) {
         return Ok(bytes);
     }
-    let prev = dir.join(PREVIOUS_WEIGHTS_FILE);
-    if let Ok(old) = std::fs::read(&prev)
-        && matches(&old).is_some()
+    if let Ok(old) = std::fs::read(dir.join(PREVIOUS_WEIGHTS_FILE))
+        && matches(&old)
     {
         return Ok(old);
     }

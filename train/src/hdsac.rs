@@ -55,10 +55,14 @@ impl Preset {
 impl std::str::FromStr for Preset {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let name = s.trim().to_ascii_lowercase();
         Self::ALL
             .into_iter()
-            .find(|p| p.name() == s.trim().to_ascii_lowercase())
-            .ok_or_else(|| format!("unknown preset {s:?} (known: default, paper)"))
+            .find(|p| p.name() == name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown preset {s:?} (known: {})", known.join(", "))
+            })
     }
 }
 
@@ -265,23 +269,10 @@ impl HdsacConfig {
         let c = ConfigCheck {
             algorithm: if self.proxy_values { "hdsac" } else { "dsac" },
         };
-        c.hidden(&self.hidden)?;
-        c.float("gamma", self.gamma, ConfigCheck::GAMMA)?;
-        c.float("tau", self.tau, ConfigCheck::TAU)?;
-        c.float("lr_critic", self.lr_critic, ConfigCheck::LR)?;
-        c.float("lr_policy", self.lr_policy, ConfigCheck::LR)?;
-        c.float("lr_alpha", self.lr_alpha, ConfigCheck::LR)?;
+        c.networks_and_discount(&self.hidden, self.gamma, self.tau)?;
+        c.sac_learning_rates(self.lr_critic, self.lr_policy, self.lr_alpha)?;
         c.int("policy_delay", self.policy_delay, ConfigCheck::POLICY_DELAY)?;
-        c.float(
-            "initial_log_alpha",
-            self.initial_log_alpha,
-            ConfigCheck::LOG_ALPHA,
-        )?;
-        c.opt_float(
-            "target_entropy",
-            self.target_entropy,
-            ConfigCheck::TARGET_ENTROPY,
-        )?;
+        c.temperature(self.initial_log_alpha, self.target_entropy)?;
         c.float("proxy_bound", self.proxy_bound, ConfigCheck::BOUND)?;
         c.float("variance_b", self.variance_b, Range::closed(0.0, 1e6))?;
         let clip = Range::closed(0.0, 1e3);
@@ -610,6 +601,12 @@ impl Hdsac {
         }
     }
 
+    /// Whether update number `step` (counted from 0) also steps the policy, the temperature and
+    /// the targets: every `policy_delay`th.
+    fn is_policy_step(&self, step: u64) -> bool {
+        step.is_multiple_of(self.cfg.policy_delay.max(1))
+    }
+
     /// The standard-normal draws the next `updates` calls of [`Algorithm::update`] on
     /// `rows`-row batches will take from this learner's stream, in the order they take them,
     /// computed on a copy of the stream (this learner is left as it is). For reference tests
@@ -636,8 +633,7 @@ impl Hdsac {
                 };
                 let target_policy = draw(rows * ad);
                 let target_z = draw(rows);
-                let policy_step = (self.steps + i).is_multiple_of(self.cfg.policy_delay.max(1));
-                let policy = if policy_step {
+                let policy = if self.is_policy_step(self.steps + i) {
                     draw(rows * ad)
                 } else {
                     Vec::new()
@@ -1056,7 +1052,7 @@ impl Algorithm for Hdsac {
         self.compute_targets(b);
         self.critic_steps(b, &mut m);
         self.sigma_bar_init = true;
-        let policy = self.steps.is_multiple_of(self.cfg.policy_delay.max(1));
+        let policy = self.is_policy_step(self.steps);
         if policy {
             let mean_logp = self.policy_step(b, &mut m);
             let target_entropy = self

@@ -12,6 +12,9 @@ use hdsac_train::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+use common::toy_row;
+
 const D: Dims = Dims { obs: 4, action: 2 };
 const SPLIT: BatchSplit = BatchSplit {
     human: 16,
@@ -35,18 +38,10 @@ fn toy(rows: usize, seed: u64) -> ReplayBuffers {
         let ah = expert(&obs);
         let human = i % 2 == 0;
         b.push(&TransitionRef {
-            obs: &obs,
-            next_obs: &next,
-            action_novice: &an,
-            action_human: &ah,
-            has_human: human,
-            action_behavior: if human { &ah } else { &an },
-            takeover: human,
             takeover_start: i % 10 == 0,
             reward: -(an[0] - ah[0]).abs(),
-            cost: 0.0,
             terminated: i % 50 == 49,
-            truncated: false,
+            ..toy_row(&obs, &next, &an, &ah, human)
         })
         .unwrap();
     }

@@ -11,6 +11,9 @@ use hdsac_train::{Hdsac, HdsacConfig, train_offline};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+use common::toy_row;
+
 const D: Dims = Dims { obs: 4, action: 2 };
 
 /// The default preset on small networks, without its BC term and lidar pooling: the toy
@@ -49,18 +52,9 @@ fn toy_buffers(rows: usize, seed: u64, interventions: bool) -> ReplayBuffers {
         let ah = expert(&obs);
         let human = interventions && i % 2 == 0;
         b.push(&TransitionRef {
-            obs: &obs,
-            next_obs: &next,
-            action_novice: &an,
-            action_human: &ah,
-            has_human: human,
-            action_behavior: if human { &ah } else { &an },
-            takeover: human,
-            takeover_start: false,
             reward: rng.random_range(-1.0..1.0),
-            cost: 0.0,
             terminated: i % 50 == 49,
-            truncated: false,
+            ..toy_row(&obs, &next, &an, &ah, human)
         })
         .unwrap();
     }

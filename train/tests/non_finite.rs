@@ -8,6 +8,9 @@ use hdsac_train::{AlgoKind, TrainError, build, train_offline};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+use common::toy_row;
+
 const D: Dims = Dims { obs: 4, action: 2 };
 
 /// Rows with interventions on every other one; `reward` and `obs_scale` poison them.
@@ -25,18 +28,8 @@ fn buffers(rows: usize, reward: f32, obs_scale: f32) -> ReplayBuffers {
         let ah = [0.5, -0.5];
         let human = i % 2 == 0;
         b.push(&TransitionRef {
-            obs: &obs,
-            next_obs: &next,
-            action_novice: &an,
-            action_human: &ah,
-            has_human: human,
-            action_behavior: if human { &ah } else { &an },
-            takeover: human,
-            takeover_start: false,
             reward,
-            cost: 0.0,
-            terminated: false,
-            truncated: false,
+            ..toy_row(&obs, &next, &an, &ah, human)
         })
         .unwrap();
     }
