@@ -52,7 +52,7 @@ impl EnvArgs {
     /// # Errors
     /// As [`EnvArgs::config`].
     pub fn horizon(&self) -> anyhow::Result<u32> {
-        Ok(self.config()?.horizon.unwrap_or(DEFAULT_HORIZON))
+        Ok(hdsac_online::metadrive::horizon(&self.config()?))
     }
 
     /// The native simulator on generated maps with these options.
@@ -63,9 +63,6 @@ impl EnvArgs {
         Env::generated(self.config()?).context("building the simulator")
     }
 }
-
-/// SafeMetaDriveEnv's horizon, used where a config leaves it unset.
-const DEFAULT_HORIZON: u32 = 1000;
 
 /// Reads the `[env]` table of a session file, or a file whose top level is that table.
 fn read_env_config(path: &Path) -> anyhow::Result<EnvConfig> {

@@ -8,7 +8,6 @@ pub mod logging;
 pub mod metrics;
 pub mod online_figures;
 pub mod plot;
-pub mod policy_driver;
 pub mod render;
 pub mod report;
 pub mod sim_record;

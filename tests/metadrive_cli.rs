@@ -10,9 +10,9 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use hdsac::cmd::metadrive::{Bridge, METADRIVE_DIMS, initial_policy_path, worker_command};
 use hdsac_online::config::ActorPlacement;
 use hdsac_online::fleet::WorkerSpec;
+use hdsac_online::metadrive::{Bridge, METADRIVE_DIMS, initial_policy_path, worker_command};
 use hdsac_online::session::{build_algorithm, prepare_onboard};
 use hdsac_online::{SessionAlgo, SessionConfig, run_session};
 

@@ -1,11 +1,33 @@
 //! End-to-end test of `hdsac online` through the binary: a short session with a tiny network.
 
+// Test helpers: a failure to run or read is a test failure.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Output};
+
+/// `hdsac online ARGS [--config CONFIG] -o OUT`, run to its end.
+fn online(args: &[&str], config: Option<&Path>, out: &Path) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hdsac"));
+    c.arg("online").args(args);
+    if let Some(config) = config {
+        c.arg("--config").arg(config);
+    }
+    c.arg("-o").arg(out).output().unwrap()
+}
+
+/// The one JSON object a `--json` run printed, after checking that it succeeded.
+fn printed_json(o: &Output) -> serde_json::Value {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap()
+}
+
+/// A JSON file (`summary.json`, a checkpoint's `manifest.json`).
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
 
 /// The scenario seeds of the episodes a recording starts, in order.
-// A test helper: an unreadable recording is a test failure.
-#[allow(clippy::unwrap_used)]
 fn episode_seeds(recording: &Path) -> Vec<u64> {
     use hdsac_ingest::{DecoderRegistry, ReadLimits, StreamMessage, scan};
     use hdsac_schemas::v1;
@@ -67,14 +89,11 @@ batch = { human = 16, novice = 16 }
     )
     .unwrap();
     let out = dir.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "200", "--eval-episodes", "1", "--json"])
-        .arg("--config")
-        .arg(&session)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = online(
+        &["--steps", "200", "--eval-episodes", "1", "--json"],
+        Some(&session),
+        &out,
+    );
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     let text = String::from_utf8_lossy(&o.stdout);
@@ -156,9 +175,7 @@ batch = { human = 16, novice = 16 }
     assert!(back.algo.contains_key("proxy_bound"), "{used}");
     // ... with the values the session trained with, the live defaults included (a rerun from
     // this file trains the same way).
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("checkpoint/manifest.json")).unwrap())
-            .unwrap();
+    let manifest = read_json(&out.join("checkpoint/manifest.json"));
     for lr_alpha in [&back.algo["lr_alpha"], &manifest["config"]["lr_alpha"]] {
         let a = lr_alpha.as_f64().unwrap();
         assert!((a - 5e-3).abs() < 1e-8, "{a}: {used}");
@@ -171,65 +188,48 @@ batch = { human = 16, novice = 16 }
     let plain = dir.path().join("plain.toml");
     std::fs::write(&plain, "[learner]\nwarmup = 20\n[env]\nhorizon = 50\n").unwrap();
     let out2 = dir.path().join("run2");
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
+    let init = out.to_str().unwrap();
+    let o = online(
+        &[
             "--steps",
             "40",
             "--eval-episodes",
             "0",
             "--json",
             "--init",
-        ])
-        .arg(&out)
-        .arg("--config")
-        .arg(&plain)
-        .arg("-o")
-        .arg(&out2)
-        .output()
-        .unwrap();
+            init,
+        ],
+        Some(&plain),
+        &out2,
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out2.join("checkpoint/manifest.json")).unwrap())
-            .unwrap();
+    let manifest = read_json(&out2.join("checkpoint/manifest.json"));
     assert_eq!(manifest["config"]["hidden"], serde_json::json!([32, 32]));
     // ... and refuses [algo] overrides it would silently ignore.
-    let refused = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "10", "--init"])
-        .arg(&out)
-        .arg("--config")
-        .arg(&session)
-        .arg("-o")
-        .arg(dir.path().join("run3"))
-        .output()
-        .unwrap();
+    let refused = online(
+        &["--steps", "10", "--init", init],
+        Some(&session),
+        &dir.path().join("run3"),
+    );
     assert!(!refused.status.success());
 
     // --resume continues the run: 200 -> 260 steps, the table gains the new recording, the
     // learner carries on from its checkpoint's counters.
-    let steps_before = serde_json::from_slice::<serde_json::Value>(
-        &std::fs::read(out.join("checkpoint/manifest.json")).unwrap(),
-    )
-    .unwrap()["state"]["steps"]
+    let steps_before = read_json(&out.join("checkpoint/manifest.json"))["state"]["steps"]
         .as_u64()
         .unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
+    let v = printed_json(&online(
+        &[
             "--resume",
             "--steps",
             "260",
             "--eval-episodes",
             "0",
             "--json",
-            "-o",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        ],
+        None,
+        &out,
+    ));
     assert_eq!(v["total_steps"], 260);
     assert!(v["human_steps"].as_u64().unwrap() >= human);
     let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
@@ -249,9 +249,7 @@ batch = { human = 16, novice = 16 }
         100 + first.len() as u64 % 20,
         "{first:?} then {resumed:?}"
     );
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("checkpoint/manifest.json")).unwrap())
-            .unwrap();
+    let manifest = read_json(&out.join("checkpoint/manifest.json"));
     // 30 more updates at 0.5 per transition.
     assert_eq!(
         manifest["state"]["steps"].as_u64().unwrap(),
@@ -259,11 +257,7 @@ batch = { human = 16, novice = 16 }
     );
 
     // The same output directory is refused rather than overwritten.
-    let again = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "10", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let again = online(&["--steps", "10"], None, &out);
     assert!(!again.status.success());
 }
 
@@ -341,11 +335,11 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
     assert!(!bad.status.success());
 
     // The native vehicle has no onboard actor.
-    let native = Command::new(hdsac)
-        .args(["online", "--actor", "onboard", "--steps", "10", "-o"])
-        .arg(dir.path().join("native"))
-        .output()
-        .unwrap();
+    let native = online(
+        &["--actor", "onboard", "--steps", "10"],
+        None,
+        &dir.path().join("native"),
+    );
     assert!(!native.status.success());
     assert!(
         String::from_utf8_lossy(&native.stderr).contains("no onboard"),
@@ -361,20 +355,11 @@ fn policy_init_and_act_and_onboard_refused_for_the_native_vehicle() {
         "[env]\nhorizon = 50\ntraffic_density = 0.1\nmax_speed_kmh = 35.0\n",
     )
     .unwrap();
-    let refused = Command::new(hdsac)
-        .args([
-            "online",
-            "--vehicle",
-            "metadrive",
-            "--steps",
-            "10",
-            "--config",
-        ])
-        .arg(&capped)
-        .arg("-o")
-        .arg(dir.path().join("md"))
-        .output()
-        .unwrap();
+    let refused = online(
+        &["--vehicle", "metadrive", "--steps", "10"],
+        Some(&capped),
+        &dir.path().join("md"),
+    );
     let said = String::from_utf8_lossy(&refused.stderr);
     assert!(
         !refused.status.success() && said.contains("only `horizon`, `traffic_density`"),
@@ -389,14 +374,11 @@ fn the_example_session_file_of_the_report_is_accepted_whole() {
     let dir = tempfile::tempdir().unwrap();
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/examples/session-50k.toml");
     let out = dir.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "30", "--eval-episodes", "0", "--json"])
-        .arg("--config")
-        .arg(&example)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = online(
+        &["--steps", "30", "--eval-episodes", "0", "--json"],
+        Some(&example),
+        &out,
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let used = std::fs::read_to_string(out.join("config.toml")).unwrap();
     for line in [
@@ -433,20 +415,11 @@ fn an_evaluation_that_did_not_run_is_null_never_zero() {
     let session = dir.path().join("tiny.toml");
     std::fs::write(&session, TINY).unwrap();
     let out = dir.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
-            "--steps",
-            "30",
-            "--eval-episodes",
-            "0",
-            "--config",
-        ])
-        .arg(&session)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = online(
+        &["--steps", "30", "--eval-episodes", "0"],
+        Some(&session),
+        &out,
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = String::from_utf8_lossy(&o.stdout);
     let row = |name: &str| {
@@ -463,31 +436,25 @@ fn an_evaluation_that_did_not_run_is_null_never_zero() {
     ] {
         assert!(row(name).contains("not run"), "{name}: {table}");
     }
-    let full: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let full = read_json(&out.join("summary.json"));
     for k in ["success_rate", "episodic_return", "episodic_cost"] {
         assert!(full["summary"][k].is_null(), "{k}: {}", full["summary"]);
     }
     assert!(full["eval"].is_null());
 
     // Resumed (reading that summary back), still no evaluation: null on stdout too.
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
+    let v = printed_json(&online(
+        &[
             "--resume",
             "--steps",
             "40",
             "--eval-episodes",
             "0",
             "--json",
-            "-o",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        ],
+        None,
+        &out,
+    ));
     assert_eq!(v["total_steps"], 40);
     for k in ["success_rate", "episodic_return", "episodic_cost"] {
         assert!(v[k].is_null(), "{k}: {v}");
@@ -499,11 +466,7 @@ fn evaluations_of_more_episodes_than_seeds_are_refused_before_the_session() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     // `test` has 10 seeds and the evaluation acts with the policy's mean.
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "30", "--eval-episodes", "11", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = online(&["--steps", "30", "--eval-episodes", "11"], None, &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(
@@ -514,13 +477,7 @@ fn evaluations_of_more_episodes_than_seeds_are_refused_before_the_session() {
     // The same for `[validation] episodes` (default: 50 episodes on its 50 seeds).
     let session = dir.path().join("v.toml");
     std::fs::write(&session, "[validation]\nepisodes = 51\n").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args(["online", "--steps", "30", "--config"])
-        .arg(&session)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = online(&["--steps", "30"], Some(&session), &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("[validation] episodes 51"),
@@ -535,22 +492,8 @@ fn a_failing_worker_is_reported_with_its_log_and_an_unwritable_log_is_refused() 
     let session = dir.path().join("bad-map.toml");
     std::fs::write(&session, format!("{TINY}\n[env.map]\nlane_width = -1.0\n")).unwrap();
     let out = dir.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
-            "--workers",
-            "1",
-            "--steps",
-            "20",
-            "--eval-episodes",
-            "0",
-            "--config",
-        ])
-        .arg(&session)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let one_worker = ["--workers", "1", "--steps", "20", "--eval-episodes", "0"];
+    let o = online(&one_worker, Some(&session), &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     let log = out.join("workers").join("w1.log");
@@ -564,22 +507,7 @@ fn a_failing_worker_is_reported_with_its_log_and_an_unwritable_log_is_refused() 
     let blocked = dir.path().join("blocked");
     std::fs::create_dir_all(&blocked).unwrap();
     std::fs::write(blocked.join("workers"), b"not a folder").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
-        .args([
-            "online",
-            "--workers",
-            "1",
-            "--steps",
-            "20",
-            "--eval-episodes",
-            "0",
-            "--config",
-        ])
-        .arg(&tiny)
-        .arg("-o")
-        .arg(&blocked)
-        .output()
-        .unwrap();
+    let o = online(&one_worker, Some(&tiny), &blocked);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(

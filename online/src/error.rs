@@ -109,26 +109,19 @@ impl<T, E: std::error::Error + Send + Sync + 'static> Context<T> for Result<T, E
     }
 }
 
-impl From<hdsac_train::CheckpointError> for RunError {
-    fn from(e: hdsac_train::CheckpointError) -> Self {
-        Self::Online(e.into())
-    }
+/// `From` for the errors an [`OnlineError`] wraps: each as a [`RunError::Online`].
+macro_rules! via_online_error {
+    ($($e:ty),* $(,)?) => {
+        $(impl From<$e> for RunError {
+            fn from(e: $e) -> Self {
+                Self::Online(e.into())
+            }
+        })*
+    };
 }
 
-impl From<hdsac_train::RegistryError> for RunError {
-    fn from(e: hdsac_train::RegistryError) -> Self {
-        Self::Online(e.into())
-    }
-}
-
-impl From<hdsac_sim::SimError> for RunError {
-    fn from(e: hdsac_sim::SimError) -> Self {
-        Self::Online(e.into())
-    }
-}
-
-impl From<hdsac_schemas::VehicleIdError> for RunError {
-    fn from(e: hdsac_schemas::VehicleIdError) -> Self {
-        Self::Online(e.into())
-    }
-}
+via_online_error!(
+    hdsac_train::CheckpointError,
+    hdsac_sim::SimError,
+    hdsac_schemas::VehicleIdError,
+);

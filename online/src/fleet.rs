@@ -415,18 +415,17 @@ impl Fleet {
                 break;
             }
             if Instant::now() >= until {
-                let logs: Vec<String> = self
+                let logs: String = self
                     .vehicles
                     .iter()
                     .filter(|t| t.descriptor.is_none())
-                    .filter_map(|t| t.summary.log.as_deref())
-                    .map(|log| format!("; {}", crate::workers::log_pointer(log)))
+                    .map(|t| crate::workers::log_suffix(t.summary.log.as_deref()))
                     .collect();
                 return Err(OnlineError::Handshake(format!(
                     "no heartbeat with a stream descriptor from {} within {} ms{}",
                     missing.join(", "),
                     self.cfg.handshake_timeout_ms,
-                    logs.concat()
+                    logs
                 )));
             }
             self.wait(Duration::from_millis(20));
@@ -463,9 +462,7 @@ impl Fleet {
             if let Some(c) = t.child.as_mut()
                 && let Ok(Some(status)) = c.try_wait()
             {
-                let log = t.summary.log.as_deref().map_or_else(String::new, |l| {
-                    format!("; {}", crate::workers::log_pointer(l))
-                });
+                let log = crate::workers::log_suffix(t.summary.log.as_deref());
                 return Err(OnlineError::Handshake(format!(
                     "worker {} exited ({status}) before announcing itself{log}",
                     t.id

@@ -16,13 +16,22 @@ use crate::config::{ActorPlacement, ClockMode, NetConfig};
 use crate::error::{Context, RunError};
 use crate::fleet::WorkerSpec;
 use crate::policy::INITIAL_POLICY_FILE;
-use crate::workers::log_worker_output;
+use crate::workers::{WORKERS_DIR, log_pointer, log_worker_output};
 use crate::{SessionConfig, net};
 
 /// Seeds of the bridge's `train` set (MetaDrive's 100..=119).
 pub const TRAIN_SEEDS: u64 = 20;
 /// Seeds of the bridge's `test` set (MetaDrive's held-out 1000..=1049).
 pub const TEST_SEEDS: u64 = 50;
+
+/// The bridge's episode horizon where `[env] horizon` leaves it unset (SafeMetaDriveEnv's).
+pub const DEFAULT_HORIZON: u32 = 1000;
+
+/// The episode horizon the bridge is told for `env`.
+#[must_use]
+pub fn horizon(env: &hdsac_sim::EnvConfig) -> u32 {
+    env.horizon.unwrap_or(DEFAULT_HORIZON)
+}
 
 /// Observation layout the bridge announces.
 pub const METADRIVE_LAYOUT: &str = "metadrive-259";
@@ -108,7 +117,7 @@ pub const METADRIVE_DIMS: Dims = Dims {
 /// Where a session in `out` writes the initial policy of its onboard actors.
 #[must_use]
 pub fn initial_policy_path(out: &Path) -> PathBuf {
-    out.join("workers").join(INITIAL_POLICY_FILE)
+    out.join(WORKERS_DIR).join(INITIAL_POLICY_FILE)
 }
 
 /// Refuses an `[env]` with values [`worker_command`] does not pass to the bridge (all but the
@@ -155,7 +164,7 @@ pub fn worker_command(
     c.args(["--vehicle-id", spec.vehicle.as_str()])
         .args(["--steps", &spec.steps.to_string()])
         .args(["--scenarios", &bridge_scenarios(cfg.scenarios)])
-        .args(["--horizon", &cfg.env.horizon.unwrap_or(1000).to_string()])
+        .args(["--horizon", &horizon(&cfg.env).to_string()])
         .args(["--traffic-density", &cfg.env.traffic_density.to_string()])
         .args(["--accident-prob", &cfg.env.map.accident_prob.to_string()])
         .args(["--action-deadline-ms", &deadline.to_string()])
@@ -251,7 +260,7 @@ pub fn evaluate(
     if !status.success() {
         return Err(RunError::Failed(format!(
             "the MetaDrive bridge failed ({status}); {}",
-            crate::workers::log_pointer(log)
+            log_pointer(log)
         )));
     }
     actor?;

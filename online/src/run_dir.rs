@@ -28,7 +28,7 @@ use crate::evaluation::{check_episodes, drive_alone, seed_count};
 use crate::fleet::WorkerSpec;
 use crate::learner::Resume;
 use crate::metadrive::{self, Bridge};
-use crate::session::{SessionResult, clone_algorithm, prepare_onboard, run_session};
+use crate::session::{SessionResult, clone_algorithm, prepare_onboard, run_session, worker_id};
 use crate::validation::{self, Validation};
 use crate::vehicle::VehicleReport;
 use crate::workers::{self, LoggedLauncher};
@@ -388,28 +388,6 @@ pub struct SessionRun {
 }
 
 impl SessionRun {
-    /// A new run in `opts.out` (refused when it holds a session already).
-    ///
-    /// # Errors
-    /// As [`SessionRun::open`].
-    pub fn create(opts: RunOptions) -> Result<Self, RunError> {
-        Self::open(RunOptions {
-            resume: false,
-            ..opts
-        })
-    }
-
-    /// The run in `opts.out` continued: its checkpoint, its table, a new recording.
-    ///
-    /// # Errors
-    /// As [`SessionRun::open`].
-    pub fn resume(opts: RunOptions) -> Result<Self, RunError> {
-        Self::open(RunOptions {
-            resume: true,
-            ..opts
-        })
-    }
-
     /// Opens the run folder `opts` describes (a new run, or with `opts.resume` the one there),
     /// checks the options against it before anything runs, loads or names the algorithm and
     /// writes `config.toml`.
@@ -563,8 +541,7 @@ impl SessionRun {
             VehicleKind::Native => None,
             VehicleKind::Metadrive => Some(Bridge::locate()?),
         };
-        let ids: Vec<String> = (1..=this.fleet.workers).map(|k| format!("w{k}")).collect();
-        workers::prepare_logs(out, ids.iter().map(String::as_str))?;
+        workers::prepare_logs(out, (1..=this.fleet.workers).map(worker_id))?;
         let command = |spec: &WorkerSpec| match &bridge {
             Some(b) => metadrive::worker_command(b, &program, out, &this, spec),
             None => workers::worker_command(&program, out, spec),
@@ -692,7 +669,7 @@ impl SessionRun {
                 clone_algorithm(last)?,
                 ScenarioSet::TEST,
                 episodes,
-                self.cfg.env.horizon.unwrap_or(1000),
+                metadrive::horizon(&self.cfg.env),
                 false,
                 &self.out.join("eval-metadrive.log"),
             )?;
@@ -762,7 +739,7 @@ impl SessionRun {
             "summary": summary,
             "vehicle": v,
             "actor": session.actor,
-            "actor_placement": self.session_config().actor.placement,
+            "actor_placement": self.cfg.actor.placement,
             "learner": session.learner.report,
             "assembly": session.learner.assembly,
             "recorder": session.recorder,
@@ -864,7 +841,7 @@ mod tests {
     fn more_eval_episodes_than_test_seeds_are_refused_before_anything_runs() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("run");
-        let e = SessionRun::create(RunOptions {
+        let e = SessionRun::open(RunOptions {
             out: Some(out.clone()),
             steps: Some(10),
             eval_episodes: 11,

@@ -179,10 +179,22 @@ pub fn quotas(steps: u64, n: u32) -> Vec<u64> {
         .collect()
 }
 
+#[derive(Clone, Copy)]
 enum Mode {
     Embedded,
     Workers,
     External,
+}
+
+impl Mode {
+    /// The fleet report's name of the mode.
+    fn name(self) -> &'static str {
+        match self {
+            Self::Embedded => "embedded",
+            Self::Workers => "workers",
+            Self::External => "external",
+        }
+    }
 }
 
 /// The endpoints workers connect to: the session's routers when it has any, else the
@@ -200,13 +212,16 @@ fn worker_endpoints(net: &crate::config::NetConfig) -> Vec<String> {
         .collect()
 }
 
-/// Where the vehicles of `cfg` come from, their ids and the mode's name; refuses what cannot
+/// The id of a session's `k`-th worker process (from 1): `w1`, `w2`, ...
+#[must_use]
+pub fn worker_id(k: u32) -> String {
+    format!("w{k}")
+}
+
+/// Where the vehicles of `cfg` come from, and their ids; refuses what cannot
 /// be driven (both workers and outside vehicles, onboard actors on the embedded vehicle,
 /// workers without a launcher).
-fn plan(
-    cfg: &SessionConfig,
-    has_launcher: bool,
-) -> Result<(Mode, Vec<VehicleId>, &'static str), OnlineError> {
+fn plan(cfg: &SessionConfig, has_launcher: bool) -> Result<(Mode, Vec<VehicleId>), OnlineError> {
     let f = &cfg.fleet;
     let mode = match (f.workers, f.vehicles.is_empty()) {
         (0, true) => Mode::Embedded,
@@ -218,21 +233,16 @@ fn plan(
             ));
         }
     };
-    let (ids, mode_name) = match mode {
-        Mode::Embedded => (vec![VehicleId::new(cfg.vehicle_id.as_str())?], "embedded"),
-        Mode::Workers => (
-            (1..=f.workers)
-                .map(|k| VehicleId::new(format!("w{k}")))
-                .collect::<Result<Vec<_>, _>>()?,
-            "workers",
-        ),
-        Mode::External => (
-            f.vehicles
-                .iter()
-                .map(|v| VehicleId::new(v.as_str()))
-                .collect::<Result<Vec<_>, _>>()?,
-            "external",
-        ),
+    let ids = match mode {
+        Mode::Embedded => vec![VehicleId::new(cfg.vehicle_id.as_str())?],
+        Mode::Workers => (1..=f.workers)
+            .map(|k| VehicleId::new(worker_id(k)))
+            .collect::<Result<Vec<_>, _>>()?,
+        Mode::External => f
+            .vehicles
+            .iter()
+            .map(|v| VehicleId::new(v.as_str()))
+            .collect::<Result<Vec<_>, _>>()?,
     };
     if matches!(mode, Mode::Embedded) && cfg.actor.placement == ActorPlacement::Onboard {
         return Err(OnlineError::Config(
@@ -246,7 +256,7 @@ fn plan(
             "fleet.workers needs a way to start them (a worker launcher)".into(),
         ));
     }
-    Ok((mode, ids, mode_name))
+    Ok((mode, ids))
 }
 
 /// Runs a session: drives `cfg.steps` steps (over all vehicles), recording to `recording`,
@@ -267,7 +277,7 @@ pub fn run_session(
 ) -> Result<SessionResult, OnlineError> {
     let started = Instant::now();
     let f = &cfg.fleet;
-    let (mode, ids, mode_name) = plan(cfg, launcher.is_some())?;
+    let (mode, ids) = plan(cfg, launcher.is_some())?;
     // Only workers are started (and restarted) by the session.
     let launcher = launcher.filter(|_| matches!(mode, Mode::Workers));
     let source = recording
@@ -278,7 +288,14 @@ pub fn run_session(
     let locators = net.listen.clone();
     let recorder = RecorderHandle::spawn(&session, recording)?;
     let quotas = matches!(mode, Mode::Workers).then(|| quotas(cfg.steps, f.workers));
-    let mut fleet = Fleet::new(&session, f, mode_name, &ids, quotas, worker_endpoints(&net))?;
+    let mut fleet = Fleet::new(
+        &session,
+        f,
+        mode.name(),
+        &ids,
+        quotas,
+        worker_endpoints(&net),
+    )?;
     let episodes_before =
         |id: &VehicleId| resume.as_ref().map_or(0, |r| r.episodes_of(id.as_str()));
     fleet.continue_scenario_cycles(episodes_before);

@@ -48,12 +48,12 @@ pub fn open_log(out: &Path, vehicle: &str) -> Result<File, RunError> {
 ///
 /// # Errors
 /// As [`open_log`], for the first log that cannot.
-pub fn prepare_logs<'a>(
+pub fn prepare_logs(
     out: &Path,
-    vehicles: impl IntoIterator<Item = &'a str>,
+    vehicles: impl IntoIterator<Item = impl AsRef<str>>,
 ) -> Result<(), RunError> {
     for v in vehicles {
-        open_log(out, v)?;
+        open_log(out, v.as_ref())?;
     }
     Ok(())
 }
@@ -117,13 +117,6 @@ fn last_lines(path: &Path) -> Vec<String> {
         .collect()
 }
 
-/// The last `lines` lines of a text file; empty when it cannot be read.
-#[must_use]
-pub fn tail(path: &Path, lines: usize) -> String {
-    let all = last_lines(path);
-    all[all.len().saturating_sub(lines)..].join("\n")
-}
-
 /// What a failed process's log says about its failure: from its last `Error:` line (this
 /// program's error and its causes, without a backtrace that follows), else its last lines; at
 /// most [`TAIL_LINES`] lines.
@@ -166,6 +159,12 @@ pub fn log_pointer(path: &Path) -> String {
     )
 }
 
+/// `; ` and the [`log_pointer`] of `log`, for an error to end with; empty without a log.
+#[must_use]
+pub fn log_suffix(log: Option<&Path>) -> String {
+    log.map_or_else(String::new, |p| format!("; {}", log_pointer(p)))
+}
+
 /// The workers a session gave up on, each with its last loss and [`log_pointer`]; `None` when
 /// it gave up on none.
 #[must_use]
@@ -179,10 +178,7 @@ pub fn given_up(fleet: &FleetReport) -> Option<String> {
                 .losses
                 .last()
                 .map_or_else(String::new, |l| format!(", the last: {}", l.reason));
-            let log = v
-                .log
-                .as_deref()
-                .map_or_else(String::new, |p| format!("; {}", log_pointer(p)));
+            let log = log_suffix(v.log.as_deref());
             Some(format!("{} given up ({why}{last}){log}", v.vehicle_id))
         })
         .collect();
@@ -241,7 +237,6 @@ mod tests {
         let p = log_pointer(&log);
         assert!(p.contains("w1.log") && p.contains("  | line 39"), "{p}");
         assert!(!p.contains("line 27\n"), "{p}");
-        assert_eq!(tail(&log, 2), "line 38\nline 39");
         // This program's error, without the backtrace after it.
         std::fs::write(
             &log,

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use hdsac_online::evaluation::{check_episodes, default_episodes, seed_count};
+use hdsac_online::policy_driver::PolicyDriver;
 use hdsac_online::run_dir::checkpoint_dir;
 use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::RunReport;
@@ -15,7 +16,6 @@ use super::metadrive::VehicleKind;
 use crate::episodes::{
     EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human,
 };
-use crate::policy_driver::PolicyDriver;
 
 /// Evaluation of a checkpoint on the native simulator.
 #[derive(Debug, Clone, Args)]
@@ -67,11 +67,13 @@ pub struct EvalArgs {
 
 impl EvalArgs {
     /// The episodes to drive: `--episodes`, or one per seed of `--scenarios`; refused when
-    /// more than its seeds with a deterministic policy.
+    /// more than its seeds with a deterministic policy. With them, how the title says the
+    /// policy acted: ` (stochastic)` (with the draws per seed when the seeds repeat) or
+    /// nothing for its mean.
     ///
     /// # Errors
     /// As said, and a default over a huge set.
-    pub fn episodes(&self) -> Result<u64> {
+    fn episodes(&self) -> Result<(u64, String)> {
         let seeds = seed_count(self.scenarios, self.vehicle == VehicleKind::Metadrive);
         let n = match self.episodes {
             Some(n) => n,
@@ -80,24 +82,17 @@ impl EvalArgs {
         check_episodes("--episodes", self.scenarios, seeds, n, !self.stochastic).map_err(|e| {
             anyhow::anyhow!("{e}, or pass --stochastic to sample the policy's actions")
         })?;
-        Ok(n)
-    }
-
-    /// How the title says the policy acted: `stochastic` (with the draws per seed when the
-    /// seeds repeat) or nothing for its mean.
-    fn sampling(&self, episodes: u64) -> String {
-        if !self.stochastic {
-            return String::new();
-        }
-        let seeds = seed_count(self.scenarios, self.vehicle == VehicleKind::Metadrive);
-        if episodes > seeds {
+        let sampling = if !self.stochastic {
+            String::new()
+        } else if n > seeds {
             format!(
                 " (stochastic, up to {} draws per seed)",
-                episodes.div_ceil(seeds.max(1))
+                n.div_ceil(seeds.max(1))
             )
         } else {
             " (stochastic)".to_owned()
-        }
+        };
+        Ok((n, sampling))
     }
 }
 
@@ -106,7 +101,7 @@ impl EvalArgs {
 /// # Errors
 /// Unreadable checkpoints, a policy that does not fit the simulator, env failures.
 pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, String)> {
-    let episodes = args.episodes()?;
+    let (episodes, sampling) = args.episodes()?;
     let dir = checkpoint_dir(&args.ckpt);
     let (mut algo, manifest) = registry::from_checkpoint(&dir)
         .with_context(|| format!("loading the checkpoint in {}", dir.display()))?;
@@ -134,10 +129,7 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
         )?;
         let title = format!(
             "eval on MetaDrive: {} after {} steps, x{}{}",
-            manifest.algorithm,
-            steps,
-            episodes,
-            args.sampling(episodes)
+            manifest.algorithm, steps, episodes, sampling
         );
         let report = RunReport {
             episodes: Vec::new(),
@@ -168,7 +160,7 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
         steps,
         episodes,
         args.scenarios,
-        args.sampling(episodes),
+        sampling,
         if args.takeover { " + takeover" } else { "" }
     );
     Ok((report, title))

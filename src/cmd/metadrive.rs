@@ -1,13 +1,7 @@
 //! `--vehicle native|metadrive` of `hdsac online` and `hdsac eval`. The MetaDrive bridge itself
-//! (started as a session's worker, a policy evaluated on it) is
-//! [`hdsac_online::metadrive`]; its items are re-exported here for the commands and tests.
+//! (started as a session's worker, a policy evaluated on it) is [`hdsac_online::metadrive`].
 
 use hdsac_online::run_dir;
-
-pub use hdsac_online::metadrive::{
-    Bridge, METADRIVE_DIMS, METADRIVE_LAYOUT, TEST_SEEDS, TRAIN_SEEDS, evaluate,
-    initial_policy_path, refuse_env_it_is_not_told, worker_command,
-};
 
 /// Which vehicle a session or an evaluation drives.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]

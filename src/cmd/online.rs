@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use hdsac_online::config::ActorPlacement;
-use hdsac_online::run_dir::{RunOptions, SessionRun};
+use hdsac_online::run_dir::{OnlineRun, RunOptions, SessionRun, read_config};
 use hdsac_online::vehicle::VehicleReport;
 use hdsac_online::{SessionAlgo, run_session};
 use hdsac_train::Preset;
@@ -18,8 +18,6 @@ use hdsac_train::Preset;
 use super::metadrive::VehicleKind;
 use crate::online_figures::Figures;
 use crate::report::{Summary, format_float, progress};
-
-pub use hdsac_online::run_dir::{BEST_CHECKPOINT, OnlineRun, OnlineSummary, read_config};
 
 /// A live session on the `train` scenarios with the simulated human.
 #[derive(Debug, Args)]

@@ -3,16 +3,15 @@
 
 use super::DriverChoice;
 use crate::drawing::Picture;
-use crate::episodes::{Progress, parse_scenarios, print_report, run_recorded, simulated_human};
-use crate::policy_driver::PolicyDriver;
+use crate::episodes::{
+    EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human,
+};
 use anyhow::Context;
+use hdsac_online::policy_driver::PolicyDriver;
 use hdsac_online::run_dir::checkpoint_dir;
 use hdsac_sim::ScenarioSet;
 use hdsac_sim::rollout::{Driver, NoisyDriver, RunReport};
 use std::path::PathBuf;
-
-/// The environment options (shared with `hdsac eval` and `sim conform`).
-pub use crate::episodes::EnvArgs;
 
 /// `hdsac sim [OPTIONS]` runs episodes; `hdsac sim render ...` draws a scenario.
 #[derive(Debug, clap::Args)]
