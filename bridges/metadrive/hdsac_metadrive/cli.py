@@ -1,4 +1,6 @@
-"""Command line of the bridge: `hdsac_metadrive_bridge.py --connect tcp/HOST:PORT ...`."""
+"""Command line of the bridge: `hdsac_metadrive_bridge.py --connect tcp/HOST:PORT ...`; and
+`python -m hdsac_metadrive export-scenario ...` (MetaDrive's scenarios and world snapshots as
+docs/SCENARIO_FILE.md's JSON files, see `export_parser`)."""
 
 from __future__ import annotations
 
@@ -272,7 +274,116 @@ def settings_from(args: argparse.Namespace) -> BridgeSettings:
     return s
 
 
+#: The first argument that selects the exporter instead of the bridge.
+EXPORT_SCENARIO = "export-scenario"
+
+
+def parse_action(spec: str) -> Tuple[float, float]:
+    """`STEER,THROTTLE`, each in [-1, 1] (MetaDrive's action)."""
+    try:
+        steer, throttle = (float(x) for x in spec.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{spec!r}: expected STEER,THROTTLE") from None
+    if not (-1.0 <= steer <= 1.0 and -1.0 <= throttle <= 1.0):
+        raise argparse.ArgumentTypeError(f"{spec!r}: both must be in [-1, 1]")
+    return steer, throttle
+
+
+def export_parser() -> argparse.ArgumentParser:
+    d = BridgeSettings()
+    p = argparse.ArgumentParser(
+        prog=f"python -m hdsac_metadrive {EXPORT_SCENARIO}",
+        description=(
+            "Writes MetaDrive's scenario of each seed (road network, route, spawn, ego "
+            "parameters, objects, traffic as spawned) as DIR/scenario-<seed>.json (format "
+            "hdsac-scenario v1, docs/SCENARIO_FILE.md) for `hdsac sim --scenario-file`; with "
+            "--steps also drives each seed and writes world snapshots (format hdsac-world v1) "
+            "as DIR/world-<seed>-<step>.json. Files are written atomically, floats rounded to "
+            "1e-6. The env is the bridge's SafeMetaDriveEnv (headless)."
+        ),
+        epilog=f"Example: python -m hdsac_metadrive {EXPORT_SCENARIO} --seeds 1003..1003 -o out "
+        "--steps 30 --world-every 10 --action 0,0.5",
+    )
+    p.add_argument(
+        "--seeds",
+        required=True,
+        help="train (100..119), test (1000..1049) or an inclusive range A..B",
+    )
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument(
+        "--traffic-density",
+        type=float,
+        default=d.traffic_density,
+        help=f"MetaDrive's traffic_density (default {d.traffic_density}, the bridge's)",
+    )
+    p.add_argument(
+        "--accident-prob",
+        type=float,
+        default=None,
+        help="MetaDrive's accident_prob (default: SafeMetaDriveEnv's 0.8, the bridge's)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=d.horizon,
+        help=f"episode horizon, ends a --steps drive (default {d.horizon}, the bridge's)",
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=0,
+        help="drive N steps per seed after writing its scenario and write world snapshots "
+        "(default 0: scenarios only); the drive stops early when the episode ends",
+    )
+    p.add_argument(
+        "--world-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --steps: a snapshot at step 0 (after the reset), every K-th step and the "
+        "step that ends the episode (default 1)",
+    )
+    p.add_argument(
+        "--action",
+        type=parse_action,
+        default=(0.0, 0.5),
+        metavar="STEER,THROTTLE",
+        help="with --steps: the constant action driven (default 0,0.5)",
+    )
+    return p
+
+
+def export_main(argv: List[str]) -> int:
+    """`export-scenario`: one env over the seed range, every seed exported in turn."""
+    p = export_parser()
+    args = p.parse_args(argv)
+    try:
+        first, count = parse_scenarios(args.seeds)
+    except ValueError as e:
+        p.error(str(e))
+    if args.steps < 0 or args.world_every <= 0:
+        p.error("--steps must be >= 0 and --world-every > 0")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s export: %(message)s",
+                        stream=sys.stderr)
+    from .env import env_config, make_env
+    from .world import export_run
+
+    env = make_env(env_config(start_seed=first, num_scenarios=count,
+                              traffic_density=args.traffic_density, horizon=args.horizon,
+                              accident_prob=args.accident_prob))
+    try:
+        written = export_run(env, range(first, first + count), args.out, args.steps,
+                             args.world_every, args.action)
+    finally:
+        env.close()
+    log.info("wrote %d files to %s", len(written), args.out)
+    return 0
+
+
 def main(argv: Optional[List[str]] = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == [EXPORT_SCENARIO]:
+        return export_main(argv[1:])
     p = parser()
     args = p.parse_args(argv)
     logging.basicConfig(
