@@ -15,6 +15,8 @@ pub struct Picture<'a> {
     /// `.png` or `.svg`.
     pub output: &'a Path,
     pub seed: u64,
+    /// Draw this scenario file's scenario instead of `seed`'s.
+    pub scenario_file: Option<&'a Path>,
     /// Steps to drive before drawing (0: the scene at reset).
     pub steps: u32,
     /// Draw the lidar rays.
@@ -66,10 +68,16 @@ impl Picture<'_> {
     /// # Errors
     /// Env or drawing failures.
     pub fn draw(&self, driver: &mut dyn Driver) -> anyhow::Result<()> {
-        let mut env = EnvArgs::default().build()?;
-        env.reset(self.seed)
-            .with_context(|| format!("building scenario {}", self.seed))?;
-        driver.reset(self.seed);
+        let (mut env, seed) = match self.scenario_file {
+            Some(path) => {
+                let (env, set) = EnvArgs::default().build_on_scenario_file(path)?;
+                (env, set.first)
+            }
+            None => (EnvArgs::default().build()?, self.seed),
+        };
+        env.reset(seed)
+            .with_context(|| format!("building scenario {seed}"))?;
+        driver.reset(seed);
         let mut trail = vec![env.ego().state.position];
         let mut outcome = "";
         for _ in 0..self.steps {
@@ -106,7 +114,7 @@ impl Picture<'_> {
         eprintln!(
             "wrote {} (seed {}, after {} steps{})",
             self.output.display(),
-            self.seed,
+            seed,
             env.info().episode_length,
             if outcome.is_empty() {
                 String::new()

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use hdsac_sim::rollout::{self, Driver, EpisodeStats, RunReport, SimulatedHuman, StepObserver};
-use hdsac_sim::{Env, EnvConfig, ScenarioSet};
+use hdsac_sim::{Env, EnvConfig, ScenarioFile, ScenarioSet};
 
 use crate::report::{Grid, Summary, format_float, progress};
 
@@ -61,6 +61,29 @@ impl EnvArgs {
     /// As [`EnvArgs::config`], or when the first map cannot be built.
     pub fn build(&self) -> anyhow::Result<Env> {
         Env::generated(self.config()?).context("building the simulator")
+    }
+
+    /// The native simulator replaying the scenario file at `path` (`Env::from_scenario`) with
+    /// these options, and the one-seed scenario set that names its episodes. The load report
+    /// (lanes checked, what the file and the loader could not express exactly) goes to stderr:
+    /// a replay's fidelity is never silent.
+    ///
+    /// # Errors
+    /// As [`EnvArgs::config`], or an unreadable or refused scenario file.
+    pub fn build_on_scenario_file(&self, path: &Path) -> anyhow::Result<(Env, ScenarioSet)> {
+        let file = ScenarioFile::load(path)
+            .with_context(|| format!("reading the scenario file {}", path.display()))?;
+        let (env, report) = Env::from_scenario(self.config()?, &file)
+            .with_context(|| format!("loading the scenario file {}", path.display()))?;
+        let seed = file.seed();
+        eprintln!("scenario file {} (seed {seed}): {report}", path.display());
+        Ok((
+            env,
+            ScenarioSet {
+                first: seed,
+                last: seed,
+            },
+        ))
     }
 }
 

@@ -21,11 +21,14 @@
 //!   from behind, which drives on as MetaDrive's pushed lead car does.
 
 use crate::error::SimError;
-use crate::geom::{OrientedBox, Vec2};
+use crate::geom::{OrientedBox, Vec2, wrap_angle};
 use crate::lidar::Lidar;
 use crate::map::{LaneHit, Map, MapConfig, ObjectKind, StaticObject};
 use crate::navigation::{Localisation, Route, localise};
 use crate::observation::{self, OBS_DIM, ObsInput, Observation};
+use crate::scenario_file::{
+    LoadReport, NodeNames, PlacedVehicle, ScenarioFile, ScenarioFileError, WorldSnapshot,
+};
 use crate::traffic::{EgoObstacle, Traffic, TrafficVehicle};
 use crate::vehicle::{ENV_DT, EgoState, VehicleParams};
 use rand::{Rng, SeedableRng};
@@ -182,6 +185,16 @@ pub struct Scene {
     pub rays: Vec<(Vec2, Vec2)>,
 }
 
+/// What an environment built from a scenario file replays at every reset instead of drawing
+/// it from the seed: the ego's parameters and the traffic as MetaDrive spawned them, and the
+/// node names world snapshots refer to.
+#[derive(Debug)]
+struct Replay {
+    params: VehicleParams,
+    traffic: Vec<TrafficVehicle>,
+    names: NodeNames,
+}
+
 /// The simulator environment.
 pub struct Env {
     config: EnvConfig,
@@ -207,6 +220,8 @@ pub struct Env {
     heading_change: f64,
     obs: Observation,
     info: StepInfo,
+    /// Set when built from a scenario file ([`Env::from_scenario`]).
+    replay: Option<Arc<Replay>>,
 }
 
 impl std::fmt::Debug for Env {
@@ -254,6 +269,7 @@ impl Env {
             heading_change: 0.0,
             obs: [0.0; OBS_DIM],
             info: StepInfo::default(),
+            replay: None,
         };
         let map = Arc::clone(&env.map);
         env.cache.insert(0, Arc::clone(&map));
@@ -284,6 +300,45 @@ impl Env {
                 Ok(map)
             }),
         )
+    }
+
+    /// An environment that replays MetaDrive's scenario of one seed (`hdsac-scenario` file,
+    /// docs/SCENARIO_FILE.md) at every reset, whatever the seed asked for: its road network,
+    /// route, spawn and objects ([`ScenarioFile::to_map`], in MetaDrive's frame), the ego's
+    /// engine and brake force, top speed and size from the file's `ego`, and the file's traffic
+    /// in place of the native random traffic (standing until the ego enters their block, then
+    /// driven by the native traffic model, as spawned traffic is). `config.max_speed_kmh`
+    /// becomes the file's top speed (it also normalises speed in the observation and reward,
+    /// as the vehicle's does in MetaDrive) and `config.map` describes the file's map;
+    /// `traffic_density` and `first_block_traffic` have no effect (nor another map given to
+    /// [`Env::reset_with_map`]: the file's ego and traffic belong to the file's map). The env
+    /// starts reset at the file's seed; the report says what the file and the loader could not
+    /// express exactly.
+    ///
+    /// # Errors
+    /// [`SimError::ScenarioFile`] for a refused file, or as [`Env::new`].
+    pub fn from_scenario(
+        mut config: EnvConfig,
+        scenario: &ScenarioFile,
+    ) -> Result<(Self, LoadReport), SimError> {
+        let built = scenario.build()?;
+        config.max_speed_kmh = built.params.max_speed_kmh;
+        config.map = built.map.config.clone();
+        let map = Arc::new(built.map);
+        let traffic = built
+            .traffic
+            .iter()
+            .map(|v| place_vehicle(&map, v, |_| false))
+            .collect::<Result<Vec<_>, _>>()?;
+        let shared = Arc::clone(&map);
+        let mut env = Self::new(config, Box::new(move |_, _| Ok((*shared).clone())))?;
+        env.replay = Some(Arc::new(Replay {
+            params: built.params,
+            traffic,
+            names: built.names,
+        }));
+        env.reset(map.seed)?;
+        Ok((env, built.report))
     }
 
     /// An environment on a straight test road of `length` metres (`Map::straight`).
@@ -349,15 +404,22 @@ impl Env {
         // after them stays as it was.
         let _unused: f64 = rng.random_range(750.0..=850.0);
         let _unused: f64 = rng.random_range(80.0..=180.0);
-        let (engine, brake) = metadrive_vehicle_forces(seed);
-        self.params = VehicleParams::metadrive_default(engine, brake, self.config.max_speed_kmh);
-        self.traffic.reset(
-            &map,
-            self.config.traffic_density,
-            self.config.first_block_traffic,
-            ego.position,
-            &mut rng,
-        );
+        if let Some(replay) = self.replay.as_deref() {
+            self.params = replay.params;
+            self.traffic
+                .start(&map, &map.objects, replay.traffic.iter().copied(), &mut rng);
+        } else {
+            let (engine, brake) = metadrive_vehicle_forces(seed);
+            self.params =
+                VehicleParams::metadrive_default(engine, brake, self.config.max_speed_kmh);
+            self.traffic.reset(
+                &map,
+                self.config.traffic_density,
+                self.config.first_block_traffic,
+                ego.position,
+                &mut rng,
+            );
+        }
         self.activated = vec![false; map.blocks.len().max(1)];
         self.rng = rng;
         self.route = route;
@@ -577,6 +639,83 @@ impl Env {
         self.info.speed_ms = state.speed();
         self.scan_and_observe();
         Ok(&self.obs)
+    }
+
+    /// Puts MetaDrive's world of one step (`hdsac-world` snapshot) into this environment, built
+    /// from the same scenario file ([`Env::from_scenario`]), so that the expert, the simulated
+    /// human and [`Env::predict_ego`] see MetaDrive's state: the ego at the snapshot's pose,
+    /// body-frame velocity from its world velocity (forward speed at least 0), yaw rate,
+    /// steering and last action; the snapshot's traffic and objects in place of the env's (a
+    /// vehicle's lane coordinates recomputed from its position on the lane named, its heading
+    /// as given). The ego is relocalised on the route wherever it is (the snapshot may be any
+    /// step), every block up to the ego's counts as entered (MetaDrive builds its blocks along
+    /// the route and starts a block's traffic when the ego enters it), and a vehicle is active
+    /// when it moves or its block was entered. Observation and info are then those of
+    /// [`Env::place_ego`] at that pose, with the heading change from the ego's previous heading
+    /// and the episode length the snapshot's step. Nothing changes when the snapshot is refused.
+    ///
+    /// # Errors
+    /// [`SimError::NotAScenario`] for an env not built from a scenario file;
+    /// [`SimError::ScenarioFile`] for a non-finite number (the field named) or a vehicle on a
+    /// road or lane the network lacks (the vehicle named).
+    pub fn place_world(&mut self, world: &WorldSnapshot) -> Result<(), SimError> {
+        let replay = self.replay.as_deref().ok_or(SimError::NotAScenario)?;
+        let placed = world.place(&replay.names, &self.map.network)?;
+        let map = Arc::clone(&self.map);
+        let entered_before = self.activated.clone();
+        let traffic = placed
+            .traffic
+            .iter()
+            .map(|v| {
+                place_vehicle(&map, v, |block| {
+                    v.speed > 0.0 || entered_before.get(usize::from(block)) == Some(&true)
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let heading_change = wrap_angle(placed.ego.heading - self.ego.heading);
+        self.objects = placed.objects;
+        self.object_velocity = vec![Vec2::ZERO; self.objects.len()];
+        self.traffic
+            .start(&map, &self.objects, traffic, &mut self.rng);
+        self.loc.route_index = self.route_index_at(placed.ego.position);
+        self.info.episode_length = u32::try_from(world.step).unwrap_or(u32::MAX);
+        self.place_ego(placed.ego, placed.last_action, heading_change)?;
+        let current_block = self
+            .loc
+            .lane
+            .and_then(|h| map.network.road(h.lane.road))
+            .map(|r| r.block);
+        if let Some(current) = current_block {
+            for b in 0..=current {
+                if let Some(flag) = self.activated.get_mut(usize::from(b))
+                    && !*flag
+                {
+                    *flag = true;
+                    self.traffic.activate_block(b);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The route index to localise `p` from: the current one when `p` is on the current or
+    /// next route road (as after a step), else the first route road with a lane under `p`
+    /// (a pose from anywhere along the route), else the current one.
+    fn route_index_at(&self, p: Vec2) -> usize {
+        let here = localise(&self.map, &self.route, self.loc.route_index, p);
+        if here
+            .lane
+            .is_some_and(|h| self.route.roads.get(here.route_index) == Some(&h.lane.road))
+        {
+            return self.loc.route_index;
+        }
+        self.map
+            .network
+            .lanes_at(p, 0.0)
+            .into_iter()
+            .filter_map(|h| self.map.route_index(h.lane.road))
+            .min()
+            .unwrap_or(self.loc.route_index)
     }
 
     /// A pushed broken-down vehicle rolls on and slows to a stop.
@@ -831,6 +970,23 @@ impl Env {
             rays: self.lidar.ray_segments(),
         }
     }
+}
+
+/// A resolved scenario or snapshot vehicle as a traffic vehicle of `map`, active when
+/// `active(block)` says so for its block.
+fn place_vehicle(
+    map: &Map,
+    v: &PlacedVehicle,
+    active: impl Fn(u16) -> bool,
+) -> Result<TrafficVehicle, SimError> {
+    let mut t = TrafficVehicle::placed(map, v.size, v.lane, v.longitudinal, v.lateral, v.speed)
+        .ok_or_else(|| ScenarioFileError::Invalid {
+            field: "traffic".to_owned(),
+            reason: format!("lane {:?} is not in the road network", v.lane),
+        })?;
+    t.heading = v.heading;
+    t.active = active(t.block);
+    Ok(t)
 }
 
 /// What a footprint touches.

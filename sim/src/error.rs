@@ -1,6 +1,7 @@
 //! Errors of the simulator's public API.
 
 use crate::map::{LaneId, MapError, RoadId};
+use crate::scenario_file::ScenarioFileError;
 
 /// Everything that can go wrong when building or stepping an environment.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -21,6 +22,13 @@ pub enum SimError {
     MapBuild { seed: u64, reason: String },
     #[error("invalid scenario set {spec:?}: {reason}")]
     InvalidScenarioSet { spec: String, reason: &'static str },
+    /// A scenario file or world snapshot was refused (`Env::from_scenario`, `Env::place_world`).
+    #[error(transparent)]
+    ScenarioFile(#[from] ScenarioFileError),
+    /// `Env::place_world` on an environment not built from a scenario file: a snapshot names
+    /// MetaDrive's roads, which only a scenario's network knows.
+    #[error("a world snapshot can only be placed in an environment built from a scenario file")]
+    NotAScenario,
     /// The dynamics produced a non-finite state (a bug guard: never handed out as an observation).
     #[error("non-finite simulator state at episode step {step}")]
     NonFiniteState { step: u32 },

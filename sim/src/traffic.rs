@@ -23,7 +23,7 @@
 //! Sizes: S/M/L/XL with p = .2/.3/.3/.2, MetaDrive vehicle_type.py `DEFAULT_LENGTH/WIDTH`.
 
 use crate::geom::{OrientedBox, Vec2};
-use crate::map::{LaneId, Map, RoadId};
+use crate::map::{LaneId, Map, RoadId, StaticObject};
 use crate::vehicle::ENV_DT;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -123,6 +123,40 @@ impl TrafficVehicle {
     pub fn next_lane(&self) -> Option<LaneId> {
         self.next_lane
     }
+
+    /// A vehicle at (`longitudinal`, `lateral`) on `lane` of `map` with `speed` along it, not
+    /// yet active, belonging to its road's block (so that it starts when the ego enters that
+    /// block, as spawned traffic does): the traffic of a scenario file or a world snapshot. Its
+    /// pose is the lane's at that place; its turn choice is drawn when the env starts traffic
+    /// with it. `None` when `map` has no such lane.
+    #[must_use]
+    pub fn placed(
+        map: &Map,
+        size: VehicleSize,
+        lane: LaneId,
+        longitudinal: f64,
+        lateral: f64,
+        speed: f64,
+    ) -> Option<Self> {
+        let road = map.network.road(lane.road)?;
+        road.lanes.get(usize::from(lane.index))?;
+        let mut v = Self {
+            size,
+            lane,
+            longitudinal,
+            lateral,
+            speed,
+            active: false,
+            block: road.block,
+            position: Vec2::ZERO,
+            heading: 0.0,
+            next_lane: None,
+            overtake_timer: 0,
+            leaving: false,
+        };
+        update_pose(map, &mut v, 0.0);
+        Some(v)
+    }
 }
 
 /// The ego as traffic sees it.
@@ -177,6 +211,33 @@ impl Traffic {
         rng: &mut ChaCha8Rng,
     ) {
         self.vehicles.clear();
+        self.index(map, &map.objects);
+        self.spawn(map, density, first_block_traffic, ego_spawn, rng);
+    }
+
+    /// Starts traffic made of the given `vehicles` (a scenario file's, a world snapshot's)
+    /// among `objects` instead of spawning it: each keeps its state (an active one drives on
+    /// at once, an inactive one waits for its block) and draws its turn choice and lane-change
+    /// timer as a spawned one does. From then on they drive with the native model.
+    pub(crate) fn start(
+        &mut self,
+        map: &Map,
+        objects: &[StaticObject],
+        vehicles: impl IntoIterator<Item = TrafficVehicle>,
+        rng: &mut ChaCha8Rng,
+    ) {
+        self.vehicles.clear();
+        self.index(map, objects);
+        for mut v in vehicles {
+            v.next_lane = self.pick_next(v.lane, rng);
+            v.overtake_timer = rng.random_range(0..LANE_CHANGE_FREQ);
+            v.leaving = false;
+            self.vehicles.push(v);
+        }
+    }
+
+    /// The per-lane tables of `map`: successors, and where `objects` stand on each lane.
+    fn index(&mut self, map: &Map, objects: &[StaticObject]) {
         self.lane_base.clear();
         self.lane_next.clear();
         let mut n = 0;
@@ -193,7 +254,7 @@ impl Traffic {
         self.lane_objects = vec![Vec::new(); n];
         self.by_lane.resize_with(n, Vec::new);
         self.by_lane.truncate(n);
-        for obj in &map.objects {
+        for obj in objects {
             let c = obj.footprint.center;
             for id in map.network.lanes_near(c) {
                 let (Some(lane), Some(d)) = (map.network.lane(id), self.dense(id)) else {
@@ -210,6 +271,17 @@ impl Traffic {
                 }
             }
         }
+    }
+
+    /// Spawns the native random traffic (MetaDrive's `_create_vehicles_once`).
+    fn spawn(
+        &mut self,
+        map: &Map,
+        density: f64,
+        first_block_traffic: bool,
+        ego_spawn: Vec2,
+        rng: &mut ChaCha8Rng,
+    ) {
         for (bi, block) in map.blocks.iter().enumerate() {
             if bi == 0 && !first_block_traffic {
                 // MetaDrive spawns traffic on `map.blocks[1:]` only.

@@ -53,6 +53,13 @@ pub struct RunArgs {
     /// episodes cycle through them in order.
     #[arg(long, default_value = "test", value_parser = parse_scenarios)]
     pub scenarios: ScenarioSet,
+    /// Drive MetaDrive's own scenario of one seed from this scenario file (`hdsac-scenario`,
+    /// docs/SCENARIO_FILE.md, as the MetaDrive bridge exports it) instead of the native maps:
+    /// every episode replays its roads, route, spawn, ego parameters, objects and traffic and is
+    /// named by the file's seed, so --scenarios cannot be given with it. What the file and the
+    /// loader could not express exactly is counted on stderr.
+    #[arg(long, value_name = "FILE.json", conflicts_with = "scenarios")]
+    pub scenario_file: Option<PathBuf>,
     /// Number of episodes to run.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: u64,
@@ -100,6 +107,10 @@ pub struct RenderArgs {
     /// Scenario seed whose map, objects and traffic are drawn.
     #[arg(long, default_value_t = 1000)]
     pub seed: u64,
+    /// Draw MetaDrive's scenario from this scenario file (docs/SCENARIO_FILE.md) instead of a
+    /// native seed's (so --seed cannot be given with it).
+    #[arg(long, value_name = "FILE.json", conflicts_with = "seed")]
+    pub scenario_file: Option<PathBuf>,
     /// Output file; the extension picks the format: `.png` or `.svg`.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -140,7 +151,10 @@ pub fn run(cmd: &SimCommand) -> anyhow::Result<()> {
 /// # Errors
 /// Env failures.
 pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport> {
-    let mut env = args.env.build()?;
+    let (mut env, scenarios) = match &args.scenario_file {
+        Some(path) => args.env.build_on_scenario_file(path)?,
+        None => (args.env.build()?, args.scenarios),
+    };
     let mut driver = args.driver.build(args.seed);
     if args.action_noise > 0.0 {
         driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
@@ -151,7 +165,7 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
         &mut env,
         driver.as_mut(),
         human.as_mut(),
-        args.scenarios,
+        scenarios,
         args.episodes,
         &mut observer,
         args.record.as_deref(),
@@ -163,11 +177,14 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
 
 fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
     let report = simulate(args, !args.json)?;
+    let on = match &args.scenario_file {
+        Some(path) => path.display().to_string(),
+        None => args.scenarios.to_string(),
+    };
     let title = format!(
-        "sim: {} x{} on {}{}",
+        "sim: {} x{} on {on}{}",
         args.driver_name(),
         args.episodes,
-        args.scenarios,
         if args.takeover { " + takeover" } else { "" }
     );
     print_report(&title, &report, args.json, args.per_episode)
@@ -187,6 +204,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
     let picture = Picture {
         output: &args.output,
         seed: args.seed,
+        scenario_file: args.scenario_file.as_deref(),
         steps: args.steps,
         lidar: args.lidar,
         size: args.size,
