@@ -7,9 +7,16 @@
 #   eclipse-zenoh==1.10.2        the same zenoh as the Rust side (Cargo.lock: zenoh 1.10.2)
 #   protobuf==7.37.0             message classes built from hdsac's descriptor set
 #   numpy==2.4.6  pytest==9.2.0
+#   maturin==1.16.0              builds the extension module below
 #
-# Idempotent: returns at once when the venv was built from the current lock. About 45 s and
-# 1.2 GB on a fresh machine (the wheels are 200 MB, MetaDrive's alone 55 MB).
+# Then the extension module `hdsac_native` (bridges/metadrive/native: the sim crate's expert,
+# simulated human and safety roll-out, pyo3), built from this checkout with maturin (release)
+# and installed into the venv: the bridge's default simulated human.
+#
+# Idempotent: the venv is left alone when it was built from the current lock, the module when it
+# was built from the current sources (sim/, bridges/metadrive/native/). About 45 s and 1.2 GB
+# for the venv on a fresh machine (the wheels are 200 MB, MetaDrive's alone 55 MB), about 2 min
+# for the module's first release build on 2 cores.
 #
 #   HDSAC_METADRIVE_VENV    where the venv goes (default ~/.cache/hdsac-metadrive-venv)
 #   HDSAC_METADRIVE_PYTHON  interpreter to build it from (default python3; 3.8 to 3.11)
@@ -22,8 +29,36 @@ LOCK=bridges/metadrive/requirements.lock
 STAMP="$VENV/.hdsac-lock-sha256"
 want="$(sha256sum "$LOCK" | cut -d' ' -f1)"
 
+build_native() {
+  local stamp="$VENV/.hdsac-native-sha256" sources
+  # Everything the module is built from, hashed in a fixed order (a clean clone or an edited
+  # file alike give the hash of what is on disk).
+  sources="$( (find sim bridges/metadrive/native -type f \( -name '*.rs' -o -name '*.toml' -o -name 'Cargo.lock' \) \
+    -not -path '*/target/*' | LC_ALL=C sort | xargs sha256sum; rustc --version) | sha256sum | cut -d' ' -f1)"
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$sources" ] &&
+    "$VENV/bin/python" -c 'import hdsac_native' 2>/dev/null; then
+    echo "== hdsac_native up to date"
+    return
+  fi
+  local started wheels
+  started=$(date +%s)
+  wheels="$(mktemp -d)"
+  echo "== building hdsac_native (bridges/metadrive/native, release)"
+  rm -f "$stamp"
+  export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/hdsac-target}"
+  "$VENV/bin/maturin" build --quiet --release --locked -m bridges/metadrive/native/Cargo.toml \
+    --interpreter "$VENV/bin/python" -o "$wheels"
+  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
+    --force-reinstall "$wheels"/hdsac_native-*.whl
+  rm -rf "$wheels"
+  "$VENV/bin/python" -c 'import hdsac_native'
+  echo "$sources" > "$stamp"
+  echo "== hdsac_native built in $(( $(date +%s) - started )) s"
+}
+
 if [ -x "$VENV/bin/python" ] && [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ]; then
   echo "== metadrive venv $VENV up to date"
+  build_native
   exit 0
 fi
 
@@ -43,3 +78,4 @@ rm -f "$STAMP"
 "$VENV/bin/python" -c 'import metadrive, zenoh, google.protobuf, numpy, pytest'
 echo "$want" > "$STAMP"
 echo "== metadrive venv ready in $(( $(date +%s) - started )) s, $(du -sh "$VENV" | cut -f1)"
+build_native

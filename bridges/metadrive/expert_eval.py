@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""MetaDrive's shipped expert on held-out seeds: `expert_eval.py --help`."""
+"""An expert (hdsac's native one, or MetaDrive's shipped PPO expert) driving MetaDrive alone:
+`expert_eval.py --help`."""
 
 import sys
 

@@ -185,6 +185,15 @@ pub fn worker_command(
         "--human",
         if cfg.human.disabled { "none" } else { "expert" },
     ]);
+    if !cfg.human.disabled {
+        // The native simulated human with the session's own knobs (the bridge runs the same
+        // `sim` code through its hdsac_native module).
+        let knobs = serde_json::json!({
+            "expert": cfg.human.expert,
+            "takeover": cfg.human.takeover,
+        });
+        c.args(["--human-knobs", &knobs.to_string()]);
+    }
     if cfg.actor.placement == ActorPlacement::Onboard {
         c.args(["--actor", "onboard", "--policy"])
             .arg(initial_policy_path(out));
@@ -271,6 +280,124 @@ pub fn evaluate(
     serde_json::from_value(v["summary"].clone()).context(|| "the bridge's report has no summary")
 }
 
+/// Who drives MetaDrive alone in [`drive_expert`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MetaDriveExpert {
+    /// hdsac's privileged expert (the `sim` crate's, through the bridge's `hdsac_native`
+    /// module) on MetaDrive's ground truth: the simulated human's driver.
+    Native,
+    /// MetaDrive's shipped PPO expert (`metadrive.examples.expert`).
+    Ppo,
+}
+
+/// What [`drive_expert`] drives.
+#[derive(Clone, Debug)]
+pub struct ExpertDrive {
+    pub expert: MetaDriveExpert,
+    /// One episode per seed, from the first.
+    pub scenarios: ScenarioSet,
+    pub episodes: u64,
+    pub horizon: u32,
+    pub traffic_density: f64,
+    pub accident_prob: f64,
+    /// Draws from the expert's Gaussian instead of its mean.
+    pub stochastic: bool,
+    /// `{"expert": {...}}` overrides of the native expert's knobs.
+    pub knobs: Option<serde_json::Value>,
+}
+
+/// An expert driving the real MetaDrive alone (`bridges/metadrive/hdsac_metadrive/expert_eval.py`),
+/// one episode per seed; its report has the keys of `hdsac sim --json` plus per-episode rows and
+/// what the scenario export could not express. The evaluation's stderr goes to `log`;
+/// `on_episode` is called as each episode ends (a progress bar).
+///
+/// # Errors
+/// No venv or bridge, more episodes than seeds, the evaluation failing (its log named), or a
+/// report that is not JSON.
+pub fn drive_expert(
+    drive: &ExpertDrive,
+    log: &Path,
+    on_episode: &mut dyn FnMut(),
+) -> Result<serde_json::Value, RunError> {
+    use std::io::{BufRead, Read, Write};
+    if drive.episodes == 0 || drive.episodes > drive.scenarios.len() {
+        return Err(RunError::refused(format!(
+            "--vehicle metadrive drives one episode per seed: --episodes {} with scenarios {} \
+             (at most {})",
+            drive.episodes,
+            drive.scenarios,
+            drive.scenarios.len()
+        )));
+    }
+    let bridge = Bridge::locate()?;
+    let exe = std::env::current_exe().context(|| "finding this program for the bridge")?;
+    let script = bridge.script.with_file_name("expert_eval.py");
+    let mut c = Command::new(&bridge.python);
+    c.arg(&script)
+        .args([
+            "--expert",
+            match drive.expert {
+                MetaDriveExpert::Native => "native",
+                MetaDriveExpert::Ppo => "ppo",
+            },
+        ])
+        .args(["--first-seed", &drive.scenarios.first.to_string()])
+        .args(["--episodes", &drive.episodes.to_string()])
+        .args(["--horizon", &drive.horizon.to_string()])
+        .args(["--traffic-density", &drive.traffic_density.to_string()])
+        .args(["--accident-prob", &drive.accident_prob.to_string()])
+        .args(["--mode", if drive.stochastic { "sample" } else { "mean" }])
+        .arg("--hdsac")
+        .arg(&exe)
+        .arg("--json")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    if let Some(knobs) = &drive.knobs {
+        c.args(["--human-knobs", &knobs.to_string()]);
+    }
+    let mut file = std::fs::File::create(log).context(|| format!("creating {}", log.display()))?;
+    let mut child = c
+        .spawn()
+        .context(|| "starting the MetaDrive expert evaluation (scripts/setup-metadrive.sh)")?;
+    // stdout is read on its own thread so that neither pipe can fill while the other is read.
+    let stdout = child.stdout.take().map(|mut out| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            out.read_to_end(&mut bytes).map(|_| bytes)
+        })
+    });
+    if let Some(err) = child.stderr.take() {
+        for line in std::io::BufReader::new(err).lines() {
+            let line = line.context(|| "reading the expert evaluation's log")?;
+            writeln!(file, "{line}").context(|| format!("writing {}", log.display()))?;
+            // expert_eval's per-episode line: "  seed S: success|fail ...".
+            if line.trim_start().starts_with("seed ") {
+                on_episode();
+            }
+        }
+    }
+    let status = child
+        .wait()
+        .context(|| "waiting for the MetaDrive expert evaluation")?;
+    let out = match stdout.map(std::thread::JoinHandle::join) {
+        Some(Ok(Ok(bytes))) => bytes,
+        _ => Vec::new(),
+    };
+    if !status.success() {
+        return Err(RunError::Failed(format!(
+            "the MetaDrive expert evaluation failed ({status}); {}",
+            log_pointer(log)
+        )));
+    }
+    serde_json::from_slice(&out).context(|| {
+        format!(
+            "parsing the expert evaluation's report; {}",
+            log_pointer(log)
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -305,6 +432,12 @@ mod tests {
         assert_eq!(value("--traffic-density"), "0.08", "{args:?}");
         assert_eq!(value("--accident-prob"), "0.5", "{args:?}");
         assert_eq!(value("--horizon"), "300", "{args:?}");
+        let knobs: serde_json::Value = serde_json::from_str(&value("--human-knobs")).unwrap();
+        assert_eq!(
+            knobs["takeover"]["obstacle_horizon_steps"], cfg.human.takeover.obstacle_horizon_steps,
+            "{knobs}"
+        );
+        assert_eq!(knobs["expert"]["cruise_kmh"], cfg.human.expert.cruise_kmh);
     }
 
     #[test]

@@ -25,3 +25,7 @@ pub use expert::{Expert, ExpertAction, ExpertConfig, ExpertDebug};
 pub use observation::{OBS_DIM, Observation};
 pub use scenario::ScenarioSet;
 pub use scenario_file::{LoadReport, ScenarioFile, ScenarioFileError, WorldSnapshot};
+
+/// The hdsac version this crate was built from (the workspace's), which the MetaDrive bridge's
+/// extension module reports so that a bridge can refuse a module built from another hdsac.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

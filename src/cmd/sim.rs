@@ -2,15 +2,18 @@
 //! (`hdsac sim render`), or serve it as a vehicle on a zenoh network (`hdsac sim serve`).
 
 use super::DriverChoice;
+use super::metadrive::VehicleKind;
 use crate::drawing::Picture;
 use crate::episodes::{
     EnvArgs, Progress, parse_scenarios, print_report, run_recorded, simulated_human,
 };
 use anyhow::Context;
+use hdsac_online::metadrive::{ExpertDrive, MetaDriveExpert, drive_expert};
 use hdsac_online::policy_driver::PolicyDriver;
 use hdsac_online::run_dir::checkpoint_dir;
-use hdsac_sim::ScenarioSet;
-use hdsac_sim::rollout::{Driver, NoisyDriver, RunReport};
+use hdsac_sim::rollout::{Driver, EpisodeStats, NoisyDriver, RunReport, RunSummary};
+use hdsac_sim::scenario_file::{ScenarioFile, WorldSnapshot};
+use hdsac_sim::{Env, EnvConfig, ScenarioSet};
 use std::path::PathBuf;
 
 /// `hdsac sim [OPTIONS]` runs episodes; `hdsac sim render ...` draws a scenario.
@@ -35,6 +38,40 @@ pub enum SimAction {
     /// The native per-step record of one seed under an action sequence (issue 20's paired run
     /// against MetaDrive: bridges/metadrive/conform.py).
     Conform(super::conform::ConformArgs),
+    /// What the simulated human makes of one agent action in one world: the expert's Gaussian,
+    /// the safety rule's verdict and the takeover decision, on a scenario file and a world
+    /// snapshot (docs/SCENARIO_FILE.md). The MetaDrive bridge's hdsac_native module runs the
+    /// same code each step; this is its reference (bridges/metadrive/tests/test_native.py).
+    Judge(JudgeArgs),
+}
+
+/// Options of `hdsac sim judge`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct JudgeArgs {
+    /// The scenario (`hdsac-scenario` JSON).
+    #[arg(long, value_name = "FILE.json")]
+    pub scenario_file: PathBuf,
+    /// The world of the step judged (`hdsac-world` JSON).
+    #[arg(long, value_name = "FILE.json")]
+    pub world: PathBuf,
+    /// The agent's action `steering,throttle` (each in [-1, 1]).
+    #[arg(long, value_parser = parse_action, allow_hyphen_values = true)]
+    pub action: [f32; 2],
+    /// The simulated human's knobs (as `hdsac sim --human-config`).
+    #[arg(long, value_name = "FILE.toml")]
+    pub human_config: Option<PathBuf>,
+}
+
+fn parse_action(s: &str) -> Result<[f32; 2], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [a, b] = parts.as_slice() else {
+        return Err(format!("{s:?}: expected steering,throttle"));
+    };
+    let value = |t: &str| match t.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && (-1.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("{t:?} is not a number in [-1, 1]")),
+    };
+    Ok([value(a)?, value(b)?])
 }
 
 fn parse_noise(s: &str) -> Result<f32, String> {
@@ -60,6 +97,18 @@ pub struct RunArgs {
     /// loader could not express exactly is counted on stderr.
     #[arg(long, value_name = "FILE.json", conflicts_with = "scenarios")]
     pub scenario_file: Option<PathBuf>,
+    /// Which simulator: `native` (this program's) or `metadrive` (the real MetaDrive: an expert
+    /// drives it alone through the bridge's venv, one episode per seed of --scenarios, as
+    /// `--driver expert`; `scripts/setup-metadrive.sh` first). The figures have the same keys.
+    #[arg(long, value_enum, default_value_t = VehicleKind::Native)]
+    pub vehicle: VehicleKind,
+    /// `--vehicle metadrive`: MetaDrive's shipped PPO expert drives instead of hdsac's native
+    /// privileged expert (which reads MetaDrive's ground truth through the hdsac_native module).
+    #[arg(long, requires = "vehicle")]
+    pub ppo_expert: bool,
+    /// `--vehicle metadrive`: the expert's actions are draws from its Gaussian, not its mean.
+    #[arg(long, requires = "vehicle")]
+    pub stochastic: bool,
     /// Number of episodes to run.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: u64,
@@ -142,8 +191,97 @@ pub fn run(cmd: &SimCommand) -> anyhow::Result<()> {
         Some(SimAction::Render(args)) => render(args),
         Some(SimAction::Serve(args)) => super::serve::run(args),
         Some(SimAction::Conform(args)) => super::conform::run(args),
+        Some(SimAction::Judge(args)) => judge(args),
+        None if cmd.run.vehicle == VehicleKind::Metadrive => run_on_metadrive(&cmd.run),
         None => run_episodes(&cmd.run),
     }
+}
+
+/// `hdsac sim --vehicle metadrive`: an expert drives the real MetaDrive alone.
+fn run_on_metadrive(args: &RunArgs) -> anyhow::Result<()> {
+    let native_only = [
+        (args.scenario_file.is_some(), "--scenario-file"),
+        (args.takeover, "--takeover"),
+        (args.record.is_some(), "--record"),
+        (args.action_noise > 0.0, "--action-noise"),
+        (
+            args.driver != DriverChoice::Expert,
+            "--driver other than expert",
+        ),
+    ];
+    if let Some((_, flag)) = native_only.iter().find(|(given, _)| *given) {
+        anyhow::bail!(
+            "{flag} drives the native simulator only; --vehicle metadrive runs an expert"
+        );
+    }
+    let env = args.env.config()?;
+    let drive = ExpertDrive {
+        expert: if args.ppo_expert {
+            MetaDriveExpert::Ppo
+        } else {
+            MetaDriveExpert::Native
+        },
+        scenarios: args.scenarios,
+        episodes: args.episodes,
+        horizon: hdsac_online::metadrive::horizon(&env),
+        traffic_density: env.traffic_density,
+        accident_prob: env.map.accident_prob,
+        stochastic: args.stochastic,
+        knobs: None,
+    };
+    let log = std::env::temp_dir().join(format!("hdsac-sim-metadrive-{}.log", std::process::id()));
+    let bar = crate::report::progress(args.episodes, "episodes", args.json);
+    let report = drive_expert(&drive, &log, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let episodes: Vec<EpisodeStats> = serde_json::from_value(report["per_episode"].clone())
+        .context("the MetaDrive evaluation's per-episode rows")?;
+    let seconds = report["seconds"].as_f64().unwrap_or(0.0);
+    let run = RunReport {
+        summary: RunSummary::from_episodes(&episodes, seconds),
+        steps: episodes.iter().map(|e| u64::from(e.episode_length)).sum(),
+        episodes,
+        seconds,
+    };
+    if let Some(unexpressed) = report["unexpressed"].as_object().filter(|m| !m.is_empty()) {
+        eprintln!("MetaDrive's scenarios held what the scenario file expresses approximately:");
+        for (what, n) in unexpressed {
+            eprintln!("  {n} x {what}");
+        }
+    }
+    let title = format!(
+        "sim --vehicle metadrive: {} expert x{} on {}",
+        if args.ppo_expert { "PPO" } else { "native" },
+        args.episodes,
+        args.scenarios
+    );
+    print_report(&title, &run, args.json, args.per_episode)
+}
+
+/// `hdsac sim judge`: one verdict of the simulated human, as JSON.
+fn judge(args: &JudgeArgs) -> anyhow::Result<()> {
+    let read = |path: &PathBuf| {
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))
+    };
+    let scenario = ScenarioFile::from_json(&read(&args.scenario_file)?)
+        .with_context(|| format!("{}", args.scenario_file.display()))?;
+    let world = WorldSnapshot::from_json(&read(&args.world)?)
+        .with_context(|| format!("{}", args.world.display()))?;
+    let (mut env, _) = Env::from_scenario(EnvConfig::default(), &scenario)?;
+    env.place_world(&world)?;
+    let mut human =
+        simulated_human(true, args.human_config.as_deref())?.context("a simulated human")?;
+    let v = human.judge(&env, args.action);
+    let out = serde_json::json!({
+        "a_h": v.a_h,
+        "mean": v.gaussian.mean,
+        "std": v.gaussian.std,
+        "agent_action_unsafe": v.agent_action_unsafe,
+        "takeover": v.decision.takeover,
+        "takeover_start": v.decision.takeover_start,
+        "observation": env.observation().to_vec(),
+    });
+    println!("{out}");
+    Ok(())
 }
 
 /// Runs the episodes of `args` and returns the report (no printing).

@@ -59,7 +59,14 @@ def raw_loop(args) -> dict:
     first, count = parse_scenarios(args.scenarios)
     env = make_env(env_config(start_seed=first, num_scenarios=count, traffic_density=args.traffic_density,
                               horizon=args.horizon))
-    human = SimulatedHuman(TakeoverConfig()) if args.human == "expert" else None
+    if args.human == "expert":
+        from .native import NativeHuman
+
+        human = NativeHuman()
+    elif args.human == "ppo-expert":
+        human = SimulatedHuman(TakeoverConfig())
+    else:
+        human = None
     if args.actor == "onboard":
         from .policy import Policy
 
@@ -85,7 +92,7 @@ def raw_loop(args) -> dict:
         obs_box[0], _ = env.reset(seed=first + episodes % count)
         env_s += time.monotonic() - t_env
         if human is not None:
-            human.reset()
+            human.reset(env)
         ep_steps = 0
         while True:
             t_step = time.monotonic()
@@ -93,7 +100,7 @@ def raw_loop(args) -> dict:
             a = [float(np.float32(x)) for x in act()]
             a_b = a
             if human is not None:
-                v = human.judge(env.agent, a)
+                v = human.judge(env, a)
                 if v.decision.takeover:
                     a_b = v.a_h
             t_env = time.monotonic()
@@ -230,8 +237,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--steps", type=int, default=3000, help="env steps per round")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--action", default="random", help="zero, random or 'STEER,THROTTLE'")
-    p.add_argument("--human", choices=["none", "expert"], default="none",
-                   help="expert: the shipped expert judges every step, in both loops")
+    p.add_argument("--human", choices=["none", "expert", "ppo-expert"], default="none",
+                   help="expert: the native simulated human (hdsac_native) judges every step, "
+                   "ppo-expert: MetaDrive's shipped PPO expert does, in both loops")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenarios", default="train")
     p.add_argument("--horizon", type=int, default=1000)

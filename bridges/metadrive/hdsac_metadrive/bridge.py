@@ -33,10 +33,14 @@ import socket
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
 from . import protocol as P
 from .human import HumanInputState, SimulatedHuman, TakeoverConfig, takeover_cost
+
+#: Who may take over (`--human`): hdsac's native simulated human (default), MetaDrive's shipped
+#: PPO expert, a real human's HumanInput messages, or nobody.
+HUMANS = ("expert", "ppo-expert", "input", "none")
 
 log = logging.getLogger("hdsac_metadrive")
 
@@ -73,8 +77,16 @@ class BridgeSettings:
     learner_timeout_ms: int = 5000
     #: Vehicle heartbeat period (also while waiting); <= 0 disables the timer.
     heartbeat_period_ms: int = 200
-    #: "expert" (the shipped expert, density rule), "input" (HumanInput messages), "none".
+    #: "expert" (hdsac's native simulated human on MetaDrive's ground truth: `native.NativeHuman`),
+    #: "ppo-expert" (MetaDrive's shipped PPO expert, density rule only), "input" (HumanInput
+    #: messages), "none".
     human: str = "expert"
+    #: "expert": the native human's knobs as JSON, `{"expert": {...}, "takeover": {...}}` (the
+    #: keys of a session's `[human.expert]`/`[human.takeover]`); free_level, reaction_delay_steps
+    #: and min_hold_steps below fill the takeover keys it leaves out.
+    human_knobs: Optional[str] = None
+    #: The hdsac binary whose version the native module must match (None: not checked).
+    hdsac_bin: Optional[str] = None
     free_level: float = 0.95
     reaction_delay_steps: int = 0
     min_hold_steps: int = 1
@@ -113,6 +125,22 @@ class BridgeSettings:
     #: onboard. Real time and remote actors publish every step.
     publish_batch_steps: int = 4
 
+    def native_knobs(self) -> Dict[str, Any]:
+        """The native human's knobs: `human_knobs` with the takeover keys it leaves out from
+        free_level, reaction_delay_steps and min_hold_steps."""
+        try:
+            knobs = json.loads(self.human_knobs) if self.human_knobs else {}
+        except json.JSONDecodeError as e:
+            raise ValueError(f"human_knobs is not JSON: {e}") from None
+        if not isinstance(knobs, dict) or set(knobs) - {"expert", "takeover"}:
+            raise ValueError("human_knobs must be a JSON object with keys expert and/or takeover")
+        take = dict(knobs.get("takeover") or {})
+        take.setdefault("free_level", self.free_level)
+        take.setdefault("reaction_delay_steps", self.reaction_delay_steps)
+        take.setdefault("min_hold_steps", self.min_hold_steps)
+        knobs["takeover"] = take
+        return knobs
+
     def deadline_s(self) -> float:
         ms = self.action_deadline_ms
         if ms is None:
@@ -127,8 +155,9 @@ class BridgeSettings:
             raise ValueError("a zenoh client does not listen: give --connect ROUTER only")
         if self.clock not in ("lockstep", "realtime"):
             raise ValueError(f"clock must be lockstep or realtime, got {self.clock!r}")
-        if self.human not in ("expert", "input", "none"):
-            raise ValueError(f"human must be expert, input or none, got {self.human!r}")
+        if self.human not in HUMANS:
+            raise ValueError(f"human must be one of {', '.join(HUMANS)}, got {self.human!r}")
+        self.native_knobs()
         if self.expert_action not in ("mean", "sample"):
             raise ValueError(f"expert_action must be mean or sample, got {self.expert_action!r}")
         if self.actor not in ("remote", "onboard"):
@@ -647,14 +676,19 @@ class Bridge:
 
     def _make_human(self):
         s = self.s
-        if s.human != "expert":
-            return None
         import numpy as np
 
-        cfg = TakeoverConfig(s.free_level, s.reaction_delay_steps, s.min_hold_steps)
-        return SimulatedHuman(
-            cfg, sample=s.expert_action == "sample", rng=np.random.default_rng(s.seed)
-        )
+        rng = np.random.default_rng(s.seed)
+        sample = s.expert_action == "sample"
+        if s.human == "expert":
+            from .native import NativeHuman, load_module
+
+            return NativeHuman(s.native_knobs(), module=load_module(s.hdsac_bin), sample=sample,
+                               rng=rng)
+        if s.human == "ppo-expert":
+            cfg = TakeoverConfig(s.free_level, s.reaction_delay_steps, s.min_hold_steps)
+            return SimulatedHuman(cfg, sample=sample, rng=rng)
+        return None
 
     def run(self) -> BridgeReport:
         """Drives until stopped or the budget is spent; always closes the session."""
@@ -702,7 +736,7 @@ class Bridge:
                 obs, _info = env.reset(seed=seed)
                 r.env_seconds += time.monotonic() - t_env
                 if human is not None:
-                    human.reset()
+                    human.reset(env)
                 if self.human_input is not None:
                     self.human_input.reset()
                 self._step_now = 0
@@ -752,7 +786,7 @@ class Bridge:
                     a_h, takeover, takeover_start = None, False, False
                     if not watchdog:
                         if human is not None:
-                            v = human.judge(env.agent, a_n)
+                            v = human.judge(env, a_n)
                         elif self.human_input is not None:
                             v = self.human_input.judge()
                         else:

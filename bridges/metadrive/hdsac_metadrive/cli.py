@@ -11,7 +11,7 @@ import sys
 from typing import Any, Dict, List, Optional, Tuple
 
 from . import protocol as P
-from .bridge import Bridge, BridgeSettings
+from .bridge import HUMANS, Bridge, BridgeSettings
 
 log = logging.getLogger("hdsac_metadrive")
 
@@ -198,11 +198,21 @@ def parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("human")
     g.add_argument(
         "--human",
-        choices=["expert", "input", "none"],
+        choices=list(HUMANS),
         default=None,
-        help="expert: MetaDrive's shipped expert with PVP's density rule; input: HumanInput "
-        "messages on hdsac/v1/<vehicle-id>/human (engaged -> the human drives); none "
+        help="expert: hdsac's native simulated human (its privileged expert, PVP's density rule "
+        "and the safety roll-out, from the hdsac_native module) on MetaDrive's ground truth; "
+        "ppo-expert: MetaDrive's shipped PPO expert with PVP's density rule only; input: "
+        "HumanInput messages on hdsac/v1/<vehicle-id>/human (engaged -> the human drives); none "
         "(default expert)",
+    )
+    g.add_argument(
+        "--human-knobs",
+        metavar="JSON",
+        default=None,
+        help='--human expert: the native human\'s knobs, {"expert": {...}, "takeover": {...}} '
+        "(the keys of a session's [human.expert] / [human.takeover]); --free-level, "
+        "--reaction-delay-steps and --min-hold-steps fill the takeover keys it leaves out",
     )
     g.add_argument(
         "--free-level",
@@ -269,6 +279,8 @@ def settings_from(args: argparse.Namespace) -> BridgeSettings:
         values["first_seed"], values["num_scenarios"] = parse_scenarios(args.scenarios)
     if args.no_learner_pacing:
         values["learner_slack_steps"] = None
+    if getattr(args, "hdsac", None) and "hdsac_bin" not in values:
+        values["hdsac_bin"] = args.hdsac
     s = BridgeSettings(**values)
     s.validate()
     return s

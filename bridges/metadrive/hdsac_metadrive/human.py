@@ -1,8 +1,8 @@
-"""Who may take over: a simulated human (MetaDrive's shipped expert with PVP's density rule) or
-a real one (HumanInput messages on the vehicle's `human` key).
+"""Who may take over: MetaDrive's shipped PPO expert with PVP's density rule (`--human
+ppo-expert`) or a real human (HumanInput messages on the vehicle's `human` key). The default
+simulated human, hdsac's own native one, is `native.NativeHuman` (the Rust crate's rules).
 
-The decision logic mirrors `sim/src/takeover.rs` (the native simulated human) without its safety
-rule, which needs a what-if prediction MetaDrive does not offer:
+The PPO expert's decision logic is PVP's density rule, without the native human's safety rule:
 - density rule (PVP): take over when the expert's Gaussian density of the agent's action,
   `p = N(a0; m0, s0) * N(a1; m1, s1)`, falls below `1 - free_level`;
 - `reaction_delay_steps` consecutive triggered steps before the human acts;
@@ -146,7 +146,7 @@ class Verdict:
 
 
 class SimulatedHuman:
-    """The shipped expert supervising the agent with the density rule.
+    """The shipped PPO expert supervising the agent with the density rule (`--human ppo-expert`).
 
     `a_h` (reported on every judged step) is the expert's mean action, clipped, as the native
     simulated human uses; with `sample=True` it is a draw from the expert's Gaussian (PVP's fake
@@ -161,11 +161,12 @@ class SimulatedHuman:
         self.sample = sample
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
-    def reset(self) -> None:
+    def reset(self, env=None) -> None:
         self.model.reset()
 
-    def judge(self, vehicle, a_n) -> Verdict:
-        mean, std = self.expert.gaussian(vehicle)
+    def judge(self, env, a_n) -> Verdict:
+        """`env`: the MetaDrive env (its ego is judged) or None (a test's fake expert)."""
+        mean, std = self.expert.gaussian(getattr(env, "agent", None))
         decision = self.model.decide(a_n, mean, std)
         a = self.rng.normal(mean, std) if self.sample else mean
         return Verdict(a_h=clip_action(a), decision=decision)

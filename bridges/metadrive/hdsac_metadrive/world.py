@@ -297,6 +297,48 @@ def check_finite(doc: Any, where: str = "$") -> None:
             check_finite(v, f"{where}[{i}]")
 
 
+#: An out ramp's merge taper more than this far (rad) from the heading of the lane it continues
+#: is MetaDrive 0.4.3's `create_extension` defect (below).
+DEFECT_ANGLE = math.radians(5.0)
+
+
+def blocked_out_ramps(env) -> List[Dict[str, Any]]:
+    """MetaDrive 0.4.3's out ramps that no driver can pass: `create_extension`
+    (metadrive/component/pgblock/create_pg_block_utils.py) lays an out ramp's merge taper from
+    its start along +x (`start + [length, 0]`) whatever the road's heading, so on every out ramp
+    not heading +x (one after the first block that turned) the taper's continuous line lies
+    across the road, and touching it is out of road. Measured on seeds 1000..1049: the 8 seeds
+    with such a ramp end out of road there for the native expert and for MetaDrive's shipped
+    PPO expert alike, at contacts with that line; every other seed the native expert finishes.
+    One entry per such ramp: its block and the taper's angle to the lane it continues."""
+    m = env.current_map
+    owners = _lane_owners(m)
+    tapers = [lane for tos in m.road_network.graph.values() for lanes in tos.values()
+              for lane in lanes if type(lane).__name__ == "ExtendingLane"]
+    out = []
+    for taper in tapers:
+        start = taper.position(0.0, 0.0)
+        taper_heading = taper.heading_theta_at(0.0)
+        # The lane it continues: the nearest other lane at the taper's start.
+        best = None
+        for tos in m.road_network.graph.values():
+            for lanes in tos.values():
+                for lane in lanes:
+                    if lane is taper or type(lane).__name__ == "ExtendingLane":
+                        continue
+                    s, lat = lane.local_coordinates(start)
+                    if -1.0 <= s <= lane.length + 1.0:
+                        d = abs(lat)
+                        if best is None or d < best[0]:
+                            best = (d, lane, min(max(s, 0.0), lane.length))
+        if best is None or best[0] > 2.0 * float(taper.width):
+            continue
+        angle = abs(wrap(taper_heading - best[1].heading_theta_at(best[2])))
+        if angle > DEFECT_ANGLE and taper.extension_direction.name == "EXTEND":
+            out.append({"block": int(owners.get(id(taper), -1)), "angle_rad": angle})
+    return out
+
+
 def export_scenario(env) -> Dict[str, Any]:
     """The `hdsac-scenario` document of the seed `env` was just reset to (call right after
     `env.reset(seed=S)`, before any step: the spawn and the traffic are read as they are now)."""
