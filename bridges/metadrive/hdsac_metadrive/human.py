@@ -2,7 +2,9 @@
 ppo-expert`) or a real human (HumanInput messages on the vehicle's `human` key). The default
 simulated human, hdsac's own native one, is `native.NativeHuman` (the Rust crate's rules).
 
-The PPO expert's decision logic is PVP's density rule, without the native human's safety rule:
+The PPO expert's decision is the native takeover model's (`sim/src/takeover.rs` through the
+extension module, never a Python copy) under the PPO expert's Gaussian, without the native
+human's safety rule, which needs the native world:
 - density rule (PVP): take over when the expert's Gaussian density of the agent's action,
   `p = N(a0; m0, s0) * N(a1; m1, s1)`, falls below `1 - free_level`;
 - `reaction_delay_steps` consecutive triggered steps before the human acts;
@@ -15,6 +17,7 @@ marks that first step (the native convention, which ingest relies on).
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -24,13 +27,15 @@ from .protocol import check_action
 
 
 def gaussian_density(a: Sequence[float], mean: Sequence[float], std: Sequence[float]) -> float:
-    """Density of `a` under independent Gaussians per component (std floored at 1e-6)."""
-    p = 1.0
-    for x, m, s in zip(a, mean, std):
-        s = max(float(s), 1e-6)
-        z = (float(x) - float(m)) / s
-        p *= math.exp(-0.5 * z * z) / (s * math.sqrt(2.0 * math.pi))
-    return p
+    """PVP's density of `a` under independent Gaussians per component (std floored at 1e-6):
+    `sim::takeover::gaussian_density`, through hdsac_native."""
+    from .native import load_module
+
+    return load_module().gaussian_density(_pair(a), _pair(mean), _pair(std))
+
+
+def _pair(v: Sequence[float]) -> Tuple[float, float]:
+    return float(v[0]), float(v[1])
 
 
 def takeover_cost(agent: Sequence[float], human: Sequence[float]) -> float:
@@ -65,34 +70,29 @@ class TakeoverConfig:
 
 
 class TakeoverModel:
-    """Stateful takeover decision of one vehicle; `reset()` between episodes."""
+    """The native takeover decision (`sim::takeover::TakeoverModel` through hdsac_native: the
+    density rule, reaction delay, minimum hold; no safety roll-out) of one vehicle under a
+    Gaussian from elsewhere; `reset()` between episodes."""
 
-    def __init__(self, config: TakeoverConfig):
+    def __init__(self, config: TakeoverConfig, module=None):
+        from .native import load_module
+
         self.config = config
-        self._triggered_for = 0
-        self._engaged_for: Optional[int] = None
+        knobs = {"takeover": {"density_rule": True, "free_level": config.free_level,
+                              "reaction_delay_steps": config.reaction_delay_steps,
+                              "min_hold_steps": config.min_hold_steps}}
+        self._native = (module if module is not None else load_module()).TakeoverModel(
+            json.dumps(knobs))
 
     def reset(self) -> None:
-        self._triggered_for = 0
-        self._engaged_for = None
+        self._native.reset()
 
     def triggers(self, agent, mean, std) -> bool:
         return gaussian_density(agent, mean, std) < 1.0 - self.config.free_level
 
     def decide(self, agent, mean, std) -> Decision:
-        triggered = self.triggers(agent, mean, std)
-        self._triggered_for = self._triggered_for + 1 if triggered else 0
-        if self._engaged_for is not None:
-            n = self._engaged_for + 1
-            if n >= self.config.min_hold_steps and not triggered:
-                self._engaged_for = None
-                return NO_TAKEOVER
-            self._engaged_for = n
-            return Decision(takeover=True, takeover_start=False)
-        if triggered and self._triggered_for > self.config.reaction_delay_steps:
-            self._engaged_for = 0
-            return Decision(takeover=True, takeover_start=True)
-        return NO_TAKEOVER
+        takeover, start = self._native.decide(_pair(agent), _pair(mean), _pair(std))
+        return Decision(takeover=takeover, takeover_start=start)
 
 
 def clip_action(a) -> Tuple[float, float]:

@@ -67,6 +67,7 @@ fn action(a: (f64, f64)) -> PyResult<[f32; 2]> {
 
 /// The native expert driving MetaDrive: `place(world_json)` then `act()`.
 #[pyclass(unsendable, module = "hdsac_native")]
+#[derive(Debug)]
 struct NativeExpert {
     env: Env,
     expert: Expert,
@@ -115,6 +116,7 @@ impl NativeExpert {
 /// The native simulated human supervising an agent on MetaDrive: `place(world_json)` then
 /// `judge(a_n)`; `reset()` between episodes (or build a new one per episode).
 #[pyclass(unsendable, module = "hdsac_native")]
+#[derive(Debug)]
 struct NativeHuman {
     env: Env,
     human: SimulatedHuman,
@@ -170,6 +172,68 @@ impl NativeHuman {
     }
 }
 
+/// The native takeover decision alone (`sim::takeover::TakeoverModel`) for a supervisor whose
+/// Gaussian comes from elsewhere (MetaDrive's shipped PPO expert, `--human ppo-expert`): the
+/// density rule, reaction delay and holds; no safety roll-out (there is no world to roll out).
+#[pyclass(module = "hdsac_native")]
+#[derive(Debug)]
+struct TakeoverModel {
+    model: hdsac_sim::takeover::TakeoverModel,
+}
+
+#[pymethods]
+impl TakeoverModel {
+    /// `knobs_json`: `{"takeover": {...}}` (JSON) or None; the safety rule is off here.
+    #[new]
+    #[pyo3(signature = (knobs_json = None))]
+    fn new(knobs_json: Option<&str>) -> PyResult<Self> {
+        let mut config = knobs(knobs_json)?.takeover;
+        config.safety_rule = false;
+        Ok(Self {
+            model: hdsac_sim::takeover::TakeoverModel::new(config),
+        })
+    }
+
+    fn reset(&mut self) {
+        self.model.reset();
+    }
+
+    /// Advances one step: `(takeover, takeover_start)` for the agent's action under the
+    /// supervisor's Gaussian `(mean, std)`.
+    fn decide(
+        &mut self,
+        agent: (f64, f64),
+        mean: (f64, f64),
+        std: (f64, f64),
+    ) -> PyResult<(bool, bool)> {
+        let finite = [agent.0, agent.1, mean.0, mean.1, std.0, std.1]
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(PyValueError::new_err(format!(
+                "takeover input not finite: agent {agent:?}, mean {mean:?}, std {std:?}"
+            )));
+        }
+        let d = self.model.decide(&hdsac_sim::takeover::TakeoverInput {
+            agent_action: [agent.0, agent.1],
+            expert_mean: [mean.0, mean.1],
+            expert_std: [std.0, std.1],
+            agent_action_unsafe: false,
+            // Without a world nothing is known of lane changes or standing: the hold ends on
+            // the first clear step (settled) and the stall rule never counts.
+            settled: true,
+            stalled: false,
+        });
+        Ok((d.takeover, d.takeover_start))
+    }
+}
+
+/// PVP's density rule's density: `prod_i N(a_i; m_i, s_i)` (std floored at 1e-6).
+#[pyfunction]
+fn gaussian_density(a: (f64, f64), mean: (f64, f64), std: (f64, f64)) -> f64 {
+    hdsac_sim::takeover::gaussian_density([a.0, a.1], [mean.0, mean.1], [std.0, std.1])
+}
+
 #[pymodule]
 fn hdsac_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("HDSAC_VERSION", HDSAC_VERSION)?;
@@ -179,5 +243,7 @@ fn hdsac_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add_class::<NativeExpert>()?;
     m.add_class::<NativeHuman>()?;
+    m.add_class::<TakeoverModel>()?;
+    m.add_function(wrap_pyfunction!(gaussian_density, m)?)?;
     Ok(())
 }
