@@ -44,6 +44,11 @@ impl EnvArgs {
         if let Some(h) = self.horizon {
             config.horizon = Some(h);
         }
+        let source = self
+            .env_config
+            .as_ref()
+            .map_or_else(|| "--horizon".to_owned(), |p| p.display().to_string());
+        config.check("env").with_context(|| source)?;
         Ok(config)
     }
 
@@ -169,9 +174,15 @@ fn read_human_knobs(path: &Path) -> anyhow::Result<HumanKnobs> {
         Some(_) => anyhow::bail!("{}: `human` is not a table", path.display()),
         None => doc,
     };
-    table
+    let knobs: HumanKnobs = table
         .try_into()
-        .with_context(|| format!("{}: the simulated human's knobs", path.display()))
+        .with_context(|| format!("{}: the simulated human's knobs", path.display()))?;
+    knobs
+        .expert
+        .check("expert")
+        .and_then(|()| knobs.takeover.check("takeover"))
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(knobs)
 }
 
 /// The simulated human of `--takeover` (none without it), with `--human-config`'s knobs.

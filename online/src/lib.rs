@@ -28,6 +28,7 @@
 
 pub mod actor;
 pub mod config;
+mod config_check;
 pub mod convert;
 pub mod error;
 pub mod evaluation;

@@ -191,16 +191,22 @@ pub fn checkpoint_dir(path: &Path) -> PathBuf {
     }
 }
 
-/// Reads a session file (the defaults without one).
+/// Reads a session file (the defaults without one), its numbers range-checked
+/// ([`SessionConfig::check`]).
 ///
 /// # Errors
-/// Unreadable file or invalid TOML / unknown keys.
+/// Unreadable file, invalid TOML / unknown keys, or a value out of range (named with its
+/// allowed range).
 pub fn read_config(path: Option<&Path>) -> Result<SessionConfig, RunError> {
     let Some(p) = path else {
         return Ok(SessionConfig::default());
     };
     let text = std::fs::read_to_string(p).context(|| format!("reading {}", p.display()))?;
-    toml::from_str(&text).context(|| format!("parsing {}", p.display()))
+    let cfg: SessionConfig =
+        toml::from_str(&text).context(|| format!("parsing {}", p.display()))?;
+    cfg.check()
+        .map_err(|e| RunError::refused(format!("{}: {e}", p.display())))?;
+    Ok(cfg)
 }
 
 /// `runs/online-<unix seconds>`.
@@ -413,6 +419,8 @@ impl SessionRun {
             cfg.steps = n;
         }
         apply_fleet_options(&mut cfg, &opts)?;
+        // The command line's values too (--steps, --workers).
+        cfg.check().map_err(|e| RunError::refused(e.to_string()))?;
         if let Some(p) = opts.preset {
             cfg.algo
                 .insert("preset".into(), serde_json::Value::String(p.name().into()));

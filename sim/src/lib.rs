@@ -4,6 +4,7 @@
 //! lidar-state observation, the same `[steering, throttle_brake]` action, and the same reward,
 //! cost and termination rules, on seeded procedural maps built from MetaDrive's blocks.
 
+pub mod config_check;
 pub mod env;
 pub mod error;
 pub mod expert;
