@@ -14,8 +14,8 @@
 
 use crate::geom::{OrientedBox, Vec2, wrap_angle};
 use crate::map::{
-    BlockInfo, BlockKind, Lane, LaneId, LineType, Map, MapConfig, NodeId, ObjectKind, Road, RoadId,
-    RoadNetwork, StaticObject,
+    BlockInfo, BlockKind, Lane, LaneHit, LaneId, LineType, Map, MapConfig, NodeId, ObjectKind,
+    Road, RoadId, RoadNetwork, StaticObject,
 };
 use crate::traffic::VehicleSize;
 use crate::vehicle::{EgoState, VehicleParams};
@@ -784,24 +784,35 @@ fn vehicle(
         lane: v.lane,
         lanes: 0,
     })?;
-    let (s, l) = lane.local_coordinates(position);
+    let (mut s, mut l) = lane.local_coordinates(position);
+    let mut id = id;
     if l.abs() > VEHICLE_MAX_LANE_OFFSET_WIDTHS * lane.width
         || s < -VEHICLE_MAX_LANE_OVERRUN
         || s > lane.length() + VEHICLE_MAX_LANE_OVERRUN
     {
-        return Err(ScenarioFileError::Invalid {
-            field: f("position"),
-            reason: format!(
-                "({:.2}, {:.2}) is not on road {:?} -> {:?} lane {} (s = {s:.2} m of {:.2}, \
-                 lateral {l:.2} m)",
-                position.x,
-                position.y,
-                v.from,
-                v.to,
-                v.lane,
-                lane.length()
-            ),
-        });
+        // MetaDrive's traffic reports the lane it last localised on, which lags the car (seen
+        // on roundabouts: 5.3 m off its named lane): the car goes on the lane under it that
+        // points its way, or else the nearest lane, and the move is counted.
+        let Some(hit) = lane_under(network, position, heading) else {
+            return Err(ScenarioFileError::Invalid {
+                field: f("position"),
+                reason: format!(
+                    "({:.2}, {:.2}) is on no lane (named: road {:?} -> {:?} lane {}, s = \
+                     {s:.2} m of {:.2}, lateral {l:.2} m)",
+                    position.x,
+                    position.y,
+                    v.from,
+                    v.to,
+                    v.lane,
+                    lane.length()
+                ),
+            });
+        };
+        report.approximate(
+            "traffic vehicle off its named lane",
+            "placed on the lane under it",
+        );
+        (id, s, l) = (hit.lane, hit.longitudinal, hit.lateral);
     }
     if (s - longitudinal).abs() > VEHICLE_COORDINATE_TOLERANCE
         || (l - lateral).abs() > VEHICLE_COORDINATE_TOLERANCE
@@ -832,6 +843,36 @@ fn vehicle(
         heading,
         speed,
     })
+}
+
+/// The lane a vehicle at `p` heading `heading` is on: of the lanes containing `p`, the one
+/// whose direction is nearest `heading`; with none containing it, the nearest lane of the
+/// neighbourhood (within [`VEHICLE_MAX_LANE_OFFSET_WIDTHS`] widths).
+fn lane_under(network: &RoadNetwork, p: Vec2, heading: f64) -> Option<LaneHit> {
+    let gap = |h: &LaneHit| {
+        network.lane(h.lane).map_or(f64::INFINITY, |l| {
+            wrap_angle(l.heading_at(h.longitudinal) - heading).abs()
+        })
+    };
+    let under = network.lanes_at(p, 0.0);
+    if let Some(best) = under.into_iter().min_by(|a, b| gap(a).total_cmp(&gap(b))) {
+        return Some(best);
+    }
+    network
+        .lanes_near(p)
+        .filter_map(|id| {
+            let lane = network.lane(id)?;
+            let (s, l) = lane.local_coordinates(p);
+            (s >= 0.0
+                && s <= lane.length()
+                && l.abs() <= VEHICLE_MAX_LANE_OFFSET_WIDTHS * lane.width)
+                .then_some(LaneHit {
+                    lane: id,
+                    longitudinal: s,
+                    lateral: l,
+                })
+        })
+        .min_by(|a, b| a.lateral.abs().total_cmp(&b.lateral.abs()))
 }
 
 /// Rebuilds one lane and holds it to MetaDrive's samples.

@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use hdsac_sim::geom::{Vec2, wrap_angle};
-use hdsac_sim::map::{Lane, LaneShape, LineType, Map, MapConfig};
+use hdsac_sim::map::{Lane, LaneShape, LineType, Map, MapConfig, NodeId};
 use hdsac_sim::rollout::SimulatedHuman;
 use hdsac_sim::scenario_file::{SAMPLE_HEADING_TOLERANCE, SAMPLE_POSITION_TOLERANCE};
 use hdsac_sim::{Env, EnvConfig, Expert, ScenarioFile, ScenarioFileError, SimError, WorldSnapshot};
@@ -308,6 +308,33 @@ fn place_world_refuses_an_unknown_lane_or_nan_and_changes_nothing() {
     let mut native = Env::generated(EnvConfig::default()).unwrap();
     snap.ego.steering = 0.0;
     assert_eq!(native.place_world(&snap), Err(SimError::NotAScenario));
+}
+
+#[test]
+fn a_car_reported_on_a_lane_it_has_left_goes_on_the_lane_under_it() {
+    // MetaDrive's traffic names the lane it last localised on (5.3 m off on a roundabout):
+    // the car is placed where it is, on the lane under it pointing its way.
+    let mut env = hand_made_env();
+    let ego = json!({"position": [10.0, -W], "heading": 0.0, "velocity": [5.0, 0.0],
+                     "yaw_rate": 0.0, "steering": 0.0, "last_action": [0.0, 0.0]});
+    let cars = json!([car_on("c", "d", 1, Vec2::new(40.0, 0.0), 0.0, 5.0)]);
+    env.place_world(&world(ego.clone(), cars, json!([])))
+        .unwrap();
+    let car = env.traffic()[0];
+    let ab = env
+        .map()
+        .network
+        .road_between(NodeId(0), NodeId(1))
+        .unwrap();
+    assert_eq!((car.lane.road, car.lane.index), (ab, 0), "{car:?}");
+    assert!(
+        (car.longitudinal - 40.0).abs() < 1e-9 && car.lateral.abs() < 1e-9,
+        "{car:?}"
+    );
+    // Far from every lane it is refused, naming the lane it claimed.
+    let cars = json!([car_on("c", "d", 1, Vec2::new(40.0, -60.0), 0.0, 5.0)]);
+    let err = env.place_world(&world(ego, cars, json!([]))).unwrap_err();
+    assert!(err.to_string().contains("on no lane"), "{err}");
 }
 
 // ---- MetaDrive's scenario 1003 (when the exporter's fixture is present) ----

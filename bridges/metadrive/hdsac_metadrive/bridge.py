@@ -229,6 +229,9 @@ class BridgeReport:
     learner_timeouts: int = 0
     bad_observations: int = 0
     bad_human_inputs: int = 0
+    #: Steps the native simulated human could not judge (its copy refused MetaDrive's world;
+    #: the policy drove them): should stay 0.
+    unjudged_steps: int = 0
     bad_heartbeats: int = 0
     human_inputs: int = 0
     heartbeats: int = 0
@@ -927,6 +930,7 @@ class Bridge:
             r.latency_p99_us = quantile(lat, 0.99)
             if self.policy is not None:
                 r.policy_version = self.policy.version
+            r.unjudged_steps = int(getattr(human, "errors", 0))
             if self.human_input is not None:
                 r.bad_human_inputs = self.human_input.invalid
                 r.human_inputs = self.human_input.received

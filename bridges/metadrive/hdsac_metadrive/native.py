@@ -80,6 +80,9 @@ class _NativeWorld:
             log.info("scenario %s: %d x %s not expressed exactly", scenario["source"].get("seed"),
                      n, what)
 
+    def clear(self) -> None:
+        self._native = None
+
     def place(self, env, step: int):
         if self._native is None:
             self.start(env)
@@ -103,19 +106,40 @@ class NativeHuman:
         self._step = 0
         self.sample = sample
         self.rng = rng
+        #: Steps the native copy could not judge (a snapshot it refused).
+        self.errors = 0
+        self._logged_this_episode = False
 
     @property
     def unexpressed(self) -> Dict[str, int]:
         return self._world.unexpressed
 
     def reset(self, env) -> None:
-        self._world.start(env)
         self._step = 0
+        self._logged_this_episode = False
+        try:
+            self._world.start(env)
+        except ValueError as e:
+            # Judged steps retry the export and count as unjudged while it fails.
+            self._world.clear()
+            self._logged_this_episode = True
+            log.warning("the native human has no copy of this scenario: %s", e)
 
     def judge(self, env, a_n: Sequence[float]) -> Verdict:
-        native = self._world.place(env, self._step)
+        step = self._step
         self._step += 1
-        d = native.judge((float(a_n[0]), float(a_n[1])))
+        try:
+            native = self._world.place(env, step)
+            d = native.judge((float(a_n[0]), float(a_n[1])))
+        except ValueError as e:
+            # A world the native copy cannot take (never seen in 50K steps once lagging
+            # traffic lanes were handled): this step goes unjudged, the policy drives, and it
+            # is counted and logged (once per episode) instead of stopping the vehicle.
+            self.errors += 1
+            if not self._logged_this_episode:
+                self._logged_this_episode = True
+                log.warning("the native human could not judge step %d: %s", step, e)
+            return Verdict(a_h=None, decision=Decision())
         a_h = tuple(d["a_h"])
         if self.sample:
             # PVP's fake human: a draw from the expert's Gaussian instead of its mean.

@@ -300,42 +300,68 @@ def check_finite(doc: Any, where: str = "$") -> None:
 #: An out ramp's merge taper more than this far (rad) from the heading of the lane it continues
 #: is MetaDrive 0.4.3's `create_extension` defect (below).
 DEFECT_ANGLE = math.radians(5.0)
+#: Lines crossing every lane of a road within this distance along it (m) block it.
+BLOCK_WINDOW = 6.0
 
 
 def blocked_out_ramps(env) -> List[Dict[str, Any]]:
-    """MetaDrive 0.4.3's out ramps that no driver can pass: `create_extension`
-    (metadrive/component/pgblock/create_pg_block_utils.py) lays an out ramp's merge taper from
-    its start along +x (`start + [length, 0]`) whatever the road's heading, so on every out ramp
-    not heading +x (one after the first block that turned) the taper's continuous line lies
-    across the road, and touching it is out of road. Measured on seeds 1000..1049: the 8 seeds
-    with such a ramp end out of road there for the native expert and for MetaDrive's shipped
-    PPO expert alike, at contacts with that line; every other seed the native expert finishes.
-    One entry per such ramp: its block and the taper's angle to the lane it continues."""
-    m = env.current_map
-    owners = _lane_owners(m)
-    tapers = [lane for tos in m.road_network.graph.values() for lanes in tos.values()
-              for lane in lanes if type(lane).__name__ == "ExtendingLane"]
-    out = []
-    for taper in tapers:
-        start = taper.position(0.0, 0.0)
-        taper_heading = taper.heading_theta_at(0.0)
-        # The lane it continues: the nearest other lane at the taper's start.
-        best = None
-        for tos in m.road_network.graph.values():
-            for lanes in tos.values():
-                for lane in lanes:
-                    if lane is taper or type(lane).__name__ == "ExtendingLane":
-                        continue
-                    s, lat = lane.local_coordinates(start)
-                    if -1.0 <= s <= lane.length + 1.0:
-                        d = abs(lat)
-                        if best is None or d < best[0]:
-                            best = (d, lane, min(max(s, 0.0), lane.length))
-        if best is None or best[0] > 2.0 * float(taper.width):
+    """Where MetaDrive 0.4.3 lays a continuous line across the ego's route, so that no driver
+    can finish the seed (touching a continuous line is out of road). Found on out ramps:
+    `create_extension` (metadrive/component/pgblock/create_pg_block_utils.py) lays the merge
+    taper from its start along +x (`start + [length, 0]`) whatever the road's heading, and
+    the ramp's other parts built on it follow; on an out ramp not heading +x their lines cross
+    the carriageway. Read from the physics world itself (the line bodies MetaDrive's contact
+    test finds): a `ROAD_LINE_SOLID_SINGLE_WHITE` box whose centre lies inside a lane of the
+    route (the ego's roads, its driving direction) more than 5 degrees off that lane's
+    direction. Measured on seeds 1000..1049: the native expert and MetaDrive's shipped PPO
+    expert both end out of road at such a line on every seed found, and the native expert
+    finishes every other seed. One entry per blocked block: its index and where a line crosses."""
+    from metadrive.constants import MetaDriveType
+
+    net = env.current_map.road_network
+    cps = list(env.agent.navigation.checkpoints)
+    roads = [(a, b, net.graph.get(a, {}).get(b, [])) for a, b in zip(cps, cps[1:])]
+    world = env.engine.physics_world.static_world
+    # Each line body as points along its box (a box may overhang the lane its centre is
+    # beside), with its direction.
+    lines = []
+    for body in list(world.getRigidBodies()) + list(world.getGhosts()):
+        if body.getName() != MetaDriveType.LINE_SOLID_SINGLE_WHITE or body.getNumShapes() == 0:
             continue
-        angle = abs(wrap(taper_heading - best[1].heading_theta_at(best[2])))
-        if angle > DEFECT_ANGLE and taper.extension_direction.name == "EXTEND":
-            out.append({"block": int(owners.get(id(taper), -1)), "angle_rad": angle})
+        t = body.getTransform()
+        p, heading = t.getPos(), math.radians(float(t.getHpr()[0]))
+        half = float(body.getShape(0).getHalfExtentsWithMargin()[0])
+        d = (math.cos(heading), math.sin(heading))
+        for k in range(-4, 5):
+            u = half * k / 4.0
+            lines.append(((float(p[0]) + u * d[0], float(p[1]) + u * d[1]), heading))
+    out = []
+    for a, b, lanes in roads:
+        # Per lane of the road, where along it a line crosses it.
+        crossings: List[List[Tuple[float, List[float]]]] = [[] for _ in lanes]
+        for i, lane in enumerate(lanes):
+            for p, heading in lines:
+                ls, lat = lane.local_coordinates(p)
+                # A little past the lane's ends too: a line across the road where two roads
+                # meet crosses some lanes of each.
+                if (-BLOCK_WINDOW / 2.0 <= ls <= lane.length + BLOCK_WINDOW / 2.0
+                        and abs(lat) < float(lane.width) / 2.0):
+                    off = abs(wrap(heading - lane.heading_theta_at(min(max(ls, 0.0), lane.length))))
+                    if min(off, math.pi - off) > DEFECT_ANGLE:
+                        crossings[i].append((ls, list(p)))
+        # Blocked: every lane crossed within BLOCK_WINDOW of one place along the road (a line
+        # across the whole carriageway, where a line across one lane only can be driven round).
+        for ls0, at in crossings[0] if lanes else []:
+            if all(any(abs(ls - ls0) <= BLOCK_WINDOW for ls, _ in c) for c in crossings):
+                block = node_block(b) or node_block(a)
+                entry = {"block": block[0] if block else -1, "road": [a, b], "at": at}
+                # The same line where two roads meet: one entry, the later road's.
+                near = [e for e in out if math.dist(e["at"], at) <= BLOCK_WINDOW]
+                if near:
+                    out[out.index(near[0])] = entry
+                else:
+                    out.append(entry)
+                break
     return out
 
 
