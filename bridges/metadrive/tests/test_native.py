@@ -103,7 +103,8 @@ def test_the_native_expert_drives_metadrive_to_the_destination(hdsac_bin):
 
 
 def test_the_blocked_out_ramp_defect_is_found_where_it_is(hdsac_bin):
-    """Seed 1019's out ramp (block 2) heads -y; 1000's heads +x (block 1)."""
+    """Seed 1019's out ramp (block 2) heads -y: its taper's line lies across the road; 1000's
+    heads +x (block 1), where the taper lies along the road."""
     from hdsac_metadrive.env import env_config, make_env
     from hdsac_metadrive.world import blocked_out_ramps
 
@@ -112,7 +113,9 @@ def test_the_blocked_out_ramp_defect_is_found_where_it_is(hdsac_bin):
         env.reset(seed=1019)
         blocked = blocked_out_ramps(env)
         assert [b["block"] for b in blocked] == [2], blocked
-        assert blocked[0]["angle_rad"] == pytest.approx(math.pi / 2, abs=1e-3)
+        # The line the native expert ran into there (docs/experiments/metadrive-native-expert.md).
+        x, y = blocked[0]["at"]
+        assert 56.0 < x < 69.0 and -46.0 < y < -42.0, blocked
         env.reset(seed=1000)
         assert blocked_out_ramps(env) == []
         # The native human on MetaDrive's world: a reset builds the copy, a judged step
