@@ -3,6 +3,7 @@
 //! Everything two crates must agree on about bytes and names lives here, once.
 
 pub mod keys;
+pub mod limits;
 pub mod table;
 
 pub use keys::{Topic, VehicleId, VehicleIdError};
