@@ -15,10 +15,20 @@
 //! dropped, the restart is counted). An episode's End event closes its chain too, so a lost
 //! vehicle's episode closed by the session (`reason = "vehicle_lost"`) never joins anything
 //! that comes later.
+//!
+//! Nothing a peer sends moves a stream further than the wire's limits allow
+//! ([`hdsac_schemas::limits`]): a report more than [`limits::SEQUENCE_WINDOW`] from its
+//! stream's next sequence number is refused and counted for its vehicle
+//! ([`AssemblyReport::refused`]), never held, and the stream stays where it was; only
+//! [`RESYNC_RUN`] such reports numbered one after the other (a vehicle back from a long outage)
+//! start the stream again there, as a gap. Until a restarted stream has [`RESYNC_RUN`] reports,
+//! a report of the numbering before the restart takes the stream back, so a forged restart
+//! costs a gap, not the vehicle. Sizes are bounded the same way before dims are learned.
 
 use std::collections::{BTreeMap, HashMap};
 
 use hdsac_dataset::{Dims, TransitionColumns, TransitionRow};
+use hdsac_schemas::limits::{self, LimitError, RESYNC_RUN, Refusals};
 use hdsac_schemas::{VehicleId, v1};
 
 use crate::decode::StreamMessage;
@@ -95,6 +105,9 @@ pub struct AssemblyReport {
     pub episodes: BTreeMap<String, EpisodeStat>,
     /// Vehicles heard starting again at sequence 0 (a restarted process).
     pub restarts: u64,
+    /// Messages refused at the wire's limits, by vehicle (also in `rejected`, by kind): here
+    /// and by the decoders in front ([`Assembler::refuse`]).
+    pub refused: BTreeMap<String, Refusals>,
 }
 
 impl AssemblyReport {
@@ -125,6 +138,13 @@ struct VehicleState {
     stat_key: Option<(u64, String)>,
     /// Observation messages the chain may still need, by (episode, step).
     observations: BTreeMap<(u64, u32), Vec<f32>>,
+    /// Reports outside the sequence window numbered one after the other so far: (the number
+    /// the run continues with, its length).
+    outside: Option<(u64, u64)>,
+    /// After a restart, until the new stream has [`RESYNC_RUN`] reports: (the next number of
+    /// the stream before it, reports of the new one so far). A report of the earlier numbering
+    /// then takes the stream back at once: one forged restart must not shut the vehicle out.
+    restarted_from: Option<(u64, u64)>,
 }
 
 /// Streaming transition assembler.
@@ -190,20 +210,61 @@ impl Assembler {
 
     /// Feeds one message.
     pub fn push(&mut self, msg: StreamMessage) {
+        // The decoders bound sizes already; these are for messages of any other source, so
+        // learned dims stay within the limits whoever decoded them.
+        let bounded = match &msg {
+            StreamMessage::Observation(o) => limits::check_observation(o),
+            StreamMessage::Step(r) => limits::check_step_report(r),
+            StreamMessage::Episode(_) => Ok(()),
+            StreamMessage::Heartbeat(h) => limits::check_heartbeat(h),
+        };
+        if let Err(e) = bounded {
+            let header = match &msg {
+                StreamMessage::Observation(o) => o.header.as_ref(),
+                StreamMessage::Step(r) => r.header.as_ref(),
+                StreamMessage::Episode(e) => e.header.as_ref(),
+                StreamMessage::Heartbeat(h) => h.header.as_ref(),
+            };
+            // Counted for a valid id only: a forged one must not grow the report.
+            let id = header
+                .map(|h| h.vehicle_id.as_str())
+                .filter(|v| VehicleId::new(*v).is_ok())
+                .unwrap_or("");
+            self.refuse(id, &e);
+            return;
+        }
         match msg {
             StreamMessage::Observation(o) => self.observation(o),
             StreamMessage::Step(r) => self.step_report(r),
             StreamMessage::Episode(e) => self.episode_event(&e),
             StreamMessage::Heartbeat(h) => {
-                if let (None, Some(d)) = (self.dims, h.descriptor)
-                    && d.obs_dim > 0
-                {
+                if let (None, Some(d)) = (self.dims, h.descriptor) {
                     self.set_dims(Dims {
                         obs: dim(d.obs_dim),
                         action: dim(d.action_dim),
                     });
                 }
             }
+        }
+    }
+
+    /// Counts a message of `vehicle` refused at the wire's limits (here, or by a decoder in
+    /// front), and logs the first of each kind per vehicle; the rest are only counted.
+    pub fn refuse(&mut self, vehicle: &str, e: &LimitError) {
+        self.report.reject(e.kind().name());
+        let first = self
+            .report
+            .refused
+            .entry(vehicle.to_owned())
+            .or_default()
+            .count(e);
+        if first {
+            tracing::warn!(
+                vehicle,
+                source = self.source.as_str(),
+                "refused a message: {e} (further {} of this vehicle are only counted)",
+                e.kind().name()
+            );
         }
     }
 
@@ -309,7 +370,6 @@ impl Assembler {
             self.report.reject(reason);
             return;
         }
-        self.report.step_reports += 1;
         let Some(h) = &r.header else { return };
         let seq = h.sequence;
         let id = h.vehicle_id.clone();
@@ -317,6 +377,12 @@ impl Assembler {
             .report
             .episodes
             .contains_key(&format!("{id}/{}", h.episode_id));
+        // A restart (below) is a new stream: no window to be outside of.
+        let new_stream = seq == 0 && fresh_episode;
+        if !(new_stream || self.in_window(&id, seq)) {
+            return;
+        }
+        self.report.step_reports += 1;
         let restarted = seq == 0
             && fresh_episode
             && self
@@ -326,8 +392,10 @@ impl Assembler {
         if restarted {
             while self.release(&id, true) {}
             if let Some(s) = self.vehicles.get_mut(&id) {
+                s.restarted_from = s.next_sequence.map(|n| (n, 0));
                 s.next_sequence = None;
                 s.chain = None;
+                s.outside = None;
             }
             self.report.restarts += 1;
         }
@@ -339,6 +407,68 @@ impl Assembler {
         }
         state.pending.insert(seq, r);
         while self.release(&id, false) {}
+    }
+
+    /// Whether report `seq` of `id` may join the stream: within [`limits::SEQUENCE_WINDOW`] of
+    /// its next number; or of the numbering before a restart not yet settled (the restart was
+    /// none of the vehicle's: forged, or from a process that did not end); or the last of a
+    /// [`RESYNC_RUN`] outside it (a vehicle back from a long outage). In the last two cases
+    /// the stream goes on from `seq`, a gap. A refused one is counted and changes nothing but
+    /// the run's count.
+    fn in_window(&mut self, id: &str, seq: u64) -> bool {
+        let Some(state) = self.vehicles.get_mut(id) else {
+            return true;
+        };
+        let Some(next) = state.next_sequence else {
+            return true;
+        };
+        let Err(e) = limits::check_sequence(next, seq) else {
+            state.outside = None;
+            if let Some((_, since)) = state.restarted_from.as_mut() {
+                *since += 1;
+                if *since >= RESYNC_RUN {
+                    state.restarted_from = None;
+                }
+            }
+            return true;
+        };
+        let back = state
+            .restarted_from
+            .filter(|&(before, _)| limits::check_sequence(before, seq).is_ok());
+        if back.is_none() {
+            let run = match state.outside {
+                Some((continues, len)) if continues == seq => len + 1,
+                _ => 1,
+            };
+            if run < RESYNC_RUN {
+                state.outside = Some((seq.saturating_add(1), run));
+                self.refuse(id, &e);
+                return false;
+            }
+        }
+        state.outside = None;
+        state.restarted_from = None;
+        // What was held joins first, then the stream goes on from here, its chain cut as at
+        // any gap: from the numbering before the restart, or from where the stream got to.
+        while self.release(id, true) {}
+        let Some(state) = self.vehicles.get_mut(id) else {
+            return true;
+        };
+        let expected = back
+            .map(|(before, _)| before)
+            .or(state.next_sequence)
+            .unwrap_or(next);
+        state.next_sequence = Some(seq);
+        state.chain = None;
+        self.report.gap_count += 1;
+        if self.report.gaps.len() < MAX_LISTED_GAPS {
+            self.report.gaps.push(Gap {
+                vehicle_id: id.to_owned(),
+                expected_sequence: expected,
+                resumed_sequence: seq,
+            });
+        }
+        true
     }
 
     /// Processes the next report of `id` if it is due; with `force` (or a full window) jumps
@@ -778,5 +908,260 @@ mod tests {
         let c = feed(&mut a, episode("car", 1, 3, 0));
         assert_eq!(a.dims(), Some(DIMS));
         assert_eq!(c.len(), 3);
+    }
+
+    const FAR: u64 = 1_000_000_000_000_000;
+
+    /// A forged report: far ahead in sequence, with the next step of the genuine chain (so it
+    /// would take a genuine observation) and poisonous values.
+    fn forged(seq: u64, episode: u64, step: u32) -> StreamMessage {
+        let StreamMessage::Step(mut r) = report("car", seq, episode, step, false) else {
+            unreachable!()
+        };
+        r.reward = 1e30;
+        r.cost = -1e30;
+        StreamMessage::Step(r)
+    }
+
+    fn end(seq: u64, episode: u64, step: u32) -> StreamMessage {
+        StreamMessage::Episode(v1::EpisodeEvent {
+            header: header("car", seq, episode, step),
+            kind: v1::episode_event::Kind::End as i32,
+            ..Default::default()
+        })
+    }
+
+    /// Issue 22's probe: reports at sequence 1e15 made the stream jump there at the next End,
+    /// so the forged rows entered and every genuine report after them was dropped as late.
+    #[test]
+    fn reports_far_ahead_are_refused_and_the_stream_stays() {
+        let mut msgs = episode("car", 1, 40, 0);
+        for k in 0..3 {
+            msgs.insert(12 + k, forged(FAR + k as u64, 1, 11 + k as u32));
+        }
+        msgs.push(end(1, 1, 40));
+        msgs.extend(episode("car", 2, 40, 40));
+        msgs.push(end(3, 2, 40));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        assert_eq!(c.len(), 80, "{:?}", a.report());
+        assert!(c.reward.iter().all(|&r| r == 1.0), "no forged row entered");
+        let r = a.report();
+        assert_eq!((r.late_or_duplicate, r.gap_count), (0, 0), "{r:?}");
+        assert_eq!(r.refused["car"].out_of_window_sequences, 3);
+        assert_eq!(r.rejected.get("out_of_window_sequences"), Some(&3));
+        assert_eq!(a.vehicles["car"].next_sequence, Some(80));
+    }
+
+    #[test]
+    fn reports_far_behind_are_refused_too() {
+        let mut msgs = episode("car", 1, 10, 20_000);
+        msgs.insert(5, forged(3, 1, 4));
+        let mut a = assembler();
+        assert_eq!(feed(&mut a, msgs).len(), 10);
+        assert_eq!(a.report().refused["car"].out_of_window_sequences, 1);
+        assert_eq!(a.report().late_or_duplicate, 0);
+    }
+
+    /// A vehicle whose reports were lost for longer than the window comes back with its own
+    /// numbering: after a run of RESYNC_RUN consecutive reports the stream resumes there.
+    #[test]
+    fn a_stream_back_from_a_long_outage_resumes_after_a_run() {
+        let run = RESYNC_RUN as u32;
+        let mut msgs = episode("car", 1, 10, 0);
+        // The rest of the drive, 100 reports of episode 2 numbered from 50 000.
+        msgs.extend(episode("car", 2, run + 36, 50_000));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        let r = a.report();
+        assert_eq!(r.refused["car"].out_of_window_sequences, RESYNC_RUN - 1);
+        assert_eq!(r.gap_count, 1, "{r:?}");
+        assert_eq!(r.gaps[0].expected_sequence, 10);
+        assert_eq!(r.gaps[0].resumed_sequence, 50_000 + RESYNC_RUN - 1);
+        // Episode 1 whole; of episode 2 what followed the run (its first has no observation).
+        assert_eq!(c.len(), 10 + 36, "{r:?}");
+        assert_eq!(r.missing_obs, 1);
+    }
+
+    /// A forged restart (sequence 0 of a new episode) resets the stream; the genuine vehicle,
+    /// numbering far beyond, takes it back with its next report instead of being shut out.
+    #[test]
+    fn a_forged_restart_does_not_shut_the_genuine_stream_out() {
+        let mut msgs = vec![observation("car", 0, 1, 0)];
+        msgs.extend((0..5u32).map(|s| report("car", 30_000 + u64::from(s), 1, s, false)));
+        msgs.push(report("car", 0, 99, 0, false));
+        msgs.extend((0..100u32).map(|s| report("car", 30_005 + u64::from(s), 1, 5 + s, false)));
+        let mut a = assembler();
+        let c = feed(&mut a, msgs);
+        let r = a.report();
+        assert_eq!((r.restarts, r.gap_count), (1, 1), "{r:?}");
+        assert!(r.refused.is_empty(), "{r:?}");
+        assert_eq!(a.vehicles["car"].next_sequence, Some(30_105));
+        // All but the first report after the restart (its chain was cut).
+        assert_eq!(c.len(), 5 + 99, "{r:?}");
+        // A genuine restart settles after RESYNC_RUN reports: the old numbering is then
+        // outside the window like any other.
+        let mut msgs = episode("car", 1, 5, 30_000);
+        msgs.extend(episode("car", 2, RESYNC_RUN as u32 + 5, 0));
+        msgs.push(forged(30_005, 2, 70));
+        let mut a = assembler();
+        feed(&mut a, msgs);
+        assert_eq!(a.report().refused["car"].out_of_window_sequences, 1);
+    }
+
+    #[test]
+    fn dims_are_never_learned_outside_the_limits() {
+        let mut a = Assembler::new(AssemblerConfig::default(), "x");
+        for (o, act) in [(4_000_000_000, 2), (0, 2), (259, 0)] {
+            a.push(StreamMessage::Heartbeat(v1::Heartbeat {
+                header: header("car", 0, 0, 0),
+                descriptor: Some(v1::StreamDescriptor {
+                    obs_dim: o,
+                    action_dim: act,
+                    obs_layout: String::new(),
+                }),
+                ..Default::default()
+            }));
+        }
+        assert_eq!(a.dims(), None);
+        assert_eq!(a.report().refused["car"].invalid_descriptors, 3);
+        let StreamMessage::Step(mut r) = report("car", 0, 1, 0, false) else {
+            unreachable!()
+        };
+        r.next_obs = vec![0.0; limits::MAX_OBS_DIM as usize + 1];
+        a.push(StreamMessage::Step(r));
+        assert_eq!(a.dims(), None);
+        assert_eq!(a.report().refused["car"].oversized_messages, 1);
+        // A genuine stream then sets them.
+        let c = feed(&mut a, episode("car", 1, 3, 0));
+        assert_eq!((a.dims(), c.len()), (Some(DIMS), 3));
+    }
+
+    /// Fuzzing the assembler: arbitrary field values in arbitrary order never panic, every
+    /// row it makes is finite and of the stream's sizes, and a message it refuses at the limits
+    /// moves no stream (its next number, what it holds, its rows).
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn msg() -> impl Strategy<Value = StreamMessage> {
+            let seq = prop_oneof![0..40u64, any::<u64>(), (0..3u64).prop_map(|k| FAR + k)];
+            let vehicle = prop_oneof![Just("car"), Just("bus"), Just(""), Just("b@d")];
+            let head =
+                (vehicle, seq, 0..3u64, 0..6u32).prop_map(|(v, seq, e, s)| header(v, seq, e, s));
+            let floats = |n: usize| {
+                prop::collection::vec(
+                    prop_oneof![8 => -2.0f32..2.0, 1 => any::<f32>()],
+                    n.saturating_sub(1)..=n + 1,
+                )
+            };
+            prop_oneof![
+                (
+                    head.clone(),
+                    floats(3),
+                    any::<bool>(),
+                    any::<bool>(),
+                    -5.0f32..5.0,
+                    floats(2)
+                )
+                    .prop_map(|(header, next_obs, human, last, reward, a)| {
+                        StreamMessage::Step(v1::StepReport {
+                            header,
+                            next_obs,
+                            a_n: a.clone(),
+                            a_h: if human { a.clone() } else { Vec::new() },
+                            has_human: human,
+                            a_b: a,
+                            takeover: human,
+                            reward,
+                            terminated: last,
+                            ..Default::default()
+                        })
+                    }),
+                (head.clone(), floats(3), 0..5u32).prop_map(|(header, values, dims)| {
+                    StreamMessage::Observation(v1::Observation {
+                        header,
+                        values,
+                        dims,
+                    })
+                }),
+                (head.clone(), 0..3i32, any::<bool>()).prop_map(|(header, kind, truncated)| {
+                    StreamMessage::Episode(v1::EpisodeEvent {
+                        header,
+                        kind,
+                        truncated,
+                        ..Default::default()
+                    })
+                }),
+                (head, any::<u32>(), any::<u32>()).prop_map(|(header, o, a)| {
+                    StreamMessage::Heartbeat(v1::Heartbeat {
+                        header,
+                        descriptor: Some(v1::StreamDescriptor {
+                            obs_dim: o,
+                            action_dim: a,
+                            obs_layout: String::new(),
+                        }),
+                        ..Default::default()
+                    })
+                }),
+            ]
+        }
+
+        fn streams(a: &Assembler) -> Vec<(String, Option<u64>, Vec<u64>)> {
+            let mut v: Vec<_> = a
+                .vehicles
+                .iter()
+                .map(|(id, s)| {
+                    (
+                        id.clone(),
+                        s.next_sequence,
+                        s.pending.keys().copied().collect(),
+                    )
+                })
+                .collect();
+            v.sort();
+            v
+        }
+
+        fn refused(a: &Assembler) -> u64 {
+            a.report.refused.values().map(Refusals::total).sum()
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            #[test]
+            fn arbitrary_streams_keep_the_invariants(
+                msgs in prop::collection::vec(msg(), 0..120),
+                learn in any::<bool>(),
+            ) {
+                let config = AssemblerConfig {
+                    dims: (!learn).then_some(DIMS),
+                    reorder_window: 8,
+                };
+                let mut a = Assembler::new(config, "fuzz");
+                let mut rows = 0;
+                for m in msgs {
+                    let (before, n) = (streams(&a), refused(&a));
+                    a.push(m);
+                    if refused(&a) > n {
+                        prop_assert_eq!(streams(&a), before, "a refused message moved a stream");
+                        prop_assert_eq!(a.out.len(), rows);
+                    }
+                    rows = a.out.len();
+                    if let Some(d) = a.dims() {
+                        prop_assert!((1..=limits::MAX_OBS_DIM as usize).contains(&d.obs));
+                        prop_assert!((1..=limits::MAX_ACTION_DIM as usize).contains(&d.action));
+                    }
+                }
+                a.finish();
+                let c = a.pop();
+                prop_assert!(c.obs.iter().chain(&c.next_obs).all(|x| x.is_finite()));
+                prop_assert!(c.reward.iter().chain(&c.cost).all(|x| x.is_finite()));
+                for st in a.vehicles.values() {
+                    prop_assert!(st.pending.is_empty());
+                }
+            }
+        }
     }
 }

@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
+use hdsac_schemas::limits::{self, LimitError};
 use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, names, v1};
 
 /// The messages the assembler and inspect use, whatever encoding they came in.
@@ -22,6 +23,14 @@ pub enum DecodeError {
         schema: &'static str,
         message: String,
     },
+    /// Well-formed, but outside the wire's limits ([`hdsac_schemas::limits`]); `vehicle_id` is
+    /// the header's, for counting per vehicle.
+    #[error("{schema} of {vehicle_id:?} refused: {error}")]
+    Refused {
+        schema: &'static str,
+        vehicle_id: String,
+        error: LimitError,
+    },
 }
 
 /// Turns one message's bytes into a [`StreamMessage`].
@@ -34,21 +43,35 @@ pub trait Decoder: Send + Sync + std::fmt::Debug {
 /// The `repeated float` field of a message with this tag, if it has one.
 type FloatField<M> = fn(&mut M, u32) -> Option<&mut Vec<f32>>;
 
+/// A message's limits check ([`hdsac_schemas::limits`]), and its header (whose vehicle a
+/// refusal is counted for).
+type Check<M> = fn(&M) -> Result<(), LimitError>;
+type HeaderOf<M> = fn(&M) -> Option<&v1::Header>;
+
 #[derive(Debug)]
 struct Protobuf<M> {
     schema: &'static str,
     wrap: fn(M) -> StreamMessage,
     floats: FloatField<M>,
+    check: Check<M>,
+    header: HeaderOf<M>,
 }
 
 impl<M: prost::Message + Default + Send + Sync + std::fmt::Debug> Decoder for Protobuf<M> {
     fn decode(&self, data: &[u8]) -> Result<StreamMessage, DecodeError> {
-        decode_with_packed_floats(data, self.floats)
-            .map(self.wrap)
-            .map_err(|message| DecodeError::Malformed {
+        let msg = decode_with_packed_floats(data, self.floats).map_err(|message| {
+            DecodeError::Malformed {
                 schema: self.schema,
                 message,
-            })
+            }
+        })?;
+        // The one place every reader (learner, session, ingest) bounds what a peer sent.
+        (self.check)(&msg).map_err(|error| DecodeError::Refused {
+            schema: self.schema,
+            vehicle_id: (self.header)(&msg).map_or_else(String::new, |h| h.vehicle_id.clone()),
+            error,
+        })?;
+        Ok((self.wrap)(msg))
     }
 }
 
@@ -104,7 +127,8 @@ impl DecoderRegistry {
         Self::default()
     }
 
-    /// The hdsac protobuf decoders (Observation, StepReport, EpisodeEvent, Heartbeat).
+    /// The hdsac protobuf decoders (Observation, StepReport, EpisodeEvent, Heartbeat), each
+    /// refusing what is outside the wire's limits ([`DecodeError::Refused`]).
     #[must_use]
     pub fn hdsac() -> Self {
         let mut r = Self::empty();
@@ -115,6 +139,8 @@ impl DecoderRegistry {
                 schema: names::OBSERVATION,
                 wrap: StreamMessage::Observation,
                 floats: |m, tag| (tag == 2).then_some(&mut m.values),
+                check: limits::check_observation,
+                header: |m| m.header.as_ref(),
             }),
         );
         r.register(
@@ -130,6 +156,8 @@ impl DecoderRegistry {
                     6 => Some(&mut m.a_b),
                     _ => None,
                 },
+                check: limits::check_step_report,
+                header: |m| m.header.as_ref(),
             }),
         );
         r.register(
@@ -139,6 +167,8 @@ impl DecoderRegistry {
                 schema: names::EPISODE_EVENT,
                 wrap: StreamMessage::Episode,
                 floats: no_floats,
+                check: |_| Ok(()),
+                header: |m| m.header.as_ref(),
             }),
         );
         r.register(
@@ -148,6 +178,8 @@ impl DecoderRegistry {
                 schema: names::HEARTBEAT,
                 wrap: StreamMessage::Heartbeat,
                 floats: no_floats,
+                check: limits::check_heartbeat,
+                header: |m| m.header.as_ref(),
             }),
         );
         r
@@ -239,6 +271,57 @@ mod tests {
     }
 
     #[test]
+    fn messages_outside_the_limits_are_refused_with_their_vehicle() {
+        let r = DecoderRegistry::hdsac();
+        let d = r.get("protobuf", names::HEARTBEAT).unwrap();
+        let forged = |obs_dim, action_dim| v1::Heartbeat {
+            header: Some(v1::Header {
+                vehicle_id: "v1".into(),
+                ..Default::default()
+            }),
+            role: "vehicle".into(),
+            descriptor: Some(v1::StreamDescriptor {
+                obs_dim,
+                action_dim,
+                obs_layout: "forged".into(),
+            }),
+            ..Default::default()
+        };
+        for (o, a) in [(4_000_000_000, 2), (0, 2), (259, 0)] {
+            let e = d.decode(&forged(o, a).encode_to_vec()).unwrap_err();
+            let DecodeError::Refused {
+                vehicle_id, error, ..
+            } = &e
+            else {
+                panic!("{e}");
+            };
+            assert_eq!(vehicle_id, "v1");
+            assert_eq!(error.kind(), limits::RefusalKind::InvalidDescriptor, "{e}");
+        }
+        let ok = forged(259, 2);
+        assert_eq!(
+            d.decode(&ok.encode_to_vec()),
+            Ok(StreamMessage::Heartbeat(ok))
+        );
+        // A heartbeat without a descriptor (the learner's, an actor's) has nothing to bound.
+        let learner = v1::Heartbeat {
+            role: "learner".into(),
+            trained_through: u64::MAX,
+            ..Default::default()
+        };
+        assert!(d.decode(&learner.encode_to_vec()).is_ok());
+        let d = r.get("protobuf", names::STEP_REPORT).unwrap();
+        let long = v1::StepReport {
+            a_n: vec![0.0; 17],
+            ..Default::default()
+        };
+        assert!(matches!(
+            d.decode(&long.encode_to_vec()),
+            Err(DecodeError::Refused { .. })
+        ));
+    }
+
+    #[test]
     fn fast_float_path_agrees_with_prost() {
         let msg = v1::StepReport {
             header: Some(v1::Header {
@@ -301,5 +384,134 @@ mod tests {
             d.decode(&o.encode_to_vec()),
             Ok(StreamMessage::Observation(o))
         );
+    }
+
+    /// Fuzzing the decode boundary: arbitrary bytes on every decoder, and arbitrary field
+    /// values encoded as a peer would send them. Case counts keep the set to about a second.
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn header() -> impl Strategy<Value = Option<v1::Header>> {
+            proptest::option::of(
+                (any::<u64>(), any::<i64>(), any::<u64>(), any::<u32>()).prop_map(
+                    |(sequence, stamp_ns, episode_id, step)| v1::Header {
+                        vehicle_id: "v".into(),
+                        sequence,
+                        stamp_ns,
+                        episode_id,
+                        step,
+                    },
+                ),
+            )
+        }
+
+        /// Mostly small vectors, sometimes past the limits.
+        fn floats(max: usize) -> impl Strategy<Value = Vec<f32>> {
+            prop_oneof![
+                4 => prop::collection::vec(any::<f32>(), 0..8),
+                1 => prop::collection::vec(Just(0.5f32), max - 2..max + 3),
+            ]
+        }
+
+        fn descriptor() -> impl Strategy<Value = Option<v1::StreamDescriptor>> {
+            proptest::option::of(
+                (
+                    prop_oneof![any::<u32>(), 0..5000u32],
+                    prop_oneof![any::<u32>(), 0..20u32],
+                )
+                    .prop_map(|(obs_dim, action_dim)| v1::StreamDescriptor {
+                        obs_dim,
+                        action_dim,
+                        obs_layout: "x".into(),
+                    }),
+            )
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+            #[test]
+            fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..256)) {
+                let r = DecoderRegistry::hdsac();
+                for name in [names::OBSERVATION, names::STEP_REPORT, names::EPISODE_EVENT, names::HEARTBEAT] {
+                    let _ = r.decode("protobuf", name, &bytes);
+                }
+            }
+
+            #[test]
+            fn a_heartbeat_decodes_only_within_the_limits(
+                header in header(),
+                descriptor in descriptor(),
+                role in "[a-z]{0,8}",
+                counters in any::<[u64; 5]>(),
+            ) {
+                let hb = v1::Heartbeat {
+                    header,
+                    role,
+                    descriptor,
+                    trained_through: counters[0],
+                    steps: counters[1],
+                    stale_actions: counters[2],
+                    invalid_actions: counters[3],
+                    watchdog_stops: counters[4],
+                };
+                let within = limits::check_heartbeat(&hb).is_ok();
+                let got = DecoderRegistry::hdsac().decode("protobuf", names::HEARTBEAT, &hb.encode_to_vec());
+                match got {
+                    Ok(Some(StreamMessage::Heartbeat(h))) => {
+                        prop_assert!(within);
+                        prop_assert_eq!(h, hb);
+                    }
+                    Err(DecodeError::Refused { error, .. }) => {
+                        prop_assert!(!within);
+                        prop_assert_eq!(error.kind(), limits::RefusalKind::InvalidDescriptor);
+                    }
+                    other => prop_assert!(false, "{other:?}"),
+                }
+            }
+
+            #[test]
+            fn a_step_report_or_observation_decodes_only_within_the_limits(
+                header in header(),
+                next_obs in floats(limits::MAX_OBS_DIM as usize),
+                a_n in floats(limits::MAX_ACTION_DIM as usize),
+                a_h in floats(limits::MAX_ACTION_DIM as usize),
+                a_b in floats(limits::MAX_ACTION_DIM as usize),
+                flags in any::<[bool; 5]>(),
+                reward in any::<f32>(),
+                cost in any::<f32>(),
+                policy_version in any::<u64>(),
+                dims in any::<u32>(),
+            ) {
+                let r = DecoderRegistry::hdsac();
+                let step = v1::StepReport {
+                    header: header.clone(),
+                    next_obs: next_obs.clone(),
+                    a_n, a_h, a_b,
+                    has_human: flags[0],
+                    takeover: flags[1],
+                    takeover_start: flags[2],
+                    reward, cost,
+                    terminated: flags[3],
+                    truncated: flags[4],
+                    outcome: None,
+                    policy_version,
+                    watchdog_stop: false,
+                };
+                let got = r.decode("protobuf", names::STEP_REPORT, &step.encode_to_vec());
+                match (limits::check_step_report(&step), got) {
+                    // Compared as bytes: NaN payloads are not equal to themselves.
+                    (Ok(()), Ok(Some(StreamMessage::Step(s)))) => {
+                        prop_assert_eq!(s.encode_to_vec(), step.encode_to_vec());
+                    }
+                    (Err(_), Err(DecodeError::Refused { .. })) => {}
+                    (want, got) => prop_assert!(false, "{want:?} {got:?}"),
+                }
+                let obs = v1::Observation { header, values: next_obs, dims };
+                let got = r.decode("protobuf", names::OBSERVATION, &obs.encode_to_vec());
+                prop_assert_eq!(limits::check_observation(&obs).is_ok(), got.is_ok());
+            }
+        }
     }
 }

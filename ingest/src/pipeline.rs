@@ -4,10 +4,10 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use hdsac_dataset::TransitionColumns;
-use hdsac_schemas::MESSAGE_ENCODING_PROTOBUF;
+use hdsac_schemas::{MESSAGE_ENCODING_PROTOBUF, Topic, VehicleId};
 
 use crate::assemble::{Assembler, AssemblerConfig, AssemblyReport};
-use crate::decode::{Decoder, DecoderRegistry, is_known_unused};
+use crate::decode::{DecodeError, Decoder, DecoderRegistry, is_known_unused};
 use crate::mcap_read::{ReadLimits, ScanReport, scan};
 
 /// What decoding skipped.
@@ -20,7 +20,8 @@ pub struct DecodeReport {
     pub ignored: u64,
     /// Messages whose schema no decoder knows, by "encoding:name".
     pub unknown_schema: BTreeMap<String, u64>,
-    /// Messages that failed to decode, by schema, with the first few file offsets.
+    /// Messages that failed to decode, by schema, with the first few file offsets (those that
+    /// decode but break the wire's limits are the assembler's `refused`).
     pub malformed: BTreeMap<String, u64>,
     pub malformed_offsets: Vec<u64>,
 }
@@ -70,7 +71,12 @@ pub fn read_recording(
                     decode.decoded += 1;
                     assembler.push(msg);
                 }
-                Err(_) => {
+                Err(DecodeError::Refused { error, .. }) => {
+                    // Counted for the channel's vehicle: a header's id is the peer's to forge.
+                    let vehicle = Topic::parse(&m.channel.topic).map(|(v, _)| v);
+                    assembler.refuse(vehicle.as_ref().map_or("", VehicleId::as_str), &error);
+                }
+                Err(DecodeError::Malformed { .. }) => {
                     let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
                     *decode.malformed.entry(schema.to_owned()).or_insert(0) += 1;
                     if decode.malformed_offsets.len() < MAX_LISTED_OFFSETS {
@@ -168,5 +174,91 @@ mod tests {
             r.decode.ignored > 0,
             "actions, human input and scenes are recorded, not decoded"
         );
+    }
+
+    /// Issue 22's sequence probe through ingest: a recording with a forged report far ahead
+    /// (and a forged descriptor) mid-stream keeps every genuine row; both are counted for the
+    /// channel's vehicle, not as malformed.
+    #[test]
+    fn a_recording_with_a_forged_jump_loses_no_rows() {
+        use crate::synth::synthetic_messages;
+        use prost::Message;
+        let cfg = SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 30,
+            obs_dim: 6,
+            ..SynthConfig::default()
+        };
+        let mut rec =
+            Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
+        let mut steps = 0;
+        for m in synthetic_messages(cfg) {
+            rec.write_encoded(
+                &m.topic,
+                m.schema_name,
+                m.descriptor_set,
+                m.log_time_ns,
+                &m.data,
+            )
+            .unwrap();
+            if m.topic == "hdsac/v1/veh-0/step" {
+                steps += 1;
+            }
+            if steps == 10 && m.topic == "hdsac/v1/veh-0/step" {
+                let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
+                if let Some(h) = forged.header.as_mut() {
+                    h.sequence = 1_000_000_000_000_000;
+                    h.step += 1;
+                }
+                forged.reward = 1e30;
+                let hb = hdsac_schemas::v1::Heartbeat {
+                    header: forged.header.clone(),
+                    role: "vehicle".into(),
+                    descriptor: Some(hdsac_schemas::v1::StreamDescriptor {
+                        obs_dim: 4_000_000_000,
+                        action_dim: 2,
+                        obs_layout: String::new(),
+                    }),
+                    ..Default::default()
+                };
+                rec.write_encoded(
+                    &m.topic,
+                    names::STEP_REPORT,
+                    HDSAC_V1_DESCRIPTOR_SET,
+                    m.log_time_ns,
+                    &forged.encode_to_vec(),
+                )
+                .unwrap();
+                rec.write_encoded(
+                    "hdsac/v1/veh-0/heartbeat",
+                    names::HEARTBEAT,
+                    HDSAC_V1_DESCRIPTOR_SET,
+                    m.log_time_ns,
+                    &hb.encode_to_vec(),
+                )
+                .unwrap();
+            }
+        }
+        let bytes = rec.finish().unwrap().into_inner();
+        let r = read_recording(
+            &bytes,
+            "t.mcap",
+            &DecoderRegistry::hdsac(),
+            AssemblerConfig::default(),
+            &ReadLimits::default(),
+        );
+        assert_eq!(r.columns.len() as u64, expected_stats(&cfg).transitions);
+        assert!(
+            r.columns.reward.iter().all(|&x| x < 1e20),
+            "the forged row entered"
+        );
+        let refused = &r.assembly.refused["veh-0"];
+        assert_eq!(
+            (refused.out_of_window_sequences, refused.invalid_descriptors),
+            (1, 1)
+        );
+        assert!(r.decode.malformed.is_empty(), "{:?}", r.decode);
+        assert_eq!(r.assembly.late_or_duplicate, 0);
     }
 }
