@@ -10,6 +10,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use hdsac_schemas::limits::{self, LimitError, Refusals};
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_train::Algorithm;
 use prost::Message;
@@ -62,10 +63,48 @@ pub struct ActorReport {
     /// Observations refused (undecodable, wrong size, not finite).
     pub bad_observations: u64,
     pub policy_updates: u64,
-    /// PolicyUpdates refused (undecodable, unknown tensors, wrong shapes, old versions).
+    /// PolicyUpdates refused (undecodable, unknown tensors, wrong shapes, versions not within
+    /// the window above its own, NaN or infinite weights).
     pub bad_updates: u64,
     /// Version of the weights in use at the end.
     pub policy_version: u64,
+    /// Of `bad_updates`, those refused at the wire's limits, by kind (versions, finiteness).
+    pub refused: Refusals,
+}
+
+/// Why a PolicyUpdate was not taken.
+#[derive(Debug, thiserror::Error)]
+pub enum UpdateError {
+    #[error("not a PolicyUpdate: {0}")]
+    Decode(#[from] prost::DecodeError),
+    /// Outside the wire's limits: its version, or a weight not finite.
+    #[error(transparent)]
+    Refused(#[from] LimitError),
+    /// Weights that do not fit the policy (unknown tensors, other shapes, not safetensors).
+    #[error(transparent)]
+    Policy(OnlineError),
+}
+
+/// Takes the PolicyUpdate `payload` into `algo`, whose weights are version `current`, if it
+/// may be: it decodes, its version is above `current` by at most [`limits::VERSION_WINDOW`],
+/// and its tensors are known, of their shapes and finite (all or nothing). Returns the version
+/// taken; on an error `algo` is as it was.
+///
+/// # Errors
+/// [`UpdateError`].
+pub fn take_update(
+    algo: &mut dyn Algorithm,
+    current: u64,
+    payload: &[u8],
+) -> Result<u64, UpdateError> {
+    let u = v1::PolicyUpdate::decode(payload)?;
+    // Before the weights are even parsed: a version far ahead would refuse every later one.
+    limits::check_version(current, u.version)?;
+    crate::policy::apply_policy(algo, &u.safetensors).map_err(|e| match e {
+        OnlineError::Refused(l) => UpdateError::Refused(l),
+        other => UpdateError::Policy(other),
+    })?;
+    Ok(u.version)
 }
 
 struct Actor {
@@ -84,19 +123,23 @@ struct Actor {
 
 impl Actor {
     fn apply_update(&mut self, r: &Received) {
-        let ok = v1::PolicyUpdate::decode(r.payload.as_slice())
-            .ok()
-            .filter(|u| u.version > self.report.policy_version)
-            .and_then(|u| {
-                crate::policy::apply_policy(self.algo.as_mut(), &u.safetensors).ok()?;
-                Some(u.version)
-            });
-        match ok {
-            Some(v) => {
+        match take_update(self.algo.as_mut(), self.report.policy_version, &r.payload) {
+            Ok(v) => {
                 self.report.policy_version = v;
                 self.report.policy_updates += 1;
             }
-            None => self.report.bad_updates += 1,
+            Err(e) => {
+                self.report.bad_updates += 1;
+                if let UpdateError::Refused(l) = &e
+                    && self.report.refused.count(l)
+                {
+                    tracing::warn!(
+                        vehicle = %self.vehicle,
+                        "actor refused a PolicyUpdate: {l} (further {} are only counted)",
+                        l.kind().name()
+                    );
+                }
+            }
         }
     }
 
@@ -184,6 +227,7 @@ impl Actor {
 /// A running actor thread.
 #[derive(Debug)]
 pub struct ActorHandle {
+    vehicle: VehicleId,
     stop: Arc<AtomicBool>,
     thread: JoinHandle<Result<ActorReport, OnlineError>>,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
@@ -226,10 +270,17 @@ impl ActorHandle {
                 source,
             })?;
         Ok(Self {
+            vehicle: vehicle.clone(),
             stop,
             thread,
             _subs: vec![obs_sub, policy_sub],
         })
+    }
+
+    /// The vehicle it answers.
+    #[must_use]
+    pub fn vehicle(&self) -> &VehicleId {
+        &self.vehicle
     }
 
     /// Stops the actor (its subscriptions go with it) and returns its report.
@@ -247,6 +298,116 @@ impl ActorHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hdsac_train::{AlgoKind, registry};
+
+    fn tiny(seed: u64) -> Box<dyn Algorithm + Send> {
+        let mut cfg = AlgoKind::Hdsac.default_config();
+        cfg["hidden"] = serde_json::json!([8, 8]);
+        cfg["seed"] = serde_json::json!(seed);
+        registry::build(
+            AlgoKind::Hdsac,
+            hdsac_dataset::Dims { obs: 5, action: 2 },
+            &cfg,
+        )
+        .unwrap()
+    }
+
+    fn update(version: u64, weights: &dyn Algorithm) -> Vec<u8> {
+        v1::PolicyUpdate {
+            header: None,
+            version,
+            safetensors: crate::policy::update_bytes(weights).unwrap(),
+        }
+        .encode_to_vec()
+    }
+
+    /// Issue 22's probe: version 2^63 was taken and froze the actor (every genuine update after
+    /// it looked old). Now it is refused and the genuine ones are taken.
+    #[test]
+    fn a_version_far_ahead_is_refused_and_genuine_updates_go_on() {
+        let mut a = tiny(1);
+        let before = crate::policy::update_bytes(a.as_ref()).unwrap();
+        let e = take_update(a.as_mut(), 0, &update(1 << 63, tiny(2).as_ref())).unwrap_err();
+        assert!(
+            matches!(&e, UpdateError::Refused(LimitError::Version { .. })),
+            "{e}"
+        );
+        assert_eq!(crate::policy::update_bytes(a.as_ref()).unwrap(), before);
+        let mut v = 0;
+        for (version, seed) in [(1, 3), (2, 4), (2 + limits::VERSION_WINDOW, 5)] {
+            v = take_update(a.as_mut(), v, &update(version, tiny(seed).as_ref())).unwrap();
+        }
+        assert_eq!(v, 2 + limits::VERSION_WINDOW);
+        // Not newer, or past the window from here: refused.
+        for version in [v, v - 1, v + limits::VERSION_WINDOW + 1] {
+            assert!(take_update(a.as_mut(), v, &update(version, tiny(6).as_ref())).is_err());
+        }
+        assert!(matches!(
+            take_update(a.as_mut(), v, b"\xff\xff"),
+            Err(UpdateError::Decode(_))
+        ));
+    }
+
+    /// Fuzzing the actor's entry point: arbitrary bytes and arbitrary versions over genuine,
+    /// damaged or NaN-laden weights never panic, and whatever is refused leaves the weights
+    /// and the version as they were.
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
+
+            #[test]
+            fn refused_updates_change_nothing(
+                current in prop_oneof![0..40u64, any::<u64>()],
+                version in prop_oneof![0..60u64, any::<u64>()],
+                damage in prop_oneof![
+                    Just(None),
+                    (any::<usize>(), any::<u8>()).prop_map(Some),
+                ],
+                nan_at in proptest::option::of(any::<usize>()),
+                raw in proptest::option::of(prop::collection::vec(any::<u8>(), 0..64)),
+            ) {
+                let mut a = tiny(1);
+                let before = crate::policy::update_bytes(a.as_ref()).unwrap();
+                let payload = raw.unwrap_or_else(|| {
+                    let other = tiny(2);
+                    let mut state = other.state();
+                    state.tensors.retain(|t| is_policy_tensor(&t.name));
+                    if let Some(i) = nan_at {
+                        let t = i % state.tensors.len();
+                        let n = state.tensors[t].data.len();
+                        state.tensors[t].data[i % n] = f32::NAN;
+                    }
+                    let mut bytes = hdsac_train::checkpoint::weights_bytes(&state, None).unwrap();
+                    if let Some((i, b)) = damage {
+                        let n = bytes.len();
+                        bytes[i % n] ^= b;
+                    }
+                    v1::PolicyUpdate { header: None, version, safetensors: bytes }.encode_to_vec()
+                });
+                match take_update(a.as_mut(), current, &payload) {
+                    Ok(v) => {
+                        prop_assert!(v > current && v - current <= limits::VERSION_WINDOW);
+                        let after = crate::policy::update_bytes(a.as_ref()).unwrap();
+                        let w = weights_finite(&after);
+                        prop_assert!(w, "non-finite weights were taken");
+                    }
+                    Err(_) => {
+                        prop_assert_eq!(crate::policy::update_bytes(a.as_ref()).unwrap(), before);
+                    }
+                }
+            }
+        }
+
+        fn weights_finite(bytes: &[u8]) -> bool {
+            hdsac_train::checkpoint::weights_from_bytes(bytes, None)
+                .unwrap()
+                .iter()
+                .all(|t| t.data.iter().all(|x| x.is_finite()))
+        }
+    }
 
     #[test]
     fn only_policy_layers_travel() {

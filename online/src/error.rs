@@ -49,6 +49,9 @@ pub enum OnlineError {
     },
     #[error("live view: {0}")]
     View(String),
+    /// What a peer sent is outside the wire's limits ([`hdsac_schemas::limits`]).
+    #[error("refused: {0}")]
+    Refused(#[from] hdsac_schemas::limits::LimitError),
 }
 
 impl OnlineError {

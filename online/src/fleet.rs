@@ -16,9 +16,11 @@ use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant};
 
 use hdsac_dataset::Dims;
-use hdsac_schemas::{Topic, VehicleId, v1};
+use hdsac_ingest::decode::DecodeError;
+use hdsac_ingest::{DecoderRegistry, StreamMessage};
+use hdsac_schemas::limits::Refusals;
+use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
 use hdsac_sim::rollout::EpisodeStats;
-use prost::Message;
 
 use crate::config::FleetConfig;
 use crate::convert::{self, ROLE_VEHICLE, VehicleCounters};
@@ -61,7 +63,8 @@ impl<F: Fn(&WorkerSpec) -> Command + Sync> Launch for F {
 /// Builds the command of one worker process (see [`Launch`]).
 pub type WorkerLauncher<'a> = dyn Launch + 'a;
 
-/// Sizes a vehicle announced, as dims.
+/// Sizes a vehicle announced, as dims (a descriptor the decoders let through is within
+/// [`hdsac_schemas::limits`]).
 #[must_use]
 pub fn descriptor_dims(d: &v1::StreamDescriptor) -> Dims {
     Dims {
@@ -97,6 +100,10 @@ pub struct VehicleSummary {
     /// Refused actions, from its heartbeats' counters (all its runs).
     pub stale_actions: u64,
     pub invalid_actions: u64,
+    /// Messages from or for it refused at the wire's limits (`hdsac_schemas::limits`): its
+    /// heartbeats by the session, its step reports by the learner, its PolicyUpdates by its
+    /// actor.
+    pub refused: Refusals,
     pub episodes_finished: u64,
     pub restarts: u32,
     pub losses: Vec<Loss>,
@@ -161,6 +168,8 @@ pub(crate) struct Fleet {
     index: BTreeMap<VehicleId, usize>,
     rx: Receiver<Received>,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// The decoders the learner and ingest use: one bound on what a vehicle sends.
+    registry: DecoderRegistry,
     episode_pubs: Vec<ProtoPublisher<v1::EpisodeEvent>>,
     connect: Vec<String>,
     started: Instant,
@@ -224,6 +233,7 @@ impl Fleet {
             vehicles,
             rx,
             _subs: subs,
+            registry: DecoderRegistry::hdsac(),
             episode_pubs,
             connect,
             started: now,
@@ -307,11 +317,33 @@ impl Fleet {
             return;
         };
         let now = Instant::now();
-        match topic {
-            Topic::Heartbeat => {
-                let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice()) else {
+        if topic == Topic::Obs {
+            t.last_heard = Some(now);
+            return;
+        }
+        let msg =
+            match self
+                .registry
+                .decode(SCHEMA_ENCODING_PROTOBUF, topic.message_name(), &r.payload)
+            {
+                Ok(Some(m)) => m,
+                Err(DecodeError::Refused { error, .. }) => {
+                    // The session counts the heartbeats it refuses; step reports refused so are
+                    // the learner's to count (it reads them too), so nothing counts twice.
+                    if topic == Topic::Heartbeat && t.summary.refused.count(&error) {
+                        tracing::warn!(
+                            vehicle = %t.id,
+                            "session refused a heartbeat: {error} (further {} of this vehicle are \
+                             only counted)",
+                            error.kind().name()
+                        );
+                    }
                     return;
-                };
+                }
+                Ok(None) | Err(DecodeError::Malformed { .. }) => return,
+            };
+        match msg {
+            StreamMessage::Heartbeat(hb) => {
                 if hb.role != ROLE_VEHICLE {
                     return;
                 }
@@ -335,11 +367,7 @@ impl Fleet {
                 t.summary.stale_actions = t.counters_before.stale_actions + hb.stale_actions;
                 t.summary.invalid_actions = t.counters_before.invalid_actions + hb.invalid_actions;
             }
-            Topic::Obs => t.last_heard = Some(now),
-            Topic::Step => {
-                let Ok(s) = v1::StepReport::decode(r.payload.as_slice()) else {
-                    return;
-                };
+            StreamMessage::Step(s) => {
                 t.last_heard = Some(now);
                 self.drive = Some(self.drive.map_or((now, now), |(first, _)| (first, now)));
                 let h = s.header.unwrap_or_default();
@@ -360,10 +388,7 @@ impl Fleet {
                 rep.total_cost += f64::from(s.cost);
                 rep.total_reward += f64::from(s.reward);
             }
-            Topic::Episode => {
-                let Ok(e) = v1::EpisodeEvent::decode(r.payload.as_slice()) else {
-                    return;
-                };
+            StreamMessage::Episode(e) => {
                 let h = e.header.unwrap_or_default();
                 t.episode_seq = Some(h.sequence);
                 if e.kind == v1::episode_event::Kind::Start as i32 {
@@ -391,7 +416,14 @@ impl Fleet {
                     }
                 }
             }
-            _ => {}
+            StreamMessage::Observation(_) => {}
+        }
+    }
+
+    /// Adds what the learner and the actors refused of each vehicle to its summary.
+    pub(crate) fn add_refusals(&mut self, of: impl Fn(&str) -> Refusals) {
+        for t in &mut self.vehicles {
+            t.summary.refused.add(&of(t.id.as_str()));
         }
     }
 
@@ -721,5 +753,161 @@ pub fn stop_with_parent(parent: u32) -> bool {
     {
         let _ = parent;
         false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::NetConfig;
+    use prost::Message;
+
+    fn fleet(session: &zenoh::Session) -> Fleet {
+        let ids = [VehicleId::new("v1").unwrap()];
+        Fleet::new(
+            session,
+            &FleetConfig::default(),
+            "external",
+            &ids,
+            None,
+            Vec::new(),
+        )
+        .unwrap()
+    }
+
+    fn heartbeat(obs_dim: u32, action_dim: u32) -> Received {
+        let hb = v1::Heartbeat {
+            header: Some(v1::Header {
+                vehicle_id: "v1".into(),
+                ..Default::default()
+            }),
+            role: ROLE_VEHICLE.into(),
+            descriptor: Some(v1::StreamDescriptor {
+                obs_dim,
+                action_dim,
+                obs_layout: "x".into(),
+            }),
+            ..Default::default()
+        };
+        Received {
+            key: "hdsac/v1/v1/heartbeat".into(),
+            payload: hb.encode_to_vec(),
+        }
+    }
+
+    /// Issue 22's probes at the session's end of the wire: a descriptor of 4e9, 0 or an
+    /// action of 0 was taken as the vehicle's and the networks built for it (an abort, a
+    /// panic, a session that learned nothing). Now each is refused and counted, and the
+    /// vehicle's genuine descriptor is the one taken.
+    #[test]
+    fn descriptors_outside_the_limits_are_refused_and_counted() {
+        let session = crate::net::open(&NetConfig {
+            listen: Vec::new(),
+            ..NetConfig::default()
+        })
+        .unwrap();
+        let mut f = fleet(&session);
+        for (o, a) in [(4_000_000_000, 2), (0, 2), (259, 0), (259, 17)] {
+            f.take(&heartbeat(o, a));
+        }
+        let t = &f.vehicles[0];
+        assert_eq!(t.descriptor, None);
+        assert_eq!(t.last_heard, None, "a refused heartbeat is no sign of life");
+        assert_eq!(t.summary.refused.invalid_descriptors, 4);
+        f.take(&heartbeat(259, 2));
+        let d = f.vehicles[0].descriptor.clone().unwrap();
+        assert_eq!(
+            descriptor_dims(&d),
+            Dims {
+                obs: 259,
+                action: 2
+            }
+        );
+        assert_eq!(f.summary().vehicles[0].refused.total(), 4);
+    }
+
+    /// Fuzzing the session's entry point: arbitrary bytes and field values on each key it
+    /// reads never panic, and a descriptor it takes is always within the limits.
+    mod fuzz {
+        use super::*;
+        use hdsac_schemas::limits::{MAX_ACTION_DIM, MAX_OBS_DIM};
+        use proptest::prelude::*;
+
+        fn session() -> &'static zenoh::Session {
+            static SESSION: std::sync::OnceLock<zenoh::Session> = std::sync::OnceLock::new();
+            SESSION.get_or_init(|| {
+                crate::net::open(&NetConfig {
+                    listen: Vec::new(),
+                    ..NetConfig::default()
+                })
+                .unwrap()
+            })
+        }
+
+        fn received() -> impl Strategy<Value = Received> {
+            let key = prop_oneof![
+                Just("hdsac/v1/v1/heartbeat"),
+                Just("hdsac/v1/v1/step"),
+                Just("hdsac/v1/v1/episode"),
+                Just("hdsac/v1/v1/obs"),
+                Just("hdsac/v1/v2/step"),
+            ];
+            let payload = prop_oneof![
+                prop::collection::vec(any::<u8>(), 0..96),
+                (any::<u32>(), any::<u32>()).prop_map(|(o, a)| heartbeat(o, a).payload),
+                (0..5000u32, 0..20u32).prop_map(|(o, a)| heartbeat(o, a).payload),
+                (any::<u64>(), any::<u32>(), any::<f32>(), any::<bool>()).prop_map(
+                    |(sequence, step, cost, terminated)| {
+                        v1::StepReport {
+                            header: Some(v1::Header {
+                                vehicle_id: "v1".into(),
+                                sequence,
+                                step,
+                                ..Default::default()
+                            }),
+                            cost,
+                            terminated,
+                            ..Default::default()
+                        }
+                        .encode_to_vec()
+                    }
+                ),
+                (any::<u64>(), 0..4i32).prop_map(|(episode_id, kind)| {
+                    v1::EpisodeEvent {
+                        header: Some(v1::Header {
+                            vehicle_id: "v1".into(),
+                            episode_id,
+                            ..Default::default()
+                        }),
+                        kind,
+                        ..Default::default()
+                    }
+                    .encode_to_vec()
+                }),
+            ];
+            (key, payload).prop_map(|(key, payload)| Received {
+                key: key.into(),
+                payload,
+            })
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            #[test]
+            fn a_taken_descriptor_is_within_the_limits(
+                msgs in prop::collection::vec(received(), 0..24),
+            ) {
+                let mut f = fleet(session());
+                for r in &msgs {
+                    f.take(r);
+                    if let Some(d) = &f.vehicles[0].descriptor {
+                        prop_assert!((1..=MAX_OBS_DIM).contains(&d.obs_dim));
+                        prop_assert!((1..=MAX_ACTION_DIM).contains(&d.action_dim));
+                    }
+                }
+                prop_assert!(f.steps() <= msgs.len() as u64);
+            }
+        }
     }
 }

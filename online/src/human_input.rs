@@ -256,4 +256,34 @@ mod tests {
         let late = t0 + stale + Duration::from_millis(1);
         assert_eq!(verdict(Some(&l(true)), late, stale), Verdict::Stale);
     }
+
+    /// Fuzzing the vehicle's HumanInput entry point: any bytes or field values never panic,
+    /// every message is counted once, and only a finite action in [-1, 1] is ever the latest.
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            #[test]
+            fn only_valid_inputs_are_kept(msgs in prop::collection::vec(prop_oneof![
+                prop::collection::vec(any::<u8>(), 0..48),
+                (prop::collection::vec(prop_oneof![-1.5f32..1.5, any::<f32>()], 0..4),
+                 any::<bool>())
+                    .prop_map(|(a, engaged)| input(a, engaged)),
+            ], 0..16)) {
+                let t0 = Instant::now();
+                let mut s = Shared::default();
+                for m in &msgs {
+                    s.take(m, t0);
+                }
+                prop_assert_eq!(s.received, msgs.len() as u64);
+                prop_assert!(s.invalid <= s.received);
+                if let Some(l) = s.latest {
+                    prop_assert!(l.action.iter().all(|x| x.is_finite() && x.abs() <= 1.0));
+                }
+            }
+        }
+    }
 }

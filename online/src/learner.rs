@@ -21,6 +21,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use hdsac_dataset::{ReplayBuffers, TransitionColumns};
+use hdsac_ingest::decode::{DecodeError, StreamMessage};
 use hdsac_ingest::{Assembler, AssemblerConfig, AssemblyReport, DecoderRegistry};
 use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
 use hdsac_train::metric_log::MetricLog;
@@ -110,7 +111,8 @@ pub struct LearnerReport {
     pub policy_versions_published: u64,
     /// Progress heartbeats sent (lockstep vehicles pace on them).
     pub heartbeats: u64,
-    /// Messages that did not decode.
+    /// Messages that did not decode (those outside the wire's limits are the assembly
+    /// report's `refused`, by vehicle).
     pub malformed: u64,
     pub update_seconds: f64,
     pub last_metrics: UpdateMetrics,
@@ -146,30 +148,56 @@ struct Learner {
     snapshots: Vec<PolicySnapshot>,
 }
 
+/// One message off the wire into `assembler`, as the learner takes it: decoded (and bounded)
+/// by `registry`, a refusal counted for `vehicle` (the key's: a header's id is the peer's to
+/// forge), an undecodable one in `malformed`. `Some(sequence)` for a step report passed on.
+fn take_in(
+    registry: &DecoderRegistry,
+    assembler: &mut Assembler,
+    vehicle: &VehicleId,
+    topic: Topic,
+    payload: &[u8],
+    malformed: &mut u64,
+) -> Option<u64> {
+    let m = match registry.decode(SCHEMA_ENCODING_PROTOBUF, topic.message_name(), payload) {
+        Ok(Some(m)) => m,
+        Ok(None) => return None,
+        Err(DecodeError::Refused { error, .. }) => {
+            assembler.refuse(vehicle.as_str(), &error);
+            return None;
+        }
+        Err(DecodeError::Malformed { .. }) => {
+            *malformed += 1;
+            return None;
+        }
+    };
+    let seq = match &m {
+        StreamMessage::Step(s) => Some(s.header.as_ref().map_or(0, |h| h.sequence)),
+        _ => None,
+    };
+    assembler.push(m);
+    seq
+}
+
 impl Learner {
     fn push(&mut self, r: &Received) {
         let Some((vehicle, topic)) = Topic::parse(&r.key) else {
             return;
         };
-        let Some(decoder) = self
-            .registry
-            .get(SCHEMA_ENCODING_PROTOBUF, topic.message_name())
-        else {
-            return;
-        };
-        match decoder.decode(&r.payload) {
-            Ok(m) => {
-                if let hdsac_ingest::decode::StreamMessage::Step(s) = &m
-                    && let Some(&i) = self.index.get(&vehicle)
-                    && let Some(f) = self.fed.get_mut(i)
-                {
-                    // Sequence 0 again: the vehicle restarted and counts its steps anew.
-                    let seq = s.header.as_ref().map_or(0, |h| h.sequence);
-                    f.reported = if seq == 0 { 1 } else { f.reported + 1 };
-                }
-                self.assembler.push(m);
-            }
-            Err(_) => self.report.malformed += 1,
+        let seq = take_in(
+            &self.registry,
+            &mut self.assembler,
+            &vehicle,
+            topic,
+            &r.payload,
+            &mut self.report.malformed,
+        );
+        if let Some(seq) = seq
+            && let Some(&i) = self.index.get(&vehicle)
+            && let Some(f) = self.fed.get_mut(i)
+        {
+            // Sequence 0 again: the vehicle restarted and counts its steps anew.
+            f.reported = if seq == 0 { 1 } else { f.reported + 1 };
         }
     }
 
@@ -375,7 +403,8 @@ impl LearnerHandle {
         let mut subs = Vec::new();
         let mut fed = Vec::new();
         for v in vehicles {
-            for t in [Topic::Obs, Topic::Step, Topic::Episode, Topic::Heartbeat] {
+            // No heartbeats: the assembler's sizes are the algorithm's, never announced ones.
+            for t in [Topic::Obs, Topic::Step, Topic::Episode] {
                 subs.push(subscribe_into(session, t.key_expr(v), tx.clone())?);
             }
             fed.push(Fed {
@@ -403,7 +432,13 @@ impl LearnerHandle {
             index,
             rx,
             registry: DecoderRegistry::hdsac(),
-            assembler: Assembler::new(AssemblerConfig::default(), source),
+            assembler: Assembler::new(
+                AssemblerConfig {
+                    dims: Some(dims),
+                    ..AssemblerConfig::default()
+                },
+                source,
+            ),
             buffers,
             live: TransitionColumns::new(dims),
             report: LearnerReport::default(),
@@ -440,5 +475,85 @@ impl LearnerHandle {
         self.thread
             .join()
             .map_err(|_| OnlineError::Panicked("learner"))?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    /// Fuzzing the learner's entry point: arbitrary bytes and arbitrary step reports on every
+    /// topic it reads never panic, and what reaches the buffers is finite and of the
+    /// algorithm's sizes whatever sizes a peer sent.
+    mod fuzz {
+        use super::*;
+        use hdsac_dataset::Dims;
+        use proptest::prelude::*;
+
+        const DIMS: Dims = Dims { obs: 4, action: 2 };
+
+        fn payload() -> impl Strategy<Value = Vec<u8>> {
+            let floats = |n: usize| {
+                prop::collection::vec(prop_oneof![6 => -1.0f32..1.0, 1 => any::<f32>()], 0..=n)
+            };
+            prop_oneof![
+                prop::collection::vec(any::<u8>(), 0..128),
+                (
+                    prop_oneof![0..30u64, any::<u64>()],
+                    0..3u64,
+                    0..30u32,
+                    floats(5),
+                    floats(3),
+                    any::<f32>(),
+                    any::<bool>(),
+                )
+                    .prop_map(
+                        |(sequence, episode_id, step, next_obs, a, reward, last)| {
+                            v1::StepReport {
+                                header: Some(v1::Header {
+                                    vehicle_id: "v1".into(),
+                                    sequence,
+                                    stamp_ns: 0,
+                                    episode_id,
+                                    step,
+                                }),
+                                next_obs,
+                                a_n: a.clone(),
+                                a_b: a,
+                                reward,
+                                terminated: last,
+                                ..Default::default()
+                            }
+                            .encode_to_vec()
+                        }
+                    ),
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            #[test]
+            fn what_the_learner_takes_in_is_bounded(
+                msgs in prop::collection::vec((0..4usize, payload()), 0..80),
+            ) {
+                let registry = DecoderRegistry::hdsac();
+                let config = AssemblerConfig { dims: Some(DIMS), reorder_window: 8 };
+                let mut a = Assembler::new(config, "fuzz");
+                let v = VehicleId::new("v1").unwrap();
+                let mut malformed = 0;
+                let topics = [Topic::Step, Topic::Obs, Topic::Episode, Topic::Heartbeat];
+                for (t, bytes) in &msgs {
+                    take_in(&registry, &mut a, &v, topics[*t], bytes, &mut malformed);
+                }
+                a.finish();
+                let c = a.pop();
+                prop_assert_eq!(c.dims(), DIMS);
+                prop_assert!(c.obs.iter().chain(&c.next_obs).all(|x| x.is_finite()));
+                prop_assert!(c.reward.iter().all(|x| x.is_finite()));
+                prop_assert!(malformed <= msgs.len() as u64);
+            }
+        }
     }
 }

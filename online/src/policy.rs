@@ -18,6 +18,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use hdsac_dataset::Dims;
+use hdsac_schemas::limits;
 use hdsac_train::algo::NamedTensor;
 use hdsac_train::checkpoint::{weights_bytes, weights_from_bytes, weights_metadata, write_atomic};
 use hdsac_train::{AlgoKind, AlgoState, Algorithm, registry};
@@ -87,10 +88,11 @@ pub fn write_initial_policy(path: &Path, algo: &dyn Algorithm) -> Result<(), Onl
 }
 
 /// Overwrites the tensors of `state` named in `update`, refusing the whole update if one of
-/// them is unknown or has another shape.
+/// them is unknown, has another shape or holds a NaN or infinite value (a policy with one acts
+/// NaN, which every vehicle refuses: the watchdog would brake every step).
 ///
 /// # Errors
-/// [`OnlineError::Config`] naming the tensor.
+/// [`OnlineError::Config`] naming the tensor; [`OnlineError::Refused`] for a non-finite one.
 pub fn merge(state: &mut AlgoState, update: Vec<NamedTensor>) -> Result<(), OnlineError> {
     for t in &update {
         let Some(dst) = state.tensors.iter().find(|d| d.name == t.name) else {
@@ -102,6 +104,7 @@ pub fn merge(state: &mut AlgoState, update: Vec<NamedTensor>) -> Result<(), Onli
                 t.name, t.shape, dst.shape
             )));
         }
+        limits::check_finite(&t.name, &t.data)?;
     }
     for t in update {
         if let Some(dst) = state.tensors.iter_mut().find(|d| d.name == t.name) {
@@ -112,7 +115,8 @@ pub fn merge(state: &mut AlgoState, update: Vec<NamedTensor>) -> Result<(), Onli
 }
 
 /// Loads the policy tensors of safetensors `bytes` into `algo`, all or nothing: malformed
-/// bytes, a tensor that is not f32, unknown or of another shape leave `algo` as it was.
+/// bytes, a tensor that is not f32, unknown, of another shape or not finite leave `algo` as it
+/// was.
 ///
 /// # Errors
 /// What was wrong with the bytes.
@@ -250,6 +254,18 @@ mod tests {
         unknown.tensors[0].name = "policy.9.weight".into();
         assert!(apply_policy(a.as_mut(), &weights_bytes(&unknown, None).unwrap()).is_err());
         assert!(apply_policy(a.as_mut(), b"not safetensors").is_err());
+        assert_eq!(a.act(&obs, true), before);
+        // One NaN anywhere (issue 22: an all-NaN update was taken and every action was NaN).
+        let mut nan = policy_state(other.as_ref());
+        let last = nan.tensors.len() - 1;
+        nan.tensors[last].data[0] = f32::NAN;
+        let e = apply_policy(a.as_mut(), &weights_bytes(&nan, None).unwrap()).unwrap_err();
+        assert!(matches!(e, OnlineError::Refused(_)), "{e}");
+        assert!(e.to_string().contains(&nan.tensors[last].name), "{e}");
+        for t in &mut nan.tensors {
+            t.data.fill(f32::INFINITY);
+        }
+        assert!(apply_policy(a.as_mut(), &weights_bytes(&nan, None).unwrap()).is_err());
         assert_eq!(a.act(&obs, true), before);
         // The learner's own bytes apply.
         apply_policy(a.as_mut(), &update_bytes(other.as_ref()).unwrap()).unwrap();

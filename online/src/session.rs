@@ -21,6 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use hdsac_dataset::Dims;
+use hdsac_schemas::limits::Refusals;
 use hdsac_schemas::{VehicleId, v1};
 use hdsac_sim::OBS_DIM;
 use hdsac_train::{AlgoKind, Algorithm, registry};
@@ -359,7 +360,7 @@ pub fn run_session(
     let Some(Nodes { actors, learner }) = nodes else {
         return Err(OnlineError::Panicked("session"));
     };
-    let (actor, actor_error) = stop_actors(actors);
+    let (actor, actor_error, actor_refusals) = stop_actors(actors);
     let learner = learner.stop();
     let recorder = recorder.stop();
     // Closing only fails on a session already closed; nothing is lost then.
@@ -371,6 +372,19 @@ pub fn run_session(
     if let Some(e) = actor_error {
         return Err(e);
     }
+    // Each vehicle's summary says what was refused of it anywhere: heartbeats (the fleet),
+    // step reports (the learner's assembler), PolicyUpdates (its actor).
+    if let Ok(l) = &learner {
+        let refused = &l.assembly.refused;
+        fleet.add_refusals(|id| refused.get(id).copied().unwrap_or_default());
+    }
+    fleet.add_refusals(|id| {
+        actor_refusals
+            .iter()
+            .find(|(v, _)| v.as_str() == id)
+            .map(|(_, r)| *r)
+            .unwrap_or_default()
+    });
     Ok(SessionResult {
         vehicle,
         fleet: fleet.summary(),
@@ -387,14 +401,20 @@ pub fn run_session(
     })
 }
 
-/// Stops every actor: their reports together (`policy_version`: the newest), and the last
-/// error one of them returned.
-fn stop_actors(actors: Vec<ActorHandle>) -> (ActorReport, Option<OnlineError>) {
+/// Stops every actor: their reports together (`policy_version`: the newest), the last error
+/// one of them returned, and what each refused, by vehicle.
+fn stop_actors(
+    actors: Vec<ActorHandle>,
+) -> (ActorReport, Option<OnlineError>, Vec<(VehicleId, Refusals)>) {
     let mut actor = ActorReport::default();
     let mut actor_error = None;
+    let mut refused = Vec::new();
     for a in actors {
+        let vehicle = a.vehicle().clone();
         match a.stop() {
             Ok(r) => {
+                actor.refused.add(&r.refused);
+                refused.push((vehicle, r.refused));
                 actor.answered += r.answered;
                 actor.superseded += r.superseded;
                 actor.bad_observations += r.bad_observations;
@@ -405,7 +425,7 @@ fn stop_actors(actors: Vec<ActorHandle>) -> (ActorReport, Option<OnlineError>) {
             Err(e) => actor_error = Some(e),
         }
     }
-    (actor, actor_error)
+    (actor, actor_error, refused)
 }
 
 struct Nodes {

@@ -77,15 +77,22 @@ struct Control {
     /// Lockstep pacing: slack in steps, `None` without pacing.
     slack: Option<u64>,
     timeout: Duration,
+    heard: Heard,
+}
+
+/// What the heartbeats on the vehicle's key told it so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Heard {
     trained_through: u64,
     /// The learner was not heard within the timeout: drive on until it is.
     suspended: bool,
     actor_heard: bool,
 }
 
-impl Control {
-    fn take(&mut self, r: &Received) {
-        let Ok(hb) = v1::Heartbeat::decode(r.payload.as_slice()) else {
+impl Heard {
+    /// Takes one heartbeat's bytes (anything else is ignored).
+    fn take(&mut self, payload: &[u8]) {
+        let Ok(hb) = v1::Heartbeat::decode(payload) else {
             return;
         };
         if hb.role == ROLE_LEARNER {
@@ -94,6 +101,19 @@ impl Control {
         } else if hb.role == ROLE_ACTOR {
             self.actor_heard = true;
         }
+    }
+
+    /// Whether a paced vehicle at `steps` is ahead of the learner by more than `slack`.
+    /// Saturating: a forged `trained_through` near `u64::MAX` overflowed here (a panic in
+    /// debug, a wrapped sum and a stall on every step in release); now it only unpaces.
+    fn ahead(&self, steps: u64, slack: u64) -> bool {
+        steps > self.trained_through.saturating_add(slack)
+    }
+}
+
+impl Control {
+    fn take(&mut self, r: &Received) {
+        self.heard.take(&r.payload);
     }
 
     fn drain(&mut self) {
@@ -109,13 +129,13 @@ impl Control {
             return false;
         };
         let until = Instant::now() + self.timeout;
-        while !self.suspended && steps > self.trained_through + slack {
+        while !self.heard.suspended && self.heard.ahead(steps, slack) {
             if stop.load(Ordering::Relaxed) {
                 return false;
             }
             let left = until.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                self.suspended = true;
+                self.heard.suspended = true;
                 return true;
             }
             if let Ok(r) = self.rx.recv_timeout(left.min(STOP_POLL)) {
@@ -129,7 +149,7 @@ impl Control {
     fn wait_actor(&mut self, stop: &AtomicBool) -> bool {
         loop {
             self.drain();
-            if self.actor_heard {
+            if self.heard.actor_heard {
                 return true;
             }
             if stop.load(Ordering::Relaxed) {
@@ -368,6 +388,27 @@ fn check_action(cmd: &v1::ActionCommand) -> Option<[f32; 2]> {
     }
 }
 
+/// What an ActionCommand's bytes are to a vehicle waiting on observation `obs_seq`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Answer {
+    /// May be executed: the action and its policy version.
+    Valid([f32; 2], u64),
+    /// Answers another observation: never executed.
+    Stale,
+    /// Undecodable, or an action that may not be executed.
+    Invalid,
+}
+
+fn answer_of(payload: &[u8], obs_seq: u64) -> Answer {
+    let Ok(cmd) = v1::ActionCommand::decode(payload) else {
+        return Answer::Invalid;
+    };
+    if cmd.answers_sequence != obs_seq {
+        return Answer::Stale;
+    }
+    check_action(&cmd).map_or(Answer::Invalid, |a| Answer::Valid(a, cmd.policy_version))
+}
+
 /// The vehicle node on a zenoh session.
 #[derive(Debug)]
 pub struct VehicleNode {
@@ -414,9 +455,7 @@ impl VehicleNode {
             _sub: control_sub,
             slack,
             timeout: Duration::from_millis(settings.clock.learner_timeout_ms),
-            trained_through: 0,
-            suspended: false,
-            actor_heard: false,
+            heard: Heard::default(),
         };
         let beat = Arc::new(Beat {
             publisher: ProtoPublisher::new(session, Topic::Heartbeat.key_expr(v))?,
@@ -450,17 +489,10 @@ impl VehicleNode {
                 Ok(r) => r,
                 Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return None,
             };
-            let Ok(cmd) = v1::ActionCommand::decode(r.payload.as_slice()) else {
-                self.report.invalid_actions += 1;
-                continue;
-            };
-            if cmd.answers_sequence != obs_seq {
-                self.report.stale_actions += 1;
-                continue;
-            }
-            match check_action(&cmd) {
-                Some(a) => return Some((a, cmd.policy_version)),
-                None => self.report.invalid_actions += 1,
+            match answer_of(&r.payload, obs_seq) {
+                Answer::Valid(a, version) => return Some((a, version)),
+                Answer::Stale => self.report.stale_actions += 1,
+                Answer::Invalid => self.report.invalid_actions += 1,
             }
         }
     }
@@ -710,6 +742,81 @@ mod tests {
         w.close(4, &mut curve);
         assert_eq!(curve[1].window, 1);
         assert_eq!(curve[1].action_gap, None, "no human, no gap");
+    }
+
+    /// Fuzzing the vehicle's entry points: whatever bytes or field values arrive as an
+    /// ActionCommand or on its heartbeat key, nothing panics, only a finite action in [-1, 1]
+    /// answering the very observation is executed, and the learner's progress only grows.
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn action_command() -> impl Strategy<Value = Vec<u8>> {
+            prop_oneof![
+                prop::collection::vec(any::<u8>(), 0..64),
+                (
+                    prop::collection::vec(prop_oneof![-1.5f32..1.5, any::<f32>()], 0..4),
+                    prop_oneof![0..4u64, any::<u64>()],
+                    any::<u64>(),
+                )
+                    .prop_map(|(action, answers_sequence, policy_version)| {
+                        v1::ActionCommand {
+                            header: None,
+                            action,
+                            policy_version,
+                            answers_sequence,
+                        }
+                        .encode_to_vec()
+                    }),
+            ]
+        }
+
+        fn heartbeat() -> impl Strategy<Value = Vec<u8>> {
+            prop_oneof![
+                prop::collection::vec(any::<u8>(), 0..64),
+                (
+                    prop_oneof![Just(ROLE_LEARNER), Just(ROLE_ACTOR), Just("vehicle")],
+                    prop_oneof![0..100u64, any::<u64>(), Just(u64::MAX)],
+                )
+                    .prop_map(|(role, trained_through)| {
+                        v1::Heartbeat {
+                            role: role.into(),
+                            trained_through,
+                            ..Default::default()
+                        }
+                        .encode_to_vec()
+                    }),
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            #[test]
+            fn only_a_valid_answer_is_executed(payload in action_command(), obs_seq in 0..4u64) {
+                if let Answer::Valid(a, _) = answer_of(&payload, obs_seq) {
+                    prop_assert!(a.iter().all(|x| x.is_finite() && x.abs() <= 1.0));
+                    let cmd = v1::ActionCommand::decode(payload.as_slice()).unwrap();
+                    prop_assert_eq!(cmd.answers_sequence, obs_seq);
+                }
+            }
+
+            #[test]
+            fn heartbeats_never_panic_the_pacing(
+                beats in prop::collection::vec(heartbeat(), 0..16),
+                steps in any::<u64>(),
+                slack in prop_oneof![0..20u64, any::<u64>()],
+            ) {
+                let mut heard = Heard::default();
+                for b in &beats {
+                    let before = heard;
+                    heard.take(b);
+                    prop_assert!(heard.trained_through >= before.trained_through);
+                    prop_assert!(heard.actor_heard >= before.actor_heard);
+                    let _ = heard.ahead(steps, slack);
+                }
+            }
+        }
     }
 
     #[test]

@@ -199,6 +199,19 @@ pub fn print(r: &OnlineRun, json: bool) -> Result<()> {
             format!("{} / {}", v.stale_actions, v.invalid_actions),
         )
         .row("watchdog stops", v.watchdog_stops);
+    // Only vehicles something was refused of (hdsac_schemas::limits): a forged or broken peer.
+    for f in r
+        .session
+        .fleet
+        .vehicles
+        .iter()
+        .filter(|f| f.refused.total() > 0)
+    {
+        s.row(
+            format!("refused from the wire, {}", f.vehicle_id),
+            f.refused.describe(),
+        );
+    }
     if let (Some(p50), Some(p99)) = (v.latency_quantile_us(0.5), v.latency_quantile_us(0.99)) {
         s.row(
             "actor latency p50 / p99 (us)",
