@@ -486,9 +486,10 @@ fn evaluations_of_more_episodes_than_seeds_are_refused_before_the_session() {
 }
 
 #[test]
-fn a_failing_worker_is_reported_with_its_log_and_an_unwritable_log_is_refused() {
+fn a_bad_map_is_refused_before_any_worker_and_an_unwritable_log_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    // The session accepts this map; the worker's simulator does not, and exits.
+    // A map no simulator can build: refused when the session file is read (it once started a
+    // worker that failed on it), naming the field and its range, writing nothing.
     let session = dir.path().join("bad-map.toml");
     std::fs::write(&session, format!("{TINY}\n[env.map]\nlane_width = -1.0\n")).unwrap();
     let out = dir.path().join("run");
@@ -496,10 +497,11 @@ fn a_failing_worker_is_reported_with_its_log_and_an_unwritable_log_is_refused() 
     let o = online(&one_worker, Some(&session), &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
-    let log = out.join("workers").join("w1.log");
-    assert!(err.contains(&log.display().to_string()), "{err}");
-    // ... with the last lines of that log, which say why.
-    assert!(err.contains("  | ") && err.contains("lane_width"), "{err}");
+    assert!(
+        err.contains("env.map.lane_width = -1: must be finite, in [2, 10]"),
+        "{err}"
+    );
+    assert!(!out.join("workers").exists(), "no worker started: {err}");
 
     // A log that cannot be created: refused before any worker starts, naming the path.
     let tiny = dir.path().join("tiny.toml");

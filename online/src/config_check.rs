@@ -91,35 +91,42 @@ mod tests {
         assert_eq!(SessionConfig::default().check(), Ok(()));
     }
 
+    /// The default session with one change.
+    fn with(change: impl FnOnce(&mut SessionConfig)) -> SessionConfig {
+        let mut c = SessionConfig::default();
+        change(&mut c);
+        c
+    }
+
     #[test]
     fn the_reported_hangs_and_silent_values_are_refused_naming_the_field() {
-        let mut c = SessionConfig::default();
-        c.clock.hz = 0.0;
-        assert_eq!(field_of(&c), "clock.hz");
-        c.clock.hz = f64::NAN;
-        assert_eq!(field_of(&c), "clock.hz");
-        let mut c = SessionConfig::default();
-        c.fleet.heartbeat_ms = 0;
-        assert_eq!(field_of(&c), "fleet.heartbeat_ms");
-        let mut c = SessionConfig::default();
-        c.learner.updates_per_step = -1.0;
-        assert_eq!(field_of(&c), "learner.updates_per_step");
-        let mut c = SessionConfig::default();
-        c.env.traffic_density = f64::NAN;
-        assert_eq!(field_of(&c), "env.traffic_density");
-        let mut c = SessionConfig::default();
-        c.env.max_speed_kmh = -80.0;
-        assert_eq!(field_of(&c), "env.max_speed_kmh");
-        let mut c = SessionConfig::default();
-        c.human.takeover.free_level = 1.5;
-        assert_eq!(field_of(&c), "human.takeover.free_level");
-        let mut c = SessionConfig::default();
-        c.fleet.lost_after_ms = c.fleet.heartbeat_ms;
-        let e = c.check().unwrap_err();
+        assert_eq!(field_of(&with(|c| c.clock.hz = 0.0)), "clock.hz");
+        assert_eq!(field_of(&with(|c| c.clock.hz = f64::NAN)), "clock.hz");
+        assert_eq!(
+            field_of(&with(|c| c.fleet.heartbeat_ms = 0)),
+            "fleet.heartbeat_ms"
+        );
+        assert_eq!(
+            field_of(&with(|c| c.learner.updates_per_step = -1.0)),
+            "learner.updates_per_step"
+        );
+        assert_eq!(
+            field_of(&with(|c| c.env.traffic_density = f64::NAN)),
+            "env.traffic_density"
+        );
+        assert_eq!(
+            field_of(&with(|c| c.env.max_speed_kmh = -80.0)),
+            "env.max_speed_kmh"
+        );
+        assert_eq!(
+            field_of(&with(|c| c.human.takeover.free_level = 1.5)),
+            "human.takeover.free_level"
+        );
+        let e = with(|c| c.fleet.lost_after_ms = c.fleet.heartbeat_ms)
+            .check()
+            .unwrap_err();
         assert_eq!(e.field, "fleet.lost_after_ms");
         assert!(e.to_string().contains("above fleet.heartbeat_ms"), "{e}");
-        let mut c = SessionConfig::default();
-        c.steps = 0;
-        assert_eq!(field_of(&c), "steps");
+        assert_eq!(field_of(&with(|c| c.steps = 0)), "steps");
     }
 }

@@ -349,10 +349,22 @@ def blocked_out_ramps(env) -> List[Dict[str, Any]]:
                     off = abs(wrap(heading - lane.heading_theta_at(min(max(ls, 0.0), lane.length))))
                     if min(off, math.pi - off) > DEFECT_ANGLE:
                         crossings[i].append((ls, list(p)))
-        # Blocked: every lane crossed within BLOCK_WINDOW of one place along the road (a line
-        # across the whole carriageway, where a line across one lane only can be driven round).
+        # Blocked: every lane of the carriageway there crossed within BLOCK_WINDOW of one place
+        # along the road (a line across the whole carriageway, where a line across one lane
+        # only can be driven round). A lane the place is not beside (MetaDrive's misplaced
+        # ramp lanes start elsewhere) is not part of that carriageway.
+        span = len(lanes) * max((float(l.width) for l in lanes), default=0.0)
+
+        def beside(lane, p) -> bool:
+            ls, lat = lane.local_coordinates(p)
+            return -BLOCK_WINDOW <= ls <= lane.length + BLOCK_WINDOW and abs(lat) <= span
+
+        def crossed_near(i, p) -> bool:
+            ls0, _ = lanes[i].local_coordinates(p)
+            return any(abs(ls - ls0) <= BLOCK_WINDOW for ls, _ in crossings[i])
+
         for ls0, at in crossings[0] if lanes else []:
-            if all(any(abs(ls - ls0) <= BLOCK_WINDOW for ls, _ in c) for c in crossings):
+            if all(crossed_near(i, at) for i, lane in enumerate(lanes) if beside(lane, at)):
                 block = node_block(b) or node_block(a)
                 entry = {"block": block[0] if block else -1, "road": [a, b], "at": at}
                 # The same line where two roads meet: one entry, the later road's.
@@ -384,6 +396,10 @@ def export_scenario(env) -> Dict[str, Any]:
     roads = []
     for frm, tos in m.road_network.graph.items():
         for to, lanes in tos.items():
+            if not lanes:
+                # Seen on seed 2019: a node pair with an empty lane list (nothing to drive).
+                unexpressed.add(f"road {frm}->{to} without lanes", "left out")
+                continue
             roads.append({
                 "from": frm,
                 "to": to,
