@@ -30,7 +30,7 @@ use crate::scenario_file::{
     LoadReport, NodeNames, PlacedVehicle, ScenarioFile, ScenarioFileError, WorldSnapshot,
 };
 use crate::traffic::{EgoObstacle, Traffic, TrafficVehicle};
-use crate::vehicle::{ENV_DT, EgoState, VehicleParams};
+use crate::vehicle::{ENV_DT, EgoState, PHYSICS_DT, VehicleParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
@@ -647,10 +647,12 @@ impl Env {
     /// body-frame velocity from its world velocity (forward speed at least 0), yaw rate,
     /// steering and last action; the snapshot's traffic and objects in place of the env's (a
     /// vehicle's lane coordinates recomputed from its position on the lane named, its heading
-    /// as given). The ego is relocalised on the route wherever it is (the snapshot may be any
-    /// step), every block up to the ego's counts as entered (MetaDrive builds its blocks along
-    /// the route and starts a block's traffic when the ego enters it), and a vehicle is active
-    /// when it moves or its block was entered. Observation and info are then those of
+    /// as given; each moving car put one physics step, `speed` x 0.02 s, further along its
+    /// lane, where MetaDrive's body stands when it reports that pose). The ego is relocalised
+    /// on the route wherever it is (the snapshot may be any step), every block up to the
+    /// ego's counts as entered (MetaDrive builds its blocks along the route and starts a
+    /// block's traffic when the ego enters it), and a vehicle is active when it moves or its
+    /// block was entered. Observation and info are then those of
     /// [`Env::place_ego`] at that pose, with the heading change from the ego's previous heading
     /// and the episode length the snapshot's step. Nothing changes when the snapshot is refused.
     ///
@@ -667,7 +669,18 @@ impl Env {
             .traffic
             .iter()
             .map(|v| {
-                place_vehicle(&map, v, |block| {
+                // MetaDrive reports a body's pose one 0.02 s physics step late (Bullet's
+                // motion-state interpolation, as the ego's: `EgoState`), while its lidar and
+                // contact tests meet the body where it is, which is where the native traffic
+                // holds it: a car of 8 m/s stood 0.17 m ahead of its reported pose for
+                // MetaDrive's rays (whole episodes, seeds 1000-1004: moving each car on by
+                // 0.01 / 0.02 / 0.03 s left a mean lidar gap of 0.21 / 0.14 / 0.22 on seed
+                // 1000, 0.28 unmoved).
+                let v = PlacedVehicle {
+                    longitudinal: v.longitudinal + v.speed * PHYSICS_DT,
+                    ..*v
+                };
+                place_vehicle(&map, &v, |block| {
                     v.speed > 0.0 || entered_before.get(usize::from(block)) == Some(&true)
                 })
             })
@@ -781,9 +794,21 @@ impl Env {
                 .iter()
                 .map(TrafficVehicle::footprint),
         );
-        self.boxes.extend(self.objects.iter().map(|o| o.footprint));
+        self.boxes.extend(
+            self.objects
+                .iter()
+                .filter(|o| !is_round(o.kind))
+                .map(|o| o.footprint),
+        );
         self.lidar
             .scan(self.ego.position, self.ego.heading, self.boxes.iter());
+        // MetaDrive's cones and warning triangles are cylinders (lidar.rs).
+        self.lidar.scan_circles(
+            self.objects
+                .iter()
+                .filter(|o| is_round(o.kind))
+                .map(|o| (o.footprint.center, o.footprint.half_length)),
+        );
         let input = ObsInput {
             map: &self.map,
             route: &self.route,
@@ -970,6 +995,12 @@ impl Env {
             rays: self.lidar.ray_segments(),
         }
     }
+}
+
+/// Whether MetaDrive builds objects of `kind` as upright cylinders (`TrafficCone`,
+/// `TrafficWarning`); their footprints are squares of the cylinder's diameter.
+fn is_round(kind: ObjectKind) -> bool {
+    matches!(kind, ObjectKind::Cone | ObjectKind::WarningTriangle)
 }
 
 /// A resolved scenario or snapshot vehicle as a traffic vehicle of `map`, active when
@@ -1371,5 +1402,34 @@ mod tests {
         }
         assert!(left_it, "the ego stayed stuck in the car behind it");
         assert!(env.ego.position.x > start.x);
+    }
+
+    #[test]
+    fn the_lidar_sees_cones_and_warning_triangles_as_metadrives_cylinders() {
+        // A cone 10 m ahead of the ego, 0.23 m beside its nose ray; a warning triangle 20 m to
+        // its left, 0.6 m beside ray 60. Their square footprints (0.4 m, 1.0 m, turned 45
+        // degrees: 0.28 m, 0.71 m wide each side) reach both rays; MetaDrive's cylinders
+        // (radius 0.2 m, 0.5 m) do not, while a barrier of the same footprint, a box in
+        // MetaDrive too, still stops ray 60 (whole episodes, seed 1000).
+        let mut env = quiet_straight();
+        let mut map = (*env.map).clone();
+        let p = env.ego.position;
+        assert!(env.ego.heading.abs() < 1e-12);
+        let square = |kind, c: Vec2, side: f64| StaticObject {
+            kind,
+            footprint: OrientedBox::new(c, std::f64::consts::FRAC_PI_4, side, side),
+        };
+        map.objects = vec![
+            square(ObjectKind::Cone, p + Vec2::new(10.0, 0.23), 0.4),
+            square(ObjectKind::WarningTriangle, p + Vec2::new(-0.6, 20.0), 1.0),
+        ];
+        env.reset_with_map(map.clone(), 0).unwrap();
+        assert_eq!(env.lidar.fractions[0], 1.0, "ray 0 passes the cone");
+        assert_eq!(env.lidar.fractions[60], 1.0, "ray 60 passes the triangle");
+        assert!(env.lidar.fractions[1] < 1.0, "the cone is seen at all");
+        map.objects[1].kind = ObjectKind::Barrier;
+        env.reset_with_map(map, 0).unwrap();
+        let hit = env.lidar.fractions[60] * 50.0;
+        assert!((19.8..20.0).contains(&hit), "{hit}");
     }
 }

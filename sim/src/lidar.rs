@@ -4,6 +4,12 @@
 //! Broad phase: a box is tested only if its bounding circle reaches within range, and only
 //! against the rays inside the angular span of that circle, so the cost grows with the objects
 //! nearby and their apparent size, not with the map.
+//!
+//! Vehicles and barriers are boxes; MetaDrive's traffic cones and warning triangles are
+//! cylinders (`TrafficCone` radius 0.2 m, `TrafficWarning` 0.5 m), which its rays pass beside
+//! where a square of the same width would stop them (a row of cones 13-20 m ahead left rays
+//! 11, 15 and 17 clear on MetaDrive that the square cones hit: whole episodes, seed 1000), so
+//! they are scanned as circles ([`Lidar::scan_circles`]).
 
 use crate::geom::{OrientedBox, Vec2};
 use std::f64::consts::TAU;
@@ -54,26 +60,43 @@ impl Lidar {
         }
     }
 
+    /// Adds circles (`(center, radius)`: cylinders standing on the road) to the last scan,
+    /// from its origin and heading.
+    pub fn scan_circles(&mut self, circles: impl IntoIterator<Item = (Vec2, f64)>) {
+        let (origin, (sh, ch)) = (self.origin, self.heading.sin_cos());
+        for (center, radius) in circles {
+            let d = center - origin;
+            let Some((lo, hi)) = ray_span(d, d.norm(), radius, sh, ch) else {
+                continue;
+            };
+            for k in lo..=hi {
+                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                let i = k.rem_euclid(NUM_RAYS as i64) as usize;
+                let r = self.rel[i];
+                let w = Vec2::new(r.x * ch - r.y * sh, r.x * sh + r.y * ch);
+                // |t w - d| = radius: the nearer root, 0 from inside.
+                let b = w.dot(d);
+                let c = d.norm_squared() - radius * radius;
+                let t = if c <= 0.0 {
+                    0.0
+                } else {
+                    let disc = b * b - c;
+                    if disc < 0.0 || b < 0.0 {
+                        continue;
+                    }
+                    b - disc.sqrt()
+                };
+                if t < self.fractions[i] * RANGE {
+                    self.fractions[i] = t / RANGE;
+                }
+            }
+        }
+    }
+
     fn scan_box(&mut self, origin: Vec2, sh: f64, ch: f64, b: &OrientedBox) {
         let d = b.center - origin;
-        let dist = d.norm();
-        let radius = b.bounding_radius();
-        if dist - radius > RANGE {
+        let Some((lo, hi)) = ray_span(d, d.norm(), b.bounding_radius(), sh, ch) else {
             return;
-        }
-        // Ray index range covering the bounding circle (all rays if the origin is inside it).
-        let (lo, hi) = if dist <= radius {
-            (0_i64, NUM_RAYS as i64 - 1)
-        } else {
-            let rel = Vec2::new(d.x * ch + d.y * sh, -d.x * sh + d.y * ch);
-            let bearing = rel.angle();
-            let span = (radius / dist).asin();
-            // Truncation to ray indices is the intent.
-            #[allow(clippy::cast_possible_truncation)]
-            (
-                ((bearing - span) / RAY_STEP).ceil() as i64,
-                ((bearing + span) / RAY_STEP).floor() as i64,
-            )
         };
         // Box frame: origin and ray directions rotated by -box heading.
         let (sb, cb) = b.heading.sin_cos();
@@ -107,6 +130,27 @@ impl Lidar {
             })
             .collect()
     }
+}
+
+/// Ray index range (unwrapped, `lo..=hi`) covering a circle of `radius` whose centre is at
+/// `d` (distance `dist`) from the origin, for a scan at heading (sin `sh`, cos `ch`): all rays
+/// when the origin is inside it, none when it is out of range.
+fn ray_span(d: Vec2, dist: f64, radius: f64, sh: f64, ch: f64) -> Option<(i64, i64)> {
+    if dist - radius > RANGE {
+        return None;
+    }
+    if dist <= radius {
+        return Some((0, NUM_RAYS as i64 - 1));
+    }
+    let rel = Vec2::new(d.x * ch + d.y * sh, -d.x * sh + d.y * ch);
+    let bearing = rel.angle();
+    let span = (radius / dist).asin();
+    // Truncation to ray indices is the intent.
+    #[allow(clippy::cast_possible_truncation)]
+    Some((
+        ((bearing - span) / RAY_STEP).ceil() as i64,
+        ((bearing + span) / RAY_STEP).floor() as i64,
+    ))
 }
 
 /// Ray/box slab test in the box frame; entry distance if below `max_t` (0 if starting inside).
@@ -173,6 +217,32 @@ mod tests {
         assert_eq!(lidar.fractions[60], 1.0);
         // rays behind see nothing
         assert_eq!(lidar.fractions[120], 1.0);
+    }
+
+    #[test]
+    fn a_cone_is_a_cylinder_rays_pass_beside() {
+        // A cone (radius 0.2 m) 19.4 m out, ray 11 (16.5 degrees) passing 0.23 m from its
+        // centre: its square footprint (0.4 m, seen 0.25 m wide each side at that bearing)
+        // stops the ray, the cylinder lets it pass, as MetaDrive's rays passed the row of cones
+        // of seed 1000 (whole episodes, step 141: rays 11, 15 and 17).
+        let ray = 16.5f64.to_radians();
+        let c = Vec2::from_angle(ray) * 19.4 + Vec2::from_angle(ray).perp() * 0.23;
+        let mut square = Lidar::default();
+        square.scan(Vec2::ZERO, 0.0, [&OrientedBox::new(c, 0.0, 0.4, 0.4)]);
+        assert!(square.fractions[11] < 1.0);
+        let mut round = Lidar::default();
+        round.scan(Vec2::ZERO, 0.0, std::iter::empty::<&OrientedBox>());
+        round.scan_circles([(c, 0.2)]);
+        assert_eq!(round.fractions[11], 1.0);
+        // Head-on a cylinder is hit at its near side.
+        let mut ahead = Lidar::default();
+        ahead.scan(Vec2::new(1.0, 2.0), 0.5, std::iter::empty::<&OrientedBox>());
+        ahead.scan_circles([(Vec2::new(1.0, 2.0) + Vec2::from_angle(0.5) * 10.0, 0.5)]);
+        assert!((ahead.fractions[0] - 9.5 / RANGE).abs() < 1e-12);
+        // Nothing behind, and an origin inside the circle reads 0 on every ray.
+        assert_eq!(ahead.fractions[120], 1.0);
+        ahead.scan_circles([(Vec2::new(1.0, 2.0), 0.5)]);
+        assert!(ahead.fractions.iter().all(|&f| f == 0.0));
     }
 
     #[test]

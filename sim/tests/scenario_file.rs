@@ -327,8 +327,9 @@ fn a_car_reported_on_a_lane_it_has_left_goes_on_the_lane_under_it() {
         .road_between(NodeId(0), NodeId(1))
         .unwrap();
     assert_eq!((car.lane.road, car.lane.index), (ab, 0), "{car:?}");
+    // One physics step (0.02 s at 5 m/s) further on: MetaDrive reports its poses that late.
     assert!(
-        (car.longitudinal - 40.0).abs() < 1e-9 && car.lateral.abs() < 1e-9,
+        (car.longitudinal - 40.1).abs() < 1e-9 && car.lateral.abs() < 1e-9,
         "{car:?}"
     );
     // Far from every lane it is refused, naming the lane it claimed.
