@@ -12,6 +12,16 @@
 //! terminated or truncated step. With `--poses` nothing is driven: each given pose is observed
 //! where it stands (the observation alone, compared without the dynamics), with the contact and
 //! out-of-road flags of the ego standing there (`terminated`: out of road or arrived there).
+//!
+//! With `--scenario-file F` the run is on MetaDrive's own scenario of one seed
+//! (`hdsac-scenario`, docs/SCENARIO_FILE.md: `Env::from_scenario`, the same loader as
+//! `hdsac sim --scenario-file`) instead of the generated map of `--seed`: poses and records are
+//! then in MetaDrive's world frame unchanged, and each record also names the lane's road by
+//! MetaDrive's nodes (`lane_name`, `from|to`). A pose may carry MetaDrive's world snapshot of
+//! that step (`world`, `hdsac-world`): the whole world is then placed (`Env::place_world`: the
+//! ego with its velocity, yaw rate and steering, and MetaDrive's traffic and objects where they
+//! stand), so the lidar and the contact flags observe MetaDrive's world too, not the native
+//! traffic model's.
 
 use super::DriverChoice;
 use crate::episodes::EnvArgs;
@@ -19,7 +29,7 @@ use anyhow::Context;
 use hdsac_sim::geom::Vec2;
 use hdsac_sim::rollout::Driver;
 use hdsac_sim::vehicle::EgoState;
-use hdsac_sim::{Env, Step};
+use hdsac_sim::{Env, ScenarioFile, Step, WorldSnapshot};
 use std::path::{Path, PathBuf};
 
 /// Who drives a conformance run.
@@ -45,6 +55,10 @@ pub struct ConformArgs {
     /// Scenario seed.
     #[arg(long, default_value_t = 100)]
     pub seed: u64,
+    /// Run on MetaDrive's own scenario from this file (`hdsac-scenario`, docs/SCENARIO_FILE.md)
+    /// instead of the generated map of --seed; poses and records are in MetaDrive's frame.
+    #[arg(long, value_name = "FILE.json", conflicts_with = "seed")]
+    pub scenario_file: Option<PathBuf>,
     /// Replay these actions: a JSON array of `[steering, throttle_brake]` pairs, or an object
     /// with an `actions` array (a record of this command or of conform.py).
     #[arg(long, value_name = "FILE.json", conflicts_with = "driver")]
@@ -53,7 +67,9 @@ pub struct ConformArgs {
     /// step, `x`, `y`, `heading` (this simulator's frame), `speed_kmh`, the `action` that led
     /// there and the `heading_change` of that step; each is observed where it stands
     /// (`Env::place_ego`), so the record compares the observation alone, without the dynamics
-    /// (conform.py's `pose` mode writes MetaDrive's poses so).
+    /// (conform.py's `pose` mode writes MetaDrive's poses so). With --scenario-file a pose may
+    /// also hold `world`, MetaDrive's world snapshot of that step, which is placed whole
+    /// (`Env::place_world`: ego, traffic and objects) instead.
     #[arg(long, value_name = "FILE.json", conflicts_with_all = ["driver", "actions"])]
     pub poses: Option<PathBuf>,
     /// Who drives when no --actions are given.
@@ -109,6 +125,10 @@ struct Record {
     lane_lateral: Option<f64>,
     /// Map block of the lane under the ego (0 = the first block).
     lane_block: Option<u16>,
+    /// With --scenario-file: the road of the lane under the ego by MetaDrive's node names,
+    /// `from|to` (as conform.py records MetaDrive's own lane).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lane_name: Option<String>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -121,7 +141,10 @@ struct Output<'a> {
     records: &'a [Record],
 }
 
-fn record(env: &Env, step: u32, s: Option<&Step>) -> Record {
+/// MetaDrive's `from|to` of each native road of a scenario file's map, by road id.
+type RoadNames = Vec<String>;
+
+fn record(env: &Env, names: Option<&RoadNames>, step: u32, s: Option<&Step>) -> Record {
     let ego = env.ego();
     let info = env.info();
     let (terminated, truncated) = s.map_or((false, false), |s| (s.terminated, s.truncated));
@@ -158,7 +181,42 @@ fn record(env: &Env, step: u32, s: Option<&Step>) -> Record {
             .lane
             .and_then(|h| env.map().network.road(h.lane.road))
             .map(|r| r.block),
+        lane_name: ego.lane.and_then(|h| {
+            let id = usize::try_from(h.lane.road.0).ok()?;
+            names?.get(id).cloned()
+        }),
     }
+}
+
+/// The road names of a scenario file, indexed as `Env::from_scenario` numbers its roads: the
+/// loader adds one road per `roads` entry, in the file's order (`RoadNetwork::add_road`), so
+/// road id k is entry k. Checked against the built network (road count and each road's lane
+/// count), so a loader that numbered otherwise fails here instead of naming the wrong road.
+fn road_names(file: &ScenarioFile, env: &Env) -> anyhow::Result<RoadNames> {
+    let network = &env.map().network;
+    anyhow::ensure!(
+        network.roads.len() == file.roads.len(),
+        "the scenario file has {} roads, its native network {}",
+        file.roads.len(),
+        network.roads.len()
+    );
+    for (k, r) in file.roads.iter().enumerate() {
+        let id = hdsac_sim::map::RoadId(u32::try_from(k)?);
+        let lanes = network.road(id).map(|road| road.lanes.len());
+        anyhow::ensure!(
+            lanes == Some(r.lanes.len()),
+            "scenario road {k} ({} -> {}): the native network's road {k} has {lanes:?} lanes, \
+             not {}",
+            r.from,
+            r.to,
+            r.lanes.len()
+        );
+    }
+    Ok(file
+        .roads
+        .iter()
+        .map(|r| format!("{}|{}", r.from, r.to))
+        .collect())
 }
 
 /// Reads and parses one JSON file.
@@ -193,6 +251,9 @@ struct Pose {
     speed_kmh: f64,
     action: [f32; 2],
     heading_change: f64,
+    /// MetaDrive's world snapshot of this step (--scenario-file only): placed whole.
+    #[serde(default)]
+    world: Option<WorldSnapshot>,
 }
 
 #[derive(Debug, serde::Deserialize)]
@@ -251,9 +312,20 @@ fn driver_name(args: &ConformArgs) -> String {
 /// # Errors
 /// Env failures, unreadable actions, an unwritable output.
 pub fn run(args: &ConformArgs) -> anyhow::Result<()> {
-    let mut env = args.env.build()?;
-    env.reset(args.seed)
-        .with_context(|| format!("building scenario {}", args.seed))?;
+    // One path for both maps: only the environment and the seed differ.
+    let (mut env, seed, names) = match &args.scenario_file {
+        Some(path) => {
+            let (env, set) = args.env.build_on_scenario_file(path)?;
+            let file = ScenarioFile::load(path)
+                .with_context(|| format!("reading the scenario file {}", path.display()))?;
+            let names = road_names(&file, &env)?;
+            (env, set.first, Some(names))
+        }
+        None => (args.env.build()?, args.seed, None),
+    };
+    let names = names.as_ref();
+    env.reset(seed)
+        .with_context(|| format!("building scenario {seed}"))?;
     let replay = args.actions.as_deref().map(read_actions).transpose()?;
     let inner = match args.driver {
         ConformDriver::Random => Some(DriverChoice::Random.build(args.driver_seed)),
@@ -263,19 +335,31 @@ pub fn run(args: &ConformArgs) -> anyhow::Result<()> {
     };
     let mut scripted = Scripted { args, inner };
     if let Some(d) = scripted.inner.as_mut() {
-        d.reset(args.seed);
+        d.reset(seed);
     }
     let mut actions = Vec::new();
-    let mut records = vec![record(&env, 0, None)];
+    let mut records = vec![record(&env, names, 0, None)];
     let poses = args.poses.as_deref().map(read_poses).transpose()?;
     for (t, p) in (1..).zip(poses.iter().flatten()) {
-        let mut state = EgoState::at_rest(Vec2::new(p.x, p.y), p.heading);
-        state.vx = p.speed_kmh / 3.6;
-        let a = [f64::from(p.action[0]), f64::from(p.action[1])];
-        env.place_ego(state, a, p.heading_change)
-            .with_context(|| format!("pose {t}"))?;
+        match &p.world {
+            Some(world) => {
+                anyhow::ensure!(
+                    names.is_some(),
+                    "pose {t}: a world snapshot needs --scenario-file (it names the file's roads)"
+                );
+                env.place_world(world)
+                    .with_context(|| format!("pose {t}: placing its world snapshot"))?;
+            }
+            None => {
+                let mut state = EgoState::at_rest(Vec2::new(p.x, p.y), p.heading);
+                state.vx = p.speed_kmh / 3.6;
+                let a = [f64::from(p.action[0]), f64::from(p.action[1])];
+                env.place_ego(state, a, p.heading_change)
+                    .with_context(|| format!("pose {t}"))?;
+            }
+        }
         actions.push(p.action);
-        let mut r = record(&env, t, None);
+        let mut r = record(&env, names, t, None);
         // What the step rules would end here (nothing is driven, so the record goes on).
         r.terminated = env.info().out_of_road || env.info().arrive_dest;
         records.push(r);
@@ -291,14 +375,14 @@ pub fn run(args: &ConformArgs) -> anyhow::Result<()> {
         };
         let step = env.step(a).with_context(|| format!("step {t}"))?;
         actions.push(a);
-        records.push(record(&env, t + 1, Some(&step)));
+        records.push(record(&env, names, t + 1, Some(&step)));
         if step.terminated || step.truncated {
             break;
         }
     }
     let out = Output {
         simulator: "native",
-        seed: args.seed,
+        seed,
         driver: driver_name(args),
         steps: actions.len(),
         actions: &actions,

@@ -9,6 +9,17 @@ feature group over the first block (the only part of the map both simulators bui
     python conform.py --hdsac target/debug/hdsac --seeds 100..104 --steps 80
     python conform.py --cases random,left --seeds 102 --json-out report.json --keep-records DIR
 
+Whole episodes on MetaDrive's own road (`--episodes`): for each seed MetaDrive exports its
+scenario right after the reset (`world.export_scenario`) and the native expert drives it
+(`native.NativeExpert`) to the episode's end (or `--steps`), recording every step's pose,
+observation and world snapshot (`world.world_snapshot`); then the native simulator, on that
+scenario (`hdsac sim conform --scenario-file F --poses P`), observes each pose with its whole
+world placed (`Env::place_world`: ego, traffic, objects), and every feature group is compared at
+every step (`compare_episode`: per group the max and mean gap, the step, index and block of the
+max, the share of values over `EPISODE_TOLERANCE`), with the route road, the lane and the flags.
+
+    python conform.py --hdsac target/debug/hdsac --episodes --seeds 1000..1004 --keep-records DIR
+
 MetaDrive's world frame here is the native one shifted: both have x along the first road and
 y to the driver's left (steering left raises y and the heading on both), MetaDrive's lane 0
 (next to the centre line) lies at y = (lanes - 1) * lane width, the native one at
@@ -95,6 +106,16 @@ FIRST_BLOCK_ROADS = {(">", ">>"): 0, (">>", ">>>"): 1}
 FIRST_ROAD_ONLY = {"nav2"}
 
 
+def md_road_block(frm: str, to: str) -> Optional[int]:
+    """The block of MetaDrive's road `frm -> to` as the scenario file numbers it (the larger
+    block number of its nodes, `world.road_block`); `None` for the ramps' `decoration` road,
+    whose nodes name no block."""
+    from .world import node_block
+
+    numbered = [b for b in (node_block(frm), node_block(to)) if b is not None]
+    return max(i for i, _ in numbered) if numbered else None
+
+
 def wrap(angle: float) -> float:
     """`angle` wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2 * math.pi) - math.pi
@@ -143,11 +164,21 @@ def poses_of(md: dict, shift_y: float = FRAME_SHIFT_Y) -> List[dict]:
 
 def native_record(hdsac: str, seed: int, case: str, steps: int, traffic_density: Optional[float] = None,
                   actions: Optional[Sequence[Sequence[float]]] = None,
-                  poses: Optional[List[dict]] = None) -> dict:
-    """`hdsac sim conform` for one seed and case (or a given action list, or poses to observe)."""
+                  poses: Optional[List[dict]] = None, scenario: Optional[dict] = None) -> dict:
+    """`hdsac sim conform` for one seed and case (or a given action list, or poses to observe); with
+    `scenario` (an `hdsac-scenario` document) on MetaDrive's own map of that seed instead of the
+    native generator's (`--scenario-file`: poses in MetaDrive's frame, a pose's `world` placed
+    whole)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "native.json")
-        cmd = [hdsac, "sim", "conform", "--seed", str(seed), "--steps", str(steps), "--json-out", out]
+        cmd = [hdsac, "sim", "conform", "--steps", str(steps), "--json-out", out]
+        if scenario is not None:
+            path = os.path.join(tmp, "scenario.json")
+            with open(path, "w") as f:
+                json.dump(scenario, f)
+            cmd += ["--scenario-file", path]
+        else:
+            cmd += ["--seed", str(seed)]
         if poses is not None:
             path = os.path.join(tmp, "poses.json")
             with open(path, "w") as f:
@@ -165,7 +196,7 @@ def native_record(hdsac: str, seed: int, case: str, steps: int, traffic_density:
             with open(cfg, "w") as f:
                 f.write(f"traffic_density = {float(traffic_density)!r}\n")
             cmd += ["--env-config", cfg]
-        subprocess.run(cmd, check=True, timeout=120)
+        subprocess.run(cmd, check=True, timeout=300)
         with open(out) as f:
             return json.load(f)
 
@@ -193,7 +224,12 @@ class MetaDrive:
     def __exit__(self, *exc):
         self.close()
 
-    def _record(self, step: int, obs, info: Optional[dict], terminated: bool, truncated: bool) -> dict:
+    def _record(self, step: int, obs, info: Optional[dict], terminated: bool, truncated: bool,
+                whole_map: bool = False) -> dict:
+        """One step as `hdsac sim conform` records it. With `whole_map` the route index is
+        MetaDrive's own (its navigation's current checkpoint road) and the lane's block that of
+        its road's nodes (`world.node_block`), anywhere on the map; otherwise both say only
+        whether the ego is on the first block."""
         ego = self.env.agent
         lane = ego.lane_index
         info = info or {}
@@ -206,6 +242,10 @@ class MetaDrive:
             reason = "horizon"
         road = None if lane is None else FIRST_BLOCK_ROADS.get((lane[0], lane[1]))
         block0 = road is not None
+        lane_block = 0 if block0 else (None if lane is None else 1)
+        if whole_map:
+            road = int(ego.navigation._target_checkpoints_index[0])
+            lane_block = None if lane is None else md_road_block(lane[0], lane[1])
         return dict(
             step=step,
             obs=[float(v) for v in obs],
@@ -225,7 +265,7 @@ class MetaDrive:
             route_index=road,
             lane_road=None if lane is None else f"{lane[0]}|{lane[1]}",
             lane_index=None if lane is None else int(lane[2]),
-            lane_block=0 if block0 else (None if lane is None else 1),
+            lane_block=lane_block,
         )
 
     def replay(self, seed: int, actions: Sequence[Sequence[float]]) -> dict:
@@ -243,6 +283,36 @@ class MetaDrive:
                 break
         return dict(simulator="metadrive", seed=seed, steps=len(applied), actions=applied,
                     records=records, spawn_lane=records[0]["lane_index"])
+
+    def drive_native_expert(self, seed: int, expert, steps: int) -> dict:
+        """Resets `seed`, exports its scenario (`world.export_scenario`, right after the reset)
+        and lets `expert` (a `native.NativeExpert`: hdsac's expert on MetaDrive's ground truth)
+        drive its Gaussian's mean for up to `steps` steps or to the episode's end. Records every
+        step (`_record` on the whole map) and MetaDrive's world snapshot of it
+        (`world.world_snapshot`, with the action MetaDrive's vehicle applied last)."""
+        import numpy as np
+
+        from . import world
+        from .human import clip_action
+
+        obs, _ = self.env.reset(seed=seed)
+        scenario = world.export_scenario(self.env)
+        expert.reset(self.env)
+        records = [self._record(0, obs, None, False, False, whole_map=True)]
+        worlds = [world.world_snapshot(self.env, 0, (0.0, 0.0))]
+        applied = []
+        for t in range(steps):
+            mean, _ = expert.gaussian(self.env)
+            a = clip_action(mean)
+            obs, _, term, trunc, info = self.env.step(np.asarray(a, dtype=np.float32))
+            applied.append([float(a[0]), float(a[1])])
+            records.append(self._record(t + 1, obs, info, term, trunc, whole_map=True))
+            worlds.append(world.world_snapshot(self.env, t + 1, self.env.agent.current_action))
+            if term or trunc:
+                break
+        return dict(simulator="metadrive", seed=seed, steps=len(applied), actions=applied, records=records,
+                    worlds=worlds, scenario=scenario, blocks=[b["kind"] for b in scenario["blocks"]],
+                    blocked_out_ramps=world.blocked_out_ramps(self.env), spawn_lane=records[0]["lane_index"])
 
     def spawn_lanes(self, seeds: Sequence[int]) -> Dict[int, int]:
         out = {}
@@ -589,13 +659,166 @@ def case_maxima(rows: Sequence[dict]) -> Dict[str, Dict[str, float]]:
     return out
 
 
+# ---- whole episodes on MetaDrive's own road ---------------------------------------------------
+
+#: Largest difference of one observation value over a whole episode of the `episode` mode (the
+#: native observation of MetaDrive's poses and worlds on MetaDrive's own road), per group.
+#: Measured on seeds 100-104 and 1000-1004 (docs/experiments/metadrive-conformance.md, "Whole
+#: episodes"): after the localisation, lidar-cylinder and late-pose fixes every group but the
+#: lidar stays below 1.3e-4 (float32 rounding and the checkpoints' float32 positions), speed
+#: below 0.0037 (MetaDrive's standstill creep backwards, 0.3 km/h, which the native ego cannot
+#: drive: its forward speed is at least 0); before them the checkpoints differed by up to 1.0
+#: and the heading by up to 0.12 on the steps MetaDrive kept the ego on the road it had passed.
+EPISODE_TOLERANCE: Dict[str, float] = {g: 0.001 for g, _, _ in GROUPS}
+EPISODE_TOLERANCE["speed"] = 0.005
+EPISODE_TOLERANCE["lidar"] = 0.005
+#: Share of a group's values (steps x indices) that may exceed `EPISODE_TOLERANCE`: none but for
+#: the lidar, whose single rays grazing a box's or a cone's edge part by up to 0.97 (Bullet's
+#: margins, the cones' 0.205-0.209 m effective radius, a turning car's 0.02 s late pose):
+#: 0.008-0.098% of its values after the fixes, 0.07-0.66% before (with only the late traffic pose
+#: fixed and the cones still square, up to 0.31%; 0.24% and 0.19% on the pytest's seeds).
+EPISODE_SHARE_OVER: Dict[str, float] = {g: 0.0 for g, _, _ in GROUPS}
+EPISODE_SHARE_OVER["lidar"] = 0.0015
+#: The flags compared per step in the `episode` mode (the native rules at MetaDrive's pose and
+#: world against MetaDrive's own).
+EPISODE_FLAGS = ("out_of_road", "crash_vehicle", "crash_object", "arrive_dest")
+
+
+def episode_poses(md: dict) -> List[dict]:
+    """MetaDrive's poses after each step in its own frame (the scenario file's), each with the
+    world snapshot of that step: what `hdsac sim conform --scenario-file F --poses` places."""
+    poses = poses_of(md, shift_y=0.0)
+    for t, p in enumerate(poses, start=1):
+        p["world"] = md["worlds"][t]
+    return poses
+
+
+def compare_episode(native: dict, md: dict, tolerance: Optional[Dict[str, float]] = None) -> dict:
+    """Every feature group at every step of a whole episode (reset included): per group the
+    largest and mean per-step difference, the step, observation index, block (MetaDrive's lane's)
+    and route index where the largest occurs, and the steps over `tolerance`; the localisation
+    (route index, lane road) and the flags (`EPISODE_FLAGS`) as the steps where they differ."""
+    tolerance = tolerance or EPISODE_TOLERANCE
+    n = min(len(native["records"]), len(md["records"]))
+    groups: Dict[str, dict] = {}
+    for g, lo, hi in GROUPS:
+        groups[g] = dict(max=0.0, mean=0.0, at_step=None, at_index=None, at_block=None, at_route_index=None,
+                         steps_over=0, first_over=None, values=n * (hi - lo), values_over=0, share_over=0.0,
+                         tolerance=tolerance[g], share_allowed=EPISODE_SHARE_OVER[g], per_step=[])
+    route_apart: List[int] = []
+    lane_apart: List[int] = []
+    flags = {k: [] for k in EPISODE_FLAGS}
+    for t in range(n):
+        a, b = native["records"][t], md["records"][t]
+        for g, lo, hi in GROUPS:
+            diffs = [abs(a["obs"][i] - b["obs"][i]) for i in range(lo, hi)]
+            d = max(diffs)
+            v = groups[g]
+            v["per_step"].append(round(d, 5))
+            v["mean"] += d / n
+            if v["at_step"] is None or d > v["max"]:
+                v.update(max=d, at_step=t, at_index=lo + diffs.index(d), at_block=b.get("lane_block"),
+                         at_route_index=b.get("route_index"))
+            if d > v["tolerance"]:
+                v["steps_over"] += 1
+                v["values_over"] += sum(1 for x in diffs if x > v["tolerance"])
+                if v["first_over"] is None:
+                    v["first_over"] = t
+        if a.get("route_index") != b.get("route_index"):
+            route_apart.append(t)
+        if a.get("lane_name") != b.get("lane_road"):
+            lane_apart.append(t)
+        for k in EPISODE_FLAGS:
+            if bool(a[k]) != bool(b[k]):
+                flags[k].append(t)
+    for v in groups.values():
+        v["share_over"] = v["values_over"] / v["values"] if v["values"] else 0.0
+    last = md["records"][n - 1] if n else {}
+    return dict(
+        seed=md.get("seed"),
+        compared_steps=n,
+        blocks=md.get("blocks"),
+        blocked_out_ramps=[r["block"] for r in md.get("blocked_out_ramps", [])],
+        groups=groups,
+        route_index_apart=route_apart,
+        lane_apart=lane_apart,
+        flags_apart=flags,
+        end=dict(metadrive=last.get("reason", ""), route_completion=last.get("route_completion", 0.0),
+                 native_terminated_at=next((r["step"] for r in native["records"] if r["terminated"]), None)),
+        # What the suite holds: every group within its share, and the localisation and the
+        # flags equal at every step.
+        ok=(all(v["share_over"] <= v["share_allowed"] for v in groups.values()) and not route_apart
+            and not lane_apart and not any(flags.values())),
+    )
+
+
+def episode_gaps(row: dict) -> List[str]:
+    """An `episode` row's groups over their allowed share, as text."""
+    return [f"{g}: {v['values_over']} of {v['values']} values over {v['tolerance']} "
+            f"({v['share_over']:.4%}, allowed {v['share_allowed']:.2%}; max {v['max']:.4f} at step "
+            f"{v['at_step']}, index {v['at_index']}, block {v['at_block']})"
+            for g, v in row["groups"].items() if v["share_over"] > v["share_allowed"]]
+
+
+def run_episodes(hdsac: str, seeds: Sequence[int], steps: int, traffic_density: Optional[float] = None,
+                 keep: Optional[str] = None, horizon: int = 1000, knobs: Optional[dict] = None) -> List[dict]:
+    """Per seed: MetaDrive driven by the native expert over the whole episode (or `steps`), its
+    scenario and world snapshots; then the native observation of each of its poses and worlds
+    on that scenario (`hdsac sim conform --scenario-file --poses`), compared (`compare_episode`)."""
+    from .native import NativeExpert, load_module
+
+    rows = []
+    expert = NativeExpert(knobs, module=load_module(hdsac))
+    with MetaDrive(seeds, traffic_density, horizon=horizon) as md:
+        for seed in seeds:
+            rec = md.drive_native_expert(seed, expert, steps)
+            nat = native_record(hdsac, seed, "", 0, poses=episode_poses(rec), scenario=rec["scenario"])
+            if keep:
+                os.makedirs(keep, exist_ok=True)
+                for name, doc in (("scenario", rec["scenario"]), ("metadrive", rec), ("native", nat)):
+                    with open(os.path.join(keep, f"{seed}-episode-{name}.json"), "w") as f:
+                        json.dump(doc, f)
+            c = compare_episode(nat, rec)
+            c["case"] = "expert"
+            c["mode"] = "episode"
+            rows.append(c)
+    return rows
+
+
+def episode_table(rows: Sequence[dict]) -> str:
+    """One line per seed: each group's max difference with the step and block of it, the share of
+    its values over `EPISODE_TOLERANCE` when any (* = over `EPISODE_SHARE_OVER`), and on how many
+    steps the localisation and the flags differ."""
+    names = [g for g, _, _ in GROUPS]
+    lines = [" | ".join(["seed", "steps", "end"] + names + ["route apart", "lane apart", "flags apart"])]
+    for r in rows:
+        cells = [str(r["seed"]), str(r["compared_steps"]), r["end"]["metadrive"] or "-"]
+        for g in names:
+            v = r["groups"][g]
+            over = "*" if v["share_over"] > v["share_allowed"] else ""
+            share = f" {v['share_over']:.3%}" if v["values_over"] else ""
+            cells.append(f"{v['max']:.4f}{over}@{v['at_step']}/b{v['at_block']}{share}")
+        cells.append(str(len(r["route_index_apart"])))
+        cells.append(str(len(r["lane_apart"])))
+        cells.append(",".join(f"{k}:{len(v)}" for k, v in r["flags_apart"].items() if v) or "0")
+        lines.append(" | ".join(cells))
+    return "\n".join(lines)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="conform.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--hdsac", default=os.environ.get("HDSAC_BIN", "hdsac"), help="the hdsac binary")
     p.add_argument("--seeds", default="100..104", help="`A..B`, `A,B,C` or one seed")
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
-    p.add_argument("--steps", type=int, default=80, help="steps per case (first block: about 60-100)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="steps per case (default 80; the first block takes about 60-100), or with "
+                        "--episodes at most this many steps per episode (default: to its end)")
+    p.add_argument("--episodes", action="store_true",
+                   help="whole episodes on MetaDrive's own road: the native expert drives MetaDrive, "
+                        "the native simulator observes each pose and world on the exported scenario, "
+                        "every feature group compared at every step")
+    p.add_argument("--horizon", type=int, default=1000, help="--episodes: MetaDrive's horizon")
     p.add_argument("--traffic-density", type=float, default=None,
                    help="both simulators' traffic density (default: SafeMetaDriveEnv's 0.05)")
     p.add_argument("--modes", default=",".join(MODES),
@@ -630,6 +853,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         with MetaDrive(seeds, traffic_density=0.0) as md:
             print(json.dumps({s: nav_probe(md.env, s) for s in seeds}))
         return 0
+    if args.episodes:
+        steps = args.steps if args.steps is not None else args.horizon
+        rows = run_episodes(args.hdsac, parse_seeds(args.seeds), steps, args.traffic_density, args.keep_records,
+                            args.horizon)
+        print(episode_table(rows))
+        if args.json_out:
+            with open(args.json_out, "w") as f:
+                json.dump(dict(rows=rows), f)
+        return 0 if all(r["ok"] for r in rows) else 1
+    if args.steps is None:
+        args.steps = 80
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in CASES]
     if unknown:

@@ -1,6 +1,6 @@
 """Issue 20's paired runs on the real MetaDrive: the native simulator (`hdsac sim conform`, from
-HDSAC_BIN) against SafeMetaDriveEnv from the same seed, over the first block
-(hdsac_metadrive/conform.py; the measured differences are in
+HDSAC_BIN) against SafeMetaDriveEnv from the same seed, over the first block and over whole
+episodes on MetaDrive's own road (hdsac_metadrive/conform.py; the measured differences are in
 docs/experiments/metadrive-conformance.md).
 
 - `pose` mode: the native simulator observes MetaDrive's poses; every feature group must agree
@@ -9,6 +9,11 @@ docs/experiments/metadrive-conformance.md).
   agree, and the pose/speed drift of the two dynamics models must stay below
   `conform.ACTION_CEILING`, and per case below `conform.ACTION_TOLERANCE` (what the physics
   slice reached: e.g. 0.23 m, 0.011 rad, 0.28 km/h in `left`).
+- `episode` mode: the native expert drives MetaDrive through a whole episode; the native
+  simulator, on the exported scenario, observes each of MetaDrive's poses and world snapshots;
+  every feature group must hold `conform.EPISODE_TOLERANCE` (the lidar on all but
+  `conform.EPISODE_SHARE_OVER` of its values), the route road and lane under the ego and the
+  contact / out-of-road / arrival flags must agree at every step.
 """
 
 import pytest
@@ -88,3 +93,33 @@ def test_metadrive_ego_forces_are_the_native_ones():
     got = C.vehicle_forces([100, 102, 1000])
     assert {s: (round(v["engine"], 3), round(v["brake"], 3), v["objects_before_ego"]) for s, v in got.items()} == {
         100: (799.237, 129.237, 24), 102: (820.085, 150.085, 2), 1000: (837.284, 167.284, 12)}
+
+
+#: Whole episodes: 1000 drives an out ramp and two intersections (370 steps), 1003 a curve, a
+#: roundabout and an in ramp, past a row of cones (452 steps); neither meets MetaDrive 0.4.3's
+#: blocked out ramp. Before the whole-episode fixes, 13 of their steps were localised on another
+#: road (checkpoints apart by up to 1.0) and 0.64% / 0.59% of their lidar values were apart.
+EPISODE_SEEDS = [1000, 1003]
+
+
+@pytest.fixture(scope="module")
+def episodes(hdsac_bin):
+    return C.run_episodes(hdsac_bin, EPISODE_SEEDS, steps=1000)
+
+
+def test_whole_episodes_on_metadrives_road_agree_in_every_feature_group(episodes):
+    assert [r["seed"] for r in episodes] == EPISODE_SEEDS
+    bad = []
+    for r in episodes:
+        where = f"seed {r['seed']} (blocks {r['blocks']})"
+        # Not vacuous: the native expert takes MetaDrive to its destination.
+        assert r["end"]["metadrive"] == "success" and r["compared_steps"] >= 300, (where, r["end"])
+        assert not r["blocked_out_ramps"], where
+        bad += [f"{where}: {gap}" for gap in C.episode_gaps(r)]
+        for what in ("route_index_apart", "lane_apart"):
+            if r[what]:
+                bad.append(f"{where}: {what} at steps {r[what][:10]}")
+        for flag, steps in r["flags_apart"].items():
+            if steps:
+                bad.append(f"{where}: {flag} apart at steps {steps[:10]}")
+    assert not bad, "\n" + C.episode_table(episodes) + "\n" + "\n".join(bad)
