@@ -118,7 +118,7 @@ fn a_killed_metadrive_bridge_is_detected_closed_and_restarted() {
 /// line: the session's JSON, its table, and an evaluation of its checkpoint on MetaDrive.
 #[test]
 #[ignore = "needs the MetaDrive venv (scripts/setup-metadrive.sh); run by scripts/metadrive-check.sh"]
-fn online_and_eval_drive_the_real_metadrive() {
+fn online_and_eval_drive_the_real_metadrive_and_the_recording_ingests_and_trains() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("session.toml");
     std::fs::write(&cfg, TINY.replace("horizon = 300", "horizon = 120")).unwrap();
@@ -136,6 +136,29 @@ fn online_and_eval_drive_the_real_metadrive() {
     assert_eq!(v["total_steps"], 250);
     let (_, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
     assert_eq!(cols.len(), 250);
+    // The bridge's default simulated human is the native one (hdsac_native) and took over from
+    // the fresh policy.
+    assert!(v["human_steps"].as_u64().unwrap() > 0, "{v}");
+    // The recording ingests into a table of the same rows, and that table trains.
+    let again = dir.path().join("again");
+    let i = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .arg("ingest")
+        .arg(out.join("session.mcap"))
+        .arg("-o")
+        .arg(&again)
+        .output()
+        .unwrap();
+    assert!(i.status.success(), "{}", String::from_utf8_lossy(&i.stderr));
+    let (_, again_cols) = hdsac_dataset::read_table(&again).unwrap();
+    assert_eq!(again_cols.len(), 250);
+    let t = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["train", "--steps", "20", "--json", "--replay"])
+        .arg(&again)
+        .arg("-o")
+        .arg(dir.path().join("trained"))
+        .output()
+        .unwrap();
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
     let e = Command::new(env!("CARGO_BIN_EXE_hdsac"))
         .args(["eval", "--vehicle", "metadrive", "--scenarios", "test"])
         .args(["--episodes", "1", "--horizon", "60", "--json", "--ckpt"])
