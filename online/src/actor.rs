@@ -10,9 +10,10 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use hdsac_schemas::limits::{self, LimitError, Refusals};
+use hdsac_schemas::limits::{LimitError, Refusals};
 use hdsac_schemas::{Topic, VehicleId, v1};
 use hdsac_train::Algorithm;
+use hdsac_train::policy_file::{self, PolicyFileError};
 use prost::Message;
 
 use crate::convert::ROLE_ACTOR;
@@ -43,15 +44,8 @@ impl Default for ActorSettings {
 /// How often a waiting node looks at its stop flag.
 pub(crate) const POLL: Duration = Duration::from_millis(20);
 
-/// Tensors a PolicyUpdate carries: the policy network only (`policy.<layer>.weight|bias`, and
-/// `policy.obs_shift|obs_scale` of a policy that standardises its observations), not its target
-/// or optimiser moments, which the actor never uses.
-#[must_use]
-pub fn is_policy_tensor(name: &str) -> bool {
-    name.strip_prefix("policy.").is_some_and(|rest| {
-        rest.starts_with(|c: char| c.is_ascii_digit()) || rest == "obs_shift" || rest == "obs_scale"
-    })
-}
+/// Tensors a PolicyUpdate carries (the policy network only); the rule is the policy file's.
+pub use hdsac_train::policy_file::is_policy_tensor;
 
 /// What the actor did.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -86,9 +80,9 @@ pub enum UpdateError {
 }
 
 /// Takes the PolicyUpdate `payload` into `algo`, whose weights are version `current`, if it
-/// may be: it decodes, its version is above `current` by at most [`limits::VERSION_WINDOW`],
-/// and its tensors are known, of their shapes and finite (all or nothing). Returns the version
-/// taken; on an error `algo` is as it was.
+/// may be: it decodes, its version is above `current` by at most
+/// [`hdsac_schemas::limits::VERSION_WINDOW`], and its tensors are known, of their shapes and
+/// finite (all or nothing). Returns the version taken; on an error `algo` is as it was.
 ///
 /// # Errors
 /// [`UpdateError`].
@@ -98,13 +92,12 @@ pub fn take_update(
     payload: &[u8],
 ) -> Result<u64, UpdateError> {
     let u = v1::PolicyUpdate::decode(payload)?;
-    // Before the weights are even parsed: a version far ahead would refuse every later one.
-    limits::check_version(current, u.version)?;
-    crate::policy::apply_policy(algo, &u.safetensors).map_err(|e| match e {
-        OnlineError::Refused(l) => UpdateError::Refused(l),
-        other => UpdateError::Policy(other),
-    })?;
-    Ok(u.version)
+    // The version window and the weights' rules are the policy file's, which the MetaDrive
+    // bridge's onboard actor applies too.
+    policy_file::take_update(algo, current, u.version, &u.safetensors).map_err(|e| match e {
+        PolicyFileError::Refused(l) => UpdateError::Refused(l),
+        other => UpdateError::Policy(crate::policy::online_error(other)),
+    })
 }
 
 struct Actor {
@@ -298,6 +291,7 @@ impl ActorHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hdsac_schemas::limits;
     use hdsac_train::{AlgoKind, registry};
 
     fn tiny(seed: u64) -> Box<dyn Algorithm + Send> {
@@ -407,17 +401,5 @@ mod tests {
                 .iter()
                 .all(|t| t.data.iter().all(|x| x.is_finite()))
         }
-    }
-
-    #[test]
-    fn only_policy_layers_travel() {
-        assert!(is_policy_tensor("policy.0.weight"));
-        assert!(is_policy_tensor("policy.3.bias"));
-        assert!(is_policy_tensor("policy.obs_shift"));
-        assert!(is_policy_tensor("policy.obs_scale"));
-        assert!(!is_policy_tensor("policy.obs_other"));
-        assert!(!is_policy_tensor("policy.adam_m"));
-        assert!(!is_policy_tensor("policy_target.0.weight"));
-        assert!(!is_policy_tensor("q1.0.weight"));
     }
 }

@@ -13,6 +13,7 @@ pub mod hdsac;
 pub mod metric_log;
 pub mod nn;
 pub mod obs_pool;
+pub mod policy_file;
 pub mod registry;
 
 pub use algo::{AlgoState, Algorithm, PolicyHead, PolicySpec, UpdateMetrics};
