@@ -7,13 +7,14 @@ The actor draws its actions from the same seeded generator as the raw loop, so b
 same trajectories: the total reward of the two must agree (a check that the bridge executes
 exactly the actions it was sent).
 
-`--actor onboard`: the bridge evaluates the policy itself (`--actor onboard --policy FILE`, the
-numpy policy; default FILE: a fresh H-DSAC from `hdsac policy init`, the weights a session
-starts with) with a peer subscribing every key of the vehicle and answering nothing; the raw
-loop acts with the same numpy policy and the same seeded draws, so again both drive the same
-trajectories and the difference is the bridge alone. The peer is `--peer recorder` (default):
-`hdsac record`, the recorder node a session runs, writing MCAP (its transitions must equal the
-bridge's steps); or `--peer sink`: `actor.py --sink`, a Python subscriber that only counts.
+`--actor onboard`: the bridge evaluates the policy itself (`--actor onboard --policy FILE`,
+hdsac's policy from the hdsac_native module; default FILE: a fresh H-DSAC from `hdsac policy
+init`, the weights a session starts with) with a peer subscribing every key of the vehicle and
+answering nothing; the raw loop acts with the same policy and the same seeded draws, so again
+both drive the same trajectories and the difference is the bridge alone. The peer is `--peer
+recorder` (default): `hdsac record`, the recorder node a session runs, writing MCAP (its
+transitions must equal the bridge's steps); or `--peer sink`: `actor.py --sink`, a Python
+subscriber that only counts.
 
     python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --action random
     python bench.py --hdsac target/release/hdsac --steps 3000 --rounds 2 --actor onboard
@@ -68,16 +69,16 @@ def raw_loop(args) -> dict:
     else:
         human = None
     if args.actor == "onboard":
-        from .policy import Policy
+        from .policy import load
 
         # What the bridge does: np.random seeded by --seed, the policy's draws from its own
-        # generator of the same seed, the observation as float32.
+        # stream of the same seed, the observation as float32.
         np.random.seed(args.seed)
-        policy, rng = Policy.from_file(args.policy), np.random.default_rng(args.seed)
+        policy = load(args.policy, args.seed, hdsac_bin(args))
         obs_box = [None]
 
         def act():
-            return policy.act(np.asarray(obs_box[0], dtype=np.float32), args.deterministic, rng).tolist()
+            return policy.act(np.asarray(obs_box[0], dtype=np.float32), args.deterministic)
     else:
         np.random.seed(0)
         act = action_source(args.action, args.seed)
@@ -249,7 +250,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--hdsac", metavar="BIN")
     p.add_argument("--actor", choices=["remote", "onboard"], default="remote",
                    help="remote: an instant actor process answers each observation (--action); "
-                   "onboard: the bridge runs the numpy policy of --policy itself")
+                   "onboard: the bridge runs the policy of --policy itself (hdsac_native)")
     p.add_argument("--policy", metavar="FILE",
                    help="--actor onboard: the initial policy (default: `hdsac policy init`, a fresh "
                    "H-DSAC of the session defaults)")
@@ -298,7 +299,7 @@ def run_rounds(args, argv, py) -> int:
     # Every step report reached the peer (onboard: it subscribes every key).
     delivered = (all(b["peer"].get("step", 0) == b["steps"] for b in bridges)
                  if args.actor == "onboard" else None)
-    action = "onboard numpy policy" if args.actor == "onboard" else args.action
+    action = "onboard policy" if args.actor == "onboard" else args.action
     result = dict(publish_batch_steps=args.publish_batch_steps, actor=args.actor, peer=peer_kind(args),
                   action=action, human=args.human, steps=args.steps, rounds=args.rounds,
                   raw_steps_per_second=raw["steps_per_second"],

@@ -15,8 +15,9 @@ Stopping (SIGTERM, SIGINT, the step or episode budget) finishes the step in flig
 with `truncated` set and closes the episode with its END event.
 
 With `actor = "onboard"` the bridge is its own actor, as the paper's vehicle runs its policy on
-board: it evaluates the policy in-process (`policy.Policy`, numpy) from an initial-policy file
-and the learner's PolicyUpdates on `hdsac/v1/<vehicle>/policy`, with no round trip per step; it
+board: it evaluates the policy in-process (hdsac's own, the extension module's `Policy`:
+`policy.py`) from an initial-policy file and the learner's PolicyUpdates on
+`hdsac/v1/<vehicle>/policy`, taken by the Rust actor's rules, with no round trip per step; it
 publishes everything else as before (the recording and the learner's assembler need it), stamps
 each StepReport with the version of the weights that acted, and refuses (counts as invalid,
 brakes) an action that is not finite or outside [-1, 1].
@@ -425,19 +426,19 @@ class Bridge:
         self.s = settings
         self.msgs = msgs
         self.report = BridgeReport(actor=settings.actor)
-        #: Onboard: the policy that acts (`policy.Policy`), its PolicyUpdates as they arrive,
-        #: and the draws of its stochastic actions.
+        #: Onboard: the policy that acts (`hdsac_native.Policy`, see `policy.py`; its
+        #: stochastic draws are seeded by `seed` when the drive starts) and its PolicyUpdates
+        #: as they arrive.
         self.policy = None
         if settings.actor == "onboard":
-            from .policy import Policy
+            from .policy import load
 
             if policy is None:
                 if not settings.policy:
                     raise ValueError("--actor onboard needs --policy FILE (hdsac policy init)")
-                policy = Policy.from_file(settings.policy)
+                policy = load(settings.policy, settings.seed, settings.hdsac_bin)
             self.policy = policy
         self._policy_q: "queue.SimpleQueue[bytes]" = queue.SimpleQueue()
-        self._policy_rng = None
         self._learner_heard = threading.Event()
         self.stop = threading.Event()
         self.stop_reason = ""
@@ -596,7 +597,9 @@ class Bridge:
 
     def take_policy_updates(self) -> None:
         """Onboard: every PolicyUpdate that arrived, in order, into the policy (the Rust actor
-        merges them before its next answer). A refused one is counted; the weights in use stay."""
+        merges them before its next answer). A refused one (undecodable, a version not within
+        the window above the one in use, an unknown tensor, another shape, a weight not finite)
+        is counted; the weights in use stay."""
         from .policy import PolicyError
 
         r, pol = self.report, self.policy
@@ -610,7 +613,7 @@ class Bridge:
                 if u is None:
                     raise PolicyError("undecodable PolicyUpdate")
                 pol.update(u.safetensors, u.version)
-            except PolicyError as e:
+            except ValueError as e:  # the module's refusals, and PolicyError
                 r.bad_policy_updates += 1
                 log.warning("PolicyUpdate refused, version %d keeps driving: %s", pol.version, e)
                 continue
@@ -622,7 +625,13 @@ class Bridge:
         """Onboard: the policy's action for `obs` (float32) with its version; None (counted as
         invalid) when it is not finite or outside [-1, 1]."""
         self.take_policy_updates()
-        a = P.check_action(self.policy.act(obs, self.s.deterministic, self._policy_rng).tolist())
+        try:
+            a = P.check_action(self.policy.act(obs, self.s.deterministic))
+        except ValueError as e:
+            # The loop hands over only checked observations, so this is not expected; the
+            # vehicle brakes (as when the Rust actor refuses an observation) instead of stopping.
+            log.warning("the onboard policy refused the observation: %s", e)
+            a = None
         if a is None:
             self.report.invalid_actions += 1
             return None
@@ -711,7 +720,8 @@ class Bridge:
                     f"{self.policy.action_dim}; this vehicle has obs {self._obs_dim} action "
                     f"{P.ACTION_DIM}"
                 )
-            self._policy_rng = np.random.default_rng(s.seed)
+            # Each drive's draws start from --seed, whoever built the policy.
+            self.policy.reseed(s.seed)
         run_id = s.run_id if s.run_id is not None else (time.time_ns() // 1_000_000) * 1000
         np.random.seed(s.seed)  # the shipped expert and MetaDrive's own draws use it
         batch = PublishBatch(

@@ -172,7 +172,8 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="remote (default): execute the ActionCommand answering each Observation (an actor "
         "elsewhere, one round trip per step); onboard: evaluate the policy here, in-process "
-        "(numpy), from --policy and the learner's PolicyUpdates on hdsac/v1/<vehicle-id>/policy",
+        "(hdsac's own policy, the hdsac_native module), from --policy and the learner's "
+        "PolicyUpdates on hdsac/v1/<vehicle-id>/policy",
     )
     g.add_argument(
         "--policy",
@@ -415,11 +416,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     import zenoh
 
     zenoh.init_log_from_env_or("error")
+    from .native import NativeModuleError
     from .policy import PolicyError
 
     try:
         bridge = Bridge(s, msgs)
-    except (PolicyError, ValueError) as e:
+    except (PolicyError, NativeModuleError, ValueError) as e:
+        # An unusable --policy, or no extension module to evaluate it with (onboard).
         log.error("%s", e)
         return 2
     bridge.install_signal_handlers()

@@ -312,18 +312,26 @@ def test_realtime_clock_and_episode_budget(msgs):
 # The onboard actor: the bridge evaluates the policy itself
 
 
-def small_policy(seed=0, nan=False):
-    """A 259 -> 8 -> 4 tanh-Gaussian GELU policy (the shapes of hdsac's, smaller)."""
-    import json
+def small_policy(seed=0):
+    """A 259 -> 8 -> 4 tanh-Gaussian GELU policy (SAC's, smaller), in the extension module."""
+    from hdsac_metadrive.native import load_module
+    from policy_files import policy_metadata, write_safetensors
 
-    from hdsac_metadrive.policy import FORMAT, Policy, write_safetensors
+    meta = policy_metadata(OBS_DIM, 2, "sac", dict(hidden=[8], activation="gelu"))
+    return load_module().Policy(write_safetensors(small_tensors(seed), meta))
 
-    t = small_tensors(seed)
-    if nan:
-        t["policy.1.bias"][0] = np.nan
-    meta = dict(format=FORMAT, obs_dim=str(OBS_DIM), action_dim="2",
-                policy=json.dumps(dict(activation="gelu", head="tanh_gaussian", log_std_min=-20.0, log_std_max=0.5)))
-    return Policy.from_bytes(write_safetensors(t, meta))
+
+class NanPolicy:
+    """An onboard policy whose every action is NaN (the module's refuses NaN weights, so a
+    stand-in: what the bridge does with such an action is the point)."""
+
+    obs_dim, action_dim, version = OBS_DIM, 2, 0
+
+    def reseed(self, seed):
+        pass
+
+    def act(self, obs, deterministic):
+        return [float("nan"), 0.0]
 
 
 def small_tensors(seed):
@@ -336,7 +344,7 @@ def small_tensors(seed):
 
 
 def test_onboard_the_bridge_drives_with_its_own_policy_and_takes_updates(msgs):
-    from hdsac_metadrive.policy import write_safetensors
+    from policy_files import write_safetensors
 
     env = FakeEnv(length=7, step_s=0.01)
     pol = small_policy(seed=0)
@@ -358,14 +366,18 @@ def test_onboard_the_bridge_drives_with_its_own_policy_and_takes_updates(msgs):
         bad = small_tensors(1)
         bad["policy.1.weight"] = np.zeros((4, 9), np.float32)
         update(2, bad)  # refused: another shape
+        nan = small_tensors(2)
+        nan["policy.0.bias"][3] = np.nan
+        update(3, nan)  # refused: not finite
         update(3, small_tensors(1))
         update(1, small_tensors(2))  # refused: older
+        update(3 + 17, small_tensors(2))  # refused: beyond the version window
         upd.put(b"garbage")  # refused: undecodable
 
     threading.Thread(target=learner, daemon=True).start()
     r = net.run()
     assert (r.steps, r.actor, r.watchdog_stops, r.invalid_actions, r.stale_actions) == (30, "onboard", 0, 0, 0)
-    assert (r.policy_updates, r.bad_policy_updates, r.policy_version) == (1, 3, 3)
+    assert (r.policy_updates, r.bad_policy_updates, r.policy_version) == (1, 5, 3)
     obs, steps = net.of("obs"), net.of("step")
     assert len(obs) == len(steps) == 30 and net.of("act")  # the actor did answer, in vain
     versions = [s.policy_version for s in steps]
@@ -386,15 +398,16 @@ def test_onboard_stochastic_actions_are_seeded_draws(msgs):
     env = FakeEnv(length=100)
     net = Net(msgs, env, policy=small_policy(), actor="onboard", wait_for_learner=False, steps=6, seed=11)
     net.run()
-    rng, ref = np.random.default_rng(11), small_policy()
+    ref = small_policy()
+    ref.reseed(11)  # the bridge's --seed
     for o, s in zip(net.of("obs"), net.of("step")):
-        assert list(s.a_n) == [float(x) for x in ref.act(np.asarray(o.values, np.float32), False, rng)]
+        assert list(s.a_n) == [float(x) for x in ref.act(np.asarray(o.values, np.float32), False)]
     assert len({tuple(s.a_n) for s in net.of("step")}) == 6
 
 
 def test_onboard_an_invalid_action_is_refused_and_braked(msgs):
     env = FakeEnv(length=100)
-    net = Net(msgs, env, policy=small_policy(nan=True), actor="onboard", deterministic=True,
+    net = Net(msgs, env, policy=NanPolicy(), actor="onboard", deterministic=True,
               wait_for_learner=False, steps=4)
     r = net.run()
     assert (r.invalid_actions, r.watchdog_stops) == (4, 4)

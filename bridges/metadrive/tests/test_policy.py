@@ -1,17 +1,24 @@
-"""The onboard actor's numpy policy against the Rust actor (`hdsac policy init` writes the
-weights a session starts with, `hdsac policy act` computes the Rust actor's actions from them),
-and the refusals of safetensors bytes and PolicyUpdates."""
+"""The onboard actor's policy, the extension module's `hdsac_native.Policy`, against the Rust
+actor: `hdsac policy init` writes the weights a session starts with, `hdsac policy act` computes
+the Rust actor's actions from them; and the PolicyUpdates, observations and files the module
+refuses (the Rust actor's rules: train/src/policy_file.rs)."""
 
 import json
-import struct
 import subprocess
 
 import numpy as np
 import pytest
 
-from hdsac_metadrive.policy import FORMAT, Policy, PolicyError, read_safetensors, write_safetensors
+from hdsac_metadrive import native
+from hdsac_metadrive.policy import PolicyError, load
+from policy_files import FORMAT, policy_metadata, read_safetensors, write_safetensors
 
 OBS_DIM = 259
+
+
+@pytest.fixture(scope="module")
+def module(hdsac_bin):
+    return native.load_module(hdsac_bin)
 
 
 def rust_policy(hdsac_bin, tmp_path, name, algo="hdsac", toml=""):
@@ -45,44 +52,66 @@ def observations(n=24, seed=0):
 
 
 CASES = [
-    # (name, algorithm, session-file text): the session's default H-DSAC (256 x 3, GELU),
-    # a small ReLU one with a narrow log_std range (its clamps are hit), one pooling its lidar,
-    # PVP's tanh head,
-    # SAC's Gaussian
+    # (name, algorithm, session-file text): the session's default H-DSAC (256 x 3, GELU, lidar
+    # pooled, observations standardised), a small ReLU one with a narrow log_std range (its
+    # clamps are hit), one pooling its lidar in sectors of 7 rays (the last of the 35 has 2),
+    # PVP's tanh head, SAC's Gaussian
     ("hdsac-default", "hdsac", ""),
     ("hdsac-relu", "hdsac",
      '[algo]\nhidden = [32, 16]\nactivation = "relu"\nlog_std_min = -0.3\nlog_std_max = 0.1\nseed = 7\n'),
-    # lidar min-pooled in sectors of 7 rays (the last of the 35 has 2)
     ("hdsac-pooled", "hdsac", "[algo]\nhidden = [32, 32]\nobs_pool_tail = 240\nobs_pool_width = 7\n"),
     ("pvp", "pvp", "[algo]\nhidden = [32, 32]\nexploration_noise = 0.3\n"),
     ("sac", "sac", "[algo]\nhidden = [24]\n"),
 ]
 
 
+def module_actions(pol, obs, eps):
+    det = np.array([pol.act(o, True) for o in obs], np.float32)
+    sto = np.array([pol.act_with_noise(o, e) for o, e in zip(obs, eps)], np.float32)
+    return det, sto
+
+
 @pytest.mark.parametrize("name,algo,toml", CASES, ids=[c[0] for c in CASES])
-def test_numpy_policy_acts_as_the_rust_actor(hdsac_bin, tmp_path, name, algo, toml):
+def test_the_module_acts_as_the_rust_actor(module, hdsac_bin, tmp_path, name, algo, toml):
     f = rust_policy(hdsac_bin, tmp_path, name, algo, toml)
-    pol = Policy.from_file(str(f))
+    pol = module.Policy(f.read_bytes(), 0)
+    assert (pol.obs_dim, pol.action_dim, pol.version, pol.algorithm) == (OBS_DIM, 2, 0, algo)
+    spec = json.loads(pol.spec)
+    assert spec["head"] == ("tanh" if algo == "pvp" else "tanh_gaussian")
     obs, eps = observations()
     want_det, want_sto = rust_actions(hdsac_bin, tmp_path, f, obs, eps)
-    det = np.array([pol.mean_action(o) for o in obs])
-    sto = np.array([pol.act_with_noise(o, e) for o, e in zip(obs, eps)])
-    # f32 both sides; Rust's GELU uses a rational tanh accurate to a few ulp, faer sums in
-    # another order
-    print(f"{name}: max |numpy - Rust| {np.abs(det - want_det).max():.2e} (mean), "
+    det, sto = module_actions(pol, obs, eps)
+    print(f"{name}: max |module - hdsac policy act| {np.abs(det - want_det).max():.2e} (mean), "
           f"{np.abs(sto - want_sto).max():.2e} (sampled)")
-    np.testing.assert_allclose(det, want_det, rtol=0, atol=5e-6)
-    np.testing.assert_allclose(sto, want_sto, rtol=0, atol=5e-6)
-    assert np.abs(det).max() > 0.05 and not np.allclose(det, sto)  # the cases say something
-    # the check can fail: the other activation, or the noise ignored, is far off
-    other = Policy.from_file(str(f))
-    other.activation = "relu" if pol.activation == "gelu" else "gelu"
-    swapped = np.array([other.mean_action(o) for o in obs])
-    assert np.abs(swapped - want_det).max() > 1e-3
-    assert np.abs(det - want_sto).max() > 1e-3
+    # One implementation: the same code on the same f32 inputs gives the same bits.
+    assert np.array_equal(det, want_det) and np.array_equal(sto, want_sto)
+    # The cases say something: actions away from 0, the noise matters, some saturate.
+    assert np.abs(det).max() > 0.05 and np.abs(det - sto).max() > 1e-3
+    assert np.abs(sto).max() > 0.99
+    # A list, a float32 array and a float64 array of the same values act alike.
+    o = obs[3]
+    assert pol.act(o.tolist(), True) == pol.act(o, True) == pol.act(o.astype(np.float64), True)
 
 
-def test_the_observation_map_is_applied_as_the_rust_actor_does(hdsac_bin, tmp_path):
+def test_the_narrow_log_std_range_is_clamped_at_both_ends(module, hdsac_bin, tmp_path):
+    # The ReLU case's std, recovered from its actions (tanh(m + std * eps) against tanh(m)), sits
+    # at both clamps for some observations of this scale: a comparison on them goes through both.
+    f = rust_policy(hdsac_bin, tmp_path, "relu", "hdsac", CASES[1][2])
+    pol = module.Policy(f.read_bytes(), 0)
+    obs = np.random.default_rng(4).uniform(0.0, 8.0, (200, OBS_DIM)).astype(np.float32)
+    det = np.array([pol.act(o, True) for o in obs], np.float64)
+    sto = np.array([pol.act_with_noise(o, [0.3, 0.3]) for o in obs], np.float64)
+    ok = (np.abs(det) < 0.999) & (np.abs(sto) < 0.999)  # atanh is exact enough there
+    assert ok.sum() > 100
+    log_std = np.log((np.arctanh(sto[ok]) - np.arctanh(det[ok])) / 0.3)
+    assert np.isclose(log_std, -0.3, atol=1e-3).any() and np.isclose(log_std, 0.1, atol=1e-3).any()
+    assert (log_std > -0.3 - 1e-3).all() and (log_std < 0.1 + 1e-3).all()
+    # and the comparison with the Rust actor holds on these too
+    want_det, want_sto = rust_actions(hdsac_bin, tmp_path, f, obs, np.full((200, 2), 0.3, np.float32))
+    assert np.array_equal(det.astype(np.float32), want_det) and np.array_equal(sto.astype(np.float32), want_sto)
+
+
+def test_the_observation_map_is_applied_as_the_rust_actor_does(module, hdsac_bin, tmp_path):
     # A session's H-DSAC standardises observations with the statistics of its first data
     # (policy.obs_shift, policy.obs_scale); a fresh policy's map is the identity, so give it a
     # fitted-looking one and let both sides act from the same file.
@@ -98,145 +127,143 @@ def test_the_observation_map_is_applied_as_the_rust_actor_does(hdsac_bin, tmp_pa
     mapped.write_bytes(write_safetensors(tensors, meta))
     obs, eps = observations()
     want_det, want_sto = rust_actions(hdsac_bin, tmp_path, mapped, obs, eps)
-    pol = Policy.from_file(str(mapped))
-    det = np.array([pol.mean_action(o) for o in obs])
-    sto = np.array([pol.act_with_noise(o, e) for o, e in zip(obs, eps)])
-    # the map multiplies inputs by up to 20 (and the saturating half of `observations` by 40
-    # more), so the summation-order differences grow with them
-    np.testing.assert_allclose(det, want_det, rtol=0, atol=3e-5)
-    np.testing.assert_allclose(sto, want_sto, rtol=0, atol=3e-5)
+    det, sto = module_actions(module.Policy(mapped.read_bytes()), obs, eps)
+    print(f"mapped: max |module - hdsac policy act| {np.abs(det - want_det).max():.2e} (mean), "
+          f"{np.abs(sto - want_sto).max():.2e} (sampled)")
+    assert np.array_equal(det, want_det) and np.array_equal(sto, want_sto)
     # the map matters: without it the actions are others
-    unmapped = Policy.from_file(str(f))
-    assert np.abs(np.array([unmapped.mean_action(o) for o in obs]) - want_det).max() > 1e-3
-    # and one of the pair alone is refused
+    unmapped, _ = module_actions(module.Policy(f.read_bytes()), obs, eps)
+    assert np.abs(unmapped - want_det).max() > 1e-3
+    # and a file lacking one of the pair is refused: every policy tensor must be in it
     del tensors["policy.obs_scale"]
-    with pytest.raises(PolicyError, match="obs_shift without policy.obs_scale"):
-        Policy.from_bytes(write_safetensors(tensors, meta))
+    with pytest.raises(ValueError, match="policy.obs_scale"):
+        module.Policy(write_safetensors(tensors, meta))
 
 
-def test_the_cases_reach_the_clamps_and_saturate(hdsac_bin, tmp_path):
-    f = rust_policy(hdsac_bin, tmp_path, "relu", "hdsac", CASES[1][2])
-    pol = Policy.from_file(str(f))
-    assert (pol.log_std_min, pol.log_std_max) == (np.float32(-0.3), np.float32(0.1))
-    obs, eps = observations()
-    raw = np.array([pol.forward(o)[2:] for o in obs])
-    # the comparison above went through both clamps of log_std ...
-    assert (raw > pol.log_std_max).any() and (raw < pol.log_std_min).any()
-    # ... and near-saturated actions
-    sto = np.array([pol.act_with_noise(o, e) for o, e in zip(obs, eps)])
-    assert np.abs(sto).max() > 0.99
+def test_stochastic_actions_are_draws_of_the_policys_seeded_stream(module, hdsac_bin, tmp_path):
+    f = rust_policy(hdsac_bin, tmp_path, "sac", "sac", CASES[4][2]).read_bytes()
+    obs, _ = observations(n=8)
+    a, b, c = module.Policy(f, 11), module.Policy(f, 11), module.Policy(f, 12)
+    run = lambda p: [p.act(o, False) for o in obs]  # noqa: E731
+    first = run(a)
+    assert first == run(b) and first != run(c)
+    assert len({tuple(x) for x in first}) == len(obs)
+    assert all(-1.0 <= x <= 1.0 for row in first for x in row)
+    a.reseed(11)
+    assert run(a) == first
+    # deterministic actions take no draw: the stream is where it was
+    a.reseed(11)
+    det = [a.act(o, True) for o in obs]
+    assert run(a) == first and det != first
 
 
-def tiny(activation="gelu", head="tanh_gaussian", obs_dim=3, seed=0, **extra):
-    rng = np.random.default_rng(seed)
-    sizes = [obs_dim, 5, 4 if head == "tanh_gaussian" else 2]
-    t = {}
-    for l, (i, o) in enumerate(zip(sizes[:-1], sizes[1:])):
-        t[f"policy.{l}.weight"] = rng.uniform(-1, 1, (o, i)).astype(np.float32)
-        t[f"policy.{l}.bias"] = rng.uniform(-1, 1, o).astype(np.float32)
-    spec = dict(activation=activation, head=head)
-    spec.update(dict(log_std_min=-20.0, log_std_max=0.5) if head == "tanh_gaussian" else dict(exploration_noise=0.1))
-    spec.update(extra)
-    meta = dict(format=FORMAT, obs_dim=str(obs_dim), action_dim="2", policy=json.dumps(spec))
-    return t, meta
-
-
-def test_safetensors_round_trip_and_refusals():
-    t, meta = tiny()
-    data = write_safetensors(t, meta)
-    back, m = read_safetensors(data)
-    assert m == meta and set(back) == set(t)
-    assert all(np.array_equal(back[k], t[k]) for k in t)
-    n = struct.unpack("<Q", data[:8])[0]
-    header = json.loads(data[8 : 8 + n])
-
-    def with_header(h, body=None):
-        raw = json.dumps(h).encode()
-        return struct.pack("<Q", len(raw)) + raw + (data[8 + n :] if body is None else body)
-
-    name = "policy.0.weight"
-    bad = {
-        "short": data[:5],
-        "header longer than the file": struct.pack("<Q", len(data)) + data[8:],
-        "not json": struct.pack("<Q", 3) + b"{x]",
-        "not f32": with_header({**header, name: {**header[name], "dtype": "F16"}}),
-        "bytes do not fit the shape": with_header({**header, name: {**header[name], "shape": [5, 4]}}),
-        "a gap": with_header(header, data[8 + n :] + b"\0\0\0\0"),
-        "offsets overlap": with_header({**header, name: {**header[name], "data_offsets": [0, 60]},
-                                        "policy.0.bias": {**header["policy.0.bias"], "data_offsets": [0, 20]}}),
-    }
-    for what, b in bad.items():
-        with pytest.raises(PolicyError):
-            read_safetensors(b)
-        with pytest.raises(PolicyError):
-            Policy.from_bytes(b)
-
-
-def test_a_policy_file_is_checked_whole():
-    t, meta = tiny()
-    Policy.from_bytes(write_safetensors(t, meta))
-    cases = {
-        "no metadata": (t, None),
-        "other format": (t, {**meta, "format": "x"}),
-        "unknown tensor": ({**t, "q1.0.weight": t["policy.0.weight"]}, meta),
-        "a bias missing": ({k: v for k, v in t.items() if k != "policy.1.bias"}, meta),
-        "a layer missing": ({k: v for k, v in t.items() if not k.startswith("policy.0")}, meta),
-        "layers do not chain": ({**t, "policy.1.weight": np.zeros((4, 6), np.float32)}, meta),
-        "another obs size": (t, {**meta, "obs_dim": "4"}),
-        "unknown head": (t, {**meta, "policy": json.dumps(dict(activation="gelu", head="beta"))}),
-        "unknown activation": (t, {**meta, "policy": json.dumps(dict(activation="swish", head="tanh_gaussian",
-                                                                      log_std_min=-20, log_std_max=0.5))}),
-        "a head without its constants": (t, {**meta, "policy": json.dumps(dict(activation="gelu", head="tanh_gaussian"))}),
-    }
-    for what, (tensors, m) in cases.items():
-        with pytest.raises(PolicyError):
-            Policy.from_bytes(write_safetensors(tensors, m))
-
-
-def test_updates_are_all_or_nothing_and_only_newer():
-    t, meta = tiny()
-    pol = Policy.from_bytes(write_safetensors(t, meta))
-    obs = np.array([0.3, -0.7, 0.2], np.float32)
-    before = pol.mean_action(obs)
-    new, _ = tiny(seed=1)
-    # a good tensor with a bad one: nothing changes
-    for bad in [
-        {"policy.0.weight": new["policy.0.weight"], "policy.1.weight": np.zeros((4, 4), np.float32)},
-        {"policy.0.weight": new["policy.0.weight"], "policy.7.bias": np.zeros(4, np.float32)},
+def test_bad_observations_are_refused(module, hdsac_bin, tmp_path):
+    pol = module.Policy(rust_policy(hdsac_bin, tmp_path, "sac", "sac", CASES[4][2]).read_bytes())
+    good = np.full(OBS_DIM, 0.5, np.float32)
+    for bad, why in [
+        (good[:-1], "258 values"),
+        (np.append(good, 0.5), "260 values"),
+        ([], "0 values"),
+        (np.where(np.arange(OBS_DIM) == 7, np.nan, good), "value 7 is NaN"),
+        (np.where(np.arange(OBS_DIM) == 9, np.inf, good), "value 9 is inf"),
     ]:
-        with pytest.raises(PolicyError):
-            pol.update(write_safetensors(bad), 1)
-        assert pol.version == 0 and np.array_equal(pol.mean_action(obs), before)
-    with pytest.raises(PolicyError):
-        pol.update(b"\x08\0\0\0\0\0\0\0{}", 1)  # a header length beyond the bytes
-    pol.update(write_safetensors(new), 2)
-    assert pol.version == 2 and not np.array_equal(pol.mean_action(obs), before)
-    after = pol.mean_action(obs)
-    for v in (1, 2):  # not newer
-        with pytest.raises(PolicyError):
-            pol.update(write_safetensors(t), v)
-    assert np.array_equal(pol.mean_action(obs), after)
-    # part of the layers, as the Rust actor merges them
-    pol.update(write_safetensors({"policy.1.bias": t["policy.1.bias"]}), 3)
-    assert pol.version == 3 and np.array_equal(pol.layers[1][1], t["policy.1.bias"])
+        for deterministic in (True, False):
+            with pytest.raises(ValueError, match=why):
+                pol.act(bad, deterministic)
+    with pytest.raises(ValueError, match="eps"):
+        pol.act_with_noise(good, [0.0])
+    with pytest.raises(TypeError):
+        pol.act("not numbers", True)
+    assert len(pol.act(good, True)) == 2
 
 
-def test_heads():
-    obs = np.array([0.3, -0.7, 0.2], np.float32)
-    t, meta = tiny(head="tanh")
-    pol = Policy.from_bytes(write_safetensors(t, meta))
-    u = pol.forward(obs)
-    assert np.array_equal(pol.mean_action(obs), np.tanh(u))
-    e = np.array([30.0, -0.5], np.float32)
-    assert np.allclose(pol.act_with_noise(obs, e), np.clip(np.tanh(u) + np.float32(0.1) * e, -1, 1))
-    assert pol.act_with_noise(obs, e)[0] == 1.0
-    t, meta = tiny(log_std_min=-1.0, log_std_max=-0.5)
-    pol = Policy.from_bytes(write_safetensors(t, meta))
-    out = pol.forward(obs)
-    e = np.array([1.0, 1.0], np.float32)
-    std = np.exp(np.clip(out[2:], -1.0, -0.5))
-    assert np.allclose(pol.act_with_noise(obs, e), np.tanh(out[:2] + std * e))
-    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
-    a = pol.act(obs, False, rng_a)
-    assert np.array_equal(a, pol.act_with_noise(obs, rng_b.standard_normal(2, dtype=np.float32)))
-    assert np.array_equal(pol.act(obs, True), np.tanh(out[:2]))
+def test_a_policy_file_is_checked_whole(module, hdsac_bin, tmp_path):
+    f = rust_policy(hdsac_bin, tmp_path, "sac", "sac", CASES[4][2])
+    tensors, meta = read_safetensors(f.read_bytes())
+    module.Policy(write_safetensors(tensors, meta))
+    nan = {**tensors, "policy.1.bias": np.full_like(tensors["policy.1.bias"], np.nan)}
+    cases = {
+        "not safetensors": (b"\x08\0\0\0\0\0\0\0{}", "safetensors"),
+        "no metadata (a PolicyUpdate)": (write_safetensors(tensors), "format"),
+        "another format": (write_safetensors(tensors, {**meta, "format": "x"}), "not hdsac-policy/1"),
+        "unknown algorithm": (write_safetensors(tensors, {**meta, "algorithm": "ppo"}), "ppo"),
+        "another obs size": (write_safetensors(tensors, {**meta, "obs_dim": "4"}), "policy.0.weight"),
+        "a layer missing": (write_safetensors({k: v for k, v in tensors.items() if k != "policy.1.bias"}, meta),
+                            "policy.1.bias"),
+        "a NaN weight": (write_safetensors(nan, meta), "policy.1.bias holds a NaN"),
+        "not f32": (write_safetensors(tensors, meta, dtype="F16"), "safetensors"),
+    }
+    for what, (data, why) in cases.items():
+        with pytest.raises(ValueError, match=why):
+            module.Policy(data)
+    # the bridge's loader names the file, and a file it cannot read
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(write_safetensors(tensors))
+    with pytest.raises(PolicyError, match="bad.safetensors.*format"):
+        load(str(bad), module=module)
+    with pytest.raises(PolicyError, match="cannot read"):
+        load(str(tmp_path / "missing.safetensors"), module=module)
+    assert load(str(f), 3, hdsac_bin).version == 0
+    # a module built before the policy moved into it is named as such
+    with pytest.raises(native.NativeModuleError, match="no Policy"):
+        load(str(f), module=object())
+
+
+def test_updates_follow_the_rust_actors_rules(module, hdsac_bin, tmp_path):
+    f = rust_policy(hdsac_bin, tmp_path, "default", "hdsac", "")
+    pol = module.Policy(f.read_bytes())
+    new = module.Policy(rust_policy(hdsac_bin, tmp_path, "seed9", "hdsac", "[algo]\nseed = 9\n").read_bytes())
+    obs = observations(n=4)[0]
+    window = module.VERSION_WINDOW
+    assert window == 16
+
+    def state():
+        return pol.version, pol.update_bytes(), [pol.act(o, True) for o in obs]
+
+    def refused(data, version, why):
+        before = state()
+        with pytest.raises(ValueError, match=why):
+            pol.update(data, version)
+        assert state() == before, "a refused update changed the policy"
+
+    good = new.update_bytes()
+    tensors, _ = read_safetensors(good)
+    # the version: newer than the one in use, by at most the window
+    refused(good, 0, "version 0 is not above the current 0")
+    refused(good, window + 1, f"version {window + 1} is not above the current 0 by 1..={window}")
+    refused(good, 2 ** 63, "not above the current 0")
+    before = state()
+    pol.update(good, window)  # the edge of the window is taken
+    assert pol.version == window and state()[2] == [new.act(o, True) for o in obs] != before[2]
+    for v in (window, window - 1, 2 * window + 1):  # equal, older, beyond the window
+        refused(good, v, f"version {v} is not above the current {window}")
+    # the weights: each bad one refuses the whole update (a good tensor comes along in each)
+    w0 = {"policy.0.weight": tensors["policy.0.weight"] * 2}
+    nan_last = {**w0, "policy.3.bias": np.array([0.0, np.nan, 0.0, 0.0], np.float32)}
+    inf = {**w0, "policy.obs_scale": np.full_like(tensors["policy.obs_scale"], np.inf)}
+    shape = {**w0, "policy.1.weight": tensors["policy.1.weight"].reshape(128, 512)}
+    unknown = {**w0, "policy.9.weight": np.zeros((2, 2), np.float32)}
+    critic = {**w0, "q1.0.weight": np.zeros((2, 2), np.float32)}
+    for bad, why in [
+        (write_safetensors(nan_last), "policy.3.bias holds a NaN"),
+        (write_safetensors(inf), "policy.obs_scale holds a NaN or infinite"),
+        (write_safetensors(shape), r"policy.1.weight has shape \[128, 512\], the policy \[256, 256\]"),
+        (write_safetensors(unknown), "unknown tensor policy.9.weight"),
+        (write_safetensors(critic), "unknown tensor q1.0.weight"),
+        (write_safetensors(w0, dtype="F16"), "safetensors"),
+        (b"\x08\0\0\0\0\0\0\0{}", "safetensors"),
+        (b"garbage", "safetensors"),
+    ]:
+        refused(bad, window + 1, why)
+    # part of the layers, as the Rust actor merges them; the file's own bytes are an update too
+    pol.update(write_safetensors(w0), window + 1)
+    assert pol.version == window + 1
+    assert read_safetensors(pol.update_bytes())[0]["policy.0.weight"].tolist() == w0["policy.0.weight"].tolist()
+    pol.update(f.read_bytes(), window + 2)
+    assert pol.update_bytes() == module.Policy(f.read_bytes()).update_bytes()
+
+
+def test_the_module_says_its_format():
+    hdsac_native = pytest.importorskip("hdsac_native")
+    assert hdsac_native.POLICY_FORMAT == FORMAT
+    assert policy_metadata(5, 2, "sac", {})["format"] == FORMAT
