@@ -10,13 +10,14 @@
 #   maturin==1.16.0              builds the extension module below
 #
 # Then the extension module `hdsac_native` (bridges/metadrive/native: the sim crate's expert,
-# simulated human and safety roll-out, pyo3), built from this checkout with maturin (release)
+# simulated human and safety roll-out, train's policy and PolicyUpdate rules, pyo3), built from this checkout with maturin (release)
 # and installed into the venv: the bridge's default simulated human.
 #
 # Idempotent: the venv is left alone when it was built from the current lock, the module when it
-# was built from the current sources (sim/, bridges/metadrive/native/). About 45 s and 1.2 GB
-# for the venv on a fresh machine (the wheels are 200 MB, MetaDrive's alone 55 MB), about 2 min
-# for the module's first release build on 2 cores.
+# was built from the current sources (sim/, train/, dataset/, schemas/, bridges/metadrive/native/).
+# About 45 s and 1.2 GB for the venv on a fresh machine (the wheels are 200 MB, MetaDrive's alone
+# 55 MB); the module's first release build (about 200 crates with train's arrow/parquet) took
+# about 8 min on the 2-core machine under load.
 #
 #   HDSAC_METADRIVE_VENV    where the venv goes (default ~/.cache/hdsac-metadrive-venv)
 #   HDSAC_METADRIVE_PYTHON  interpreter to build it from (default python3; 3.8 to 3.11)
@@ -33,7 +34,7 @@ build_native() {
   local stamp="$VENV/.hdsac-native-sha256" sources
   # Everything the module is built from, hashed in a fixed order (a clean clone or an edited
   # file alike give the hash of what is on disk).
-  sources="$( (find sim bridges/metadrive/native -type f \( -name '*.rs' -o -name '*.toml' -o -name 'Cargo.lock' \) \
+  sources="$( (find sim train dataset schemas bridges/metadrive/native -type f \( -name '*.rs' -o -name '*.proto' -o -name '*.toml' -o -name 'Cargo.lock' \) \
     -not -path '*/target/*' | LC_ALL=C sort | xargs sha256sum; rustc --version) | sha256sum | cut -d' ' -f1)"
   if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$sources" ] &&
     "$VENV/bin/python" -c 'import hdsac_native' 2>/dev/null; then
