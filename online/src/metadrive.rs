@@ -172,7 +172,9 @@ pub fn worker_command(
             "--learner-timeout-ms",
             &cfg.clock.learner_timeout_ms.to_string(),
         ])
-        .args(["--free-level", &cfg.human.takeover.free_level.to_string()]);
+        .args(["--free-level", &cfg.human.takeover.free_level.to_string()])
+        // A session killed without stopping its bridges leaves none behind.
+        .args(["--stop-with-parent", &std::process::id().to_string()]);
     match cfg.clock.mode {
         ClockMode::Lockstep => c.args(["--clock", "lockstep"]),
         ClockMode::Realtime => c.args(["--clock", "realtime", "--hz", &cfg.clock.hz.to_string()]),
@@ -432,6 +434,7 @@ mod tests {
         assert_eq!(value("--traffic-density"), "0.08", "{args:?}");
         assert_eq!(value("--accident-prob"), "0.5", "{args:?}");
         assert_eq!(value("--horizon"), "300", "{args:?}");
+        assert_eq!(value("--stop-with-parent"), std::process::id().to_string());
         let knobs: serde_json::Value = serde_json::from_str(&value("--human-knobs")).unwrap();
         assert_eq!(
             knobs["takeover"]["obstacle_horizon_steps"], cfg.human.takeover.obstacle_horizon_steps,

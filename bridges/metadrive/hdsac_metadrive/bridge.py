@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import queue
 import signal
 import socket
@@ -88,6 +89,9 @@ class BridgeSettings:
     human_knobs: Optional[str] = None
     #: The hdsac binary whose version the native module must match (None: not checked).
     hdsac_bin: Optional[str] = None
+    #: Stop (closing the episode) once the process of this pid is no longer the parent: a
+    #: session's bridge does not outlive a session killed without the chance to stop it.
+    stop_with_parent: Optional[int] = None
     free_level: float = 0.95
     reaction_delay_steps: int = 0
     min_hold_steps: int = 1
@@ -465,6 +469,15 @@ class Bridge:
             self.stop_reason = reason
             self.stop.set()
 
+    def _watch_parent(self, pid: int, done: threading.Event) -> None:
+        """Asks the loop to stop once `pid` is no longer this process's parent (it died: the
+        orphan is re-parented), checked twice a second."""
+        while not done.wait(0.5):
+            if os.getppid() != pid:
+                log.warning("parent %d is gone: stopping", pid)
+                self.request_stop("parent gone")
+                return
+
     def install_signal_handlers(self) -> None:
         def handler(signum, _frame):
             name = signal.Signals(signum).name
@@ -728,6 +741,11 @@ class Bridge:
             s.publish_batch_steps if (self.policy is not None and s.clock == "lockstep") else 1
         )
         hb_done = threading.Event()
+        if s.stop_with_parent is not None:
+            t = threading.Thread(target=self._watch_parent, args=(s.stop_with_parent, hb_done),
+                                 daemon=True)
+            t.start()
+            self._threads.append(t)
         if s.heartbeat_period_ms > 0:
             t = threading.Thread(target=self._heartbeat_loop, args=(hb_done,), daemon=True)
             t.start()

@@ -113,6 +113,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--steps", type=int, default=None, help="stop after N steps (default: never)")
     g.add_argument("--episodes", type=int, default=None, help="stop after N episodes")
     g.add_argument("--seed", type=int, default=None, help="numpy seed (expert samples)")
+    g.add_argument("--stop-with-parent", type=int, default=None, metavar="PID",
+                   help="stop (closing the episode) once process PID is no longer the parent: "
+                   "a session passes its own pid, so a killed session leaves no bridge behind")
     g = p.add_argument_group("clock and watchdog")
     g.add_argument("--clock", choices=["lockstep", "realtime"], default=None, help="(default lockstep)")
     g.add_argument("--hz", type=float, default=None, help=f"real-time step rate (default {d.hz})")

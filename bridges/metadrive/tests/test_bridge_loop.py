@@ -522,3 +522,16 @@ def test_onboard_lockstep_batches_yet_a_pacing_learner_never_starves(msgs):
     steps = net.of("step")
     assert [s.header.sequence for s in steps] == list(range(20))
     assert [e.kind for e in net.of("episode")].count(msgs.KIND_END) == 3
+
+
+def test_a_bridge_whose_parent_is_gone_stops_and_closes_its_episode(msgs):
+    """--stop-with-parent: a pid that is not the parent (as after the session died) stops the
+    bridge within about a second, the episode closed as on SIGTERM."""
+    import os
+
+    env = FakeEnv(length=100_000, step_s=0.001)
+    net = Net(msgs, env, actor_kw=dict(action="0.1,0.1"), stop_with_parent=os.getppid() + 1_000_000)
+    r = net.run()
+    assert r.stopped_by == "parent gone", r.stopped_by
+    eps = net.of("episode")
+    assert eps[-1].kind == msgs.KIND_END and net.of("step")[-1].truncated
