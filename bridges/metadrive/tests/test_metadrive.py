@@ -164,8 +164,8 @@ def test_bridge_on_metadrive_records_what_it_reports(msgs, hdsac_bin, tmp_path):
 
 
 def test_a_killed_bridge_and_its_restart_ingest_as_two_chains(msgs, hdsac_bin, tmp_path):
-    """SIGKILL mid-episode: heartbeats stop, no END comes; a new bridge with --first-sequence
-    above the old one's drives on, and ingest keeps every transition of both."""
+    """SIGKILL mid-episode: heartbeats stop, no END comes; a new bridge numbering from 0 again
+    drives on, and ingest keeps every transition of both."""
     import zenoh
 
     rec_ep, ep = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
@@ -195,7 +195,10 @@ def test_a_killed_bridge_and_its_restart_ingest_as_two_chains(msgs, hdsac_bin, t
         assert not [t for t in beats if t > killed_at + 0.3], "heartbeats after the kill"
         sent_by_first = actor.counts["observations"]
         report = tmp_path / "second.json"
-        second = bridge("--first-sequence", "1000000", "--steps", "60", "--report", str(report))
+        # Numbered from 0 again, as a restarted vehicle does (the assembler takes sequence 0 of
+        # a new episode as a restart); a --first-sequence above the old one's must stay within
+        # the wire's sequence window (10 000) of it: a jump of 10^6 is refused as forged.
+        second = bridge("--steps", "60", "--report", str(report))
         assert second.wait(timeout=120) == 0
         time.sleep(0.5)
     finally:
