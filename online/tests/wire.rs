@@ -19,6 +19,24 @@ use hdsac_sim::{EnvConfig, ScenarioSet};
 
 const FAR: u64 = 1_000_000_000_000_000;
 
+/// A peer connected to `endpoint`, retried until the session (started on another thread) has
+/// opened its listener: connecting first failed now and then under load ("Unable to connect").
+fn connect_when_listening(endpoint: &str) -> zenoh::Session {
+    let cfg = NetConfig {
+        listen: Vec::new(),
+        connect: vec![endpoint.to_owned()],
+        ..NetConfig::default()
+    };
+    let until = std::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        match open(&cfg) {
+            Ok(peer) => return peer,
+            Err(e) if std::time::Instant::now() > until => panic!("connecting to {endpoint}: {e}"),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
+
 fn wait_matching(session: &zenoh::Session, key: String) {
     use zenoh::Wait;
     let probe = session.declare_publisher(key).wait().unwrap();
@@ -103,12 +121,7 @@ fn forged_descriptors_and_sequences_are_refused_and_counted_per_vehicle() {
             None,
         )
     });
-    let peer = open(&NetConfig {
-        listen: Vec::new(),
-        connect: vec![endpoint],
-        ..NetConfig::default()
-    })
-    .unwrap();
+    let peer = connect_when_listening(&endpoint);
     let id = VehicleId::new("v1").unwrap();
     wait_matching(&peer, Topic::Heartbeat.key_expr(&id));
     // The recorder subscribes first; give the session's watch on its vehicles a moment too.
