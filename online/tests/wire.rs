@@ -28,13 +28,12 @@ fn connect_when_listening(endpoint: &str) -> zenoh::Session {
         ..NetConfig::default()
     };
     let until = std::time::Instant::now() + Duration::from_secs(20);
-    loop {
-        match open(&cfg) {
-            Ok(peer) => return peer,
-            Err(e) if std::time::Instant::now() > until => panic!("connecting to {endpoint}: {e}"),
-            Err(_) => std::thread::sleep(Duration::from_millis(100)),
-        }
+    let mut peer = open(&cfg);
+    while peer.is_err() && std::time::Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(100));
+        peer = open(&cfg);
     }
+    peer.unwrap()
 }
 
 fn wait_matching(session: &zenoh::Session, key: String) {
