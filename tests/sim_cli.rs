@@ -337,3 +337,12 @@ fn bench_sim_prints_json_with_steps_per_second() {
         assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
     }
 }
+
+#[test]
+fn metadrive_only_flags_are_refused_on_the_native_simulator() {
+    for flag in ["--ppo-expert", "--stochastic"] {
+        let o = hdsac(&["sim", "--episodes", "1", flag]);
+        assert!(!o.status.success(), "{flag} was ignored");
+        assert!(stderr(&o).contains("--vehicle metadrive"), "{}", stderr(&o));
+    }
+}

@@ -104,10 +104,10 @@ pub struct RunArgs {
     pub vehicle: VehicleKind,
     /// `--vehicle metadrive`: MetaDrive's shipped PPO expert drives instead of hdsac's native
     /// privileged expert (which reads MetaDrive's ground truth through the hdsac_native module).
-    #[arg(long, requires = "vehicle")]
+    #[arg(long)]
     pub ppo_expert: bool,
     /// `--vehicle metadrive`: the expert's actions are draws from its Gaussian, not its mean.
-    #[arg(long, requires = "vehicle")]
+    #[arg(long)]
     pub stochastic: bool,
     /// Number of episodes to run.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
@@ -314,6 +314,13 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
 }
 
 fn run_episodes(args: &RunArgs) -> anyhow::Result<()> {
+    // clap's `requires` cannot see that --vehicle was left at its default: said here instead
+    // of the flags being ignored.
+    if args.ppo_expert || args.stochastic {
+        anyhow::bail!(
+            "--ppo-expert and --stochastic drive the real MetaDrive: add --vehicle metadrive"
+        );
+    }
     let report = simulate(args, !args.json)?;
     let on = match &args.scenario_file {
         Some(path) => path.display().to_string(),

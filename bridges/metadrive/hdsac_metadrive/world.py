@@ -297,8 +297,8 @@ def check_finite(doc: Any, where: str = "$") -> None:
             check_finite(v, f"{where}[{i}]")
 
 
-#: An out ramp's merge taper more than this far (rad) from the heading of the lane it continues
-#: is MetaDrive 0.4.3's `create_extension` defect (below).
+#: A continuous line more than this far (rad) off the direction of a route lane it lies in
+#: crosses that lane (`blocked_out_ramps`; along the lane it is the lane's own edge).
 DEFECT_ANGLE = math.radians(5.0)
 #: Lines crossing every lane of a road within this distance along it (m) block it.
 BLOCK_WINDOW = 6.0
