@@ -517,3 +517,140 @@ fn a_bad_map_is_refused_before_any_worker_and_an_unwritable_log_is_refused() {
         "{err}"
     );
 }
+
+/// A session file for a quick run: short episodes, a small network, updates at 0.5 per
+/// transition after 40.
+const QUICK_SESSION: &str = r#"
+[env]
+horizon = 100
+
+[learner]
+warmup = 40
+updates_per_step = 0.5
+
+[validation]
+episodes = 0
+
+[algo]
+hidden = [32, 32]
+batch = { human = 16, novice = 16 }
+"#;
+
+#[test]
+fn a_run_is_never_overwritten_and_a_killed_session_resumes_from_its_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("session.toml");
+    std::fs::write(&session, QUICK_SESSION).unwrap();
+    let out = dir.path().join("run");
+    let recording = out.join("session.mcap");
+
+    // A long session, killed (SIGKILL: no checkpoint, table or summary) once its recorder has
+    // written some chunks.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["online", "--steps", "100000", "--eval-episodes", "0"])
+        .arg("--config")
+        .arg(&session)
+        .arg("-o")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&recording).map_or(0, |m| m.len()) < 150_000 {
+        assert!(
+            started.elapsed().as_secs() < 300,
+            "the session recorded nothing"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "the session ended");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!out.join("checkpoint").exists() && !out.join("summary.json").exists());
+    let killed = std::fs::read(&recording).unwrap();
+
+    // A new run in that folder is refused, naming what is there and both ways on; nothing
+    // is touched.
+    let o = online(&["--steps", "50"], Some(&session), &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("already holds a run")
+            && err.contains("session.mcap")
+            && err.contains("--resume")
+            && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&recording).unwrap(), killed);
+
+    // What the killed session recorded, read independently of the run folder.
+    let table = dir.path().join("alone");
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["ingest", "--json", "-o"])
+        .arg(&table)
+        .arg(&recording)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, alone) = hdsac_dataset::read_table(&table).unwrap();
+    let recorded = alone.len() as u64;
+    assert!(recorded > 40, "{recorded} rows");
+    let human = alone.takeover.iter().filter(|&&t| t).count() as u64;
+
+    // --resume recovers the session from its recording and drives on to the total.
+    let total = recorded + 60;
+    let o = online(
+        &[
+            "--resume",
+            "--steps",
+            &total.to_string(),
+            "--eval-episodes",
+            "0",
+            "--json",
+        ],
+        None,
+        &out,
+    );
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(
+        err.contains(&format!(
+            "session.mcap: a session stopped before its end; its {recorded} recorded transitions"
+        )),
+        "{err}"
+    );
+    let v = printed_json(&o);
+    assert_eq!(v["total_steps"], total, "{v}");
+    assert!(v["human_steps"].as_u64().unwrap() >= human, "{v}");
+    let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+    assert_eq!((cols.len() as u64, info.recordings.len()), (total, 2));
+    let progress = read_json(&out.join("progress.json"));
+    assert_eq!(
+        progress["recordings"],
+        serde_json::json!(["session.mcap", "session-2.mcap"])
+    );
+    assert_eq!(progress["total_steps"], total);
+    // The learner owed 0.5 updates per transition over the whole run (after its 40 warmup
+    // rows), the recovered ones included: it caught up on them.
+    let updates = read_json(&out.join("summary.json"))["learner"]["updates_total"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        updates >= (total - 40) / 2 - 1,
+        "{updates} updates for {total}"
+    );
+
+    // --force replaces the run (its files only), and starts afresh.
+    let notes = out.join("notes.txt");
+    std::fs::write(&notes, "mine").unwrap();
+    let v = printed_json(&online(
+        &["--force", "--steps", "50", "--eval-episodes", "0", "--json"],
+        Some(&session),
+        &out,
+    ));
+    assert_eq!(v["total_steps"], 50);
+    assert!(!out.join("session-2.mcap").exists());
+    let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+    assert_eq!((cols.len(), info.recordings.len()), (50, 1));
+    assert_eq!(std::fs::read_to_string(&notes).unwrap(), "mine");
+}

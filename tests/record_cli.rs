@@ -101,3 +101,33 @@ fn record_without_an_endpoint_is_refused() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--connect"));
 }
+
+#[test]
+fn durations_that_would_hang_or_panic_and_an_existing_output_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("net.mcap");
+    let record = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_hdsac"))
+            .args(["record", "--listen", "tcp/127.0.0.1:0", "-o"])
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // NaN once meant "forever", 1e20 a panic in Duration.
+    for bad in ["nan", "1e20", "-1", "inf"] {
+        let o = record(&[&format!("--duration={bad}")]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "--duration {bad}: {err}");
+        assert!(err.contains("--duration"), "{bad}: {err}");
+        assert!(!out.exists(), "{bad}: nothing recorded");
+    }
+    std::fs::write(&out, b"an earlier drive").unwrap();
+    let o = record(&["--duration", "0"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"an earlier drive");
+    let o = record(&["--duration", "0", "--force"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ne!(std::fs::read(&out).unwrap(), b"an earlier drive");
+}

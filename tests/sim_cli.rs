@@ -346,3 +346,50 @@ fn metadrive_only_flags_are_refused_on_the_native_simulator() {
         assert!(stderr(&o).contains("--vehicle metadrive"), "{}", stderr(&o));
     }
 }
+
+#[test]
+fn outputs_are_never_overwritten_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("drive.mcap");
+    let r = rec.to_str().unwrap();
+    let drive = |extra: &[&str]| {
+        let mut args = vec![
+            "sim",
+            "--episodes",
+            "1",
+            "--scenarios",
+            "1000..1000",
+            "--record",
+            r,
+        ];
+        args.extend_from_slice(extra);
+        hdsac(&args)
+    };
+    assert!(drive(&[]).status.success());
+    let first = std::fs::read(&rec).unwrap();
+    let o = drive(&[]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("exists; pass --force to replace it"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&rec).unwrap(), first, "the refused run wrote");
+    let o = drive(&["--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let second = std::fs::read(&rec).unwrap();
+    assert!(second.len() > 100 && second != first, "a new recording");
+
+    // A picture the same way.
+    let png = dir.path().join("map.png");
+    std::fs::write(&png, b"mine").unwrap();
+    let render = |extra: &[&str]| {
+        let mut args = vec!["sim", "render", "--size", "64", "-o", png.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        hdsac(&args)
+    };
+    assert!(!render(&[]).status.success());
+    assert_eq!(std::fs::read(&png).unwrap(), b"mine");
+    assert!(render(&["--force"]).status.success());
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+}

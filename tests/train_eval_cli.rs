@@ -68,7 +68,7 @@ fn synthetic_table(dir: &Path, obs_dim: usize, episodes: u64) {
     let provenance = RecordingProvenance {
         file_name: "synthetic".into(),
         size_bytes: 0,
-        blake3: format!("synthetic-{obs_dim}"),
+        blake3: format!("synthetic-{obs_dim}-{episodes}"),
         messages: 0,
         transitions: cols.len() as u64,
         episodes,
@@ -154,6 +154,54 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
     let summary: serde_json::Value = serde_json::from_str(resumed.trim()).unwrap();
     assert_eq!(summary["steps"], 60);
     assert_eq!(summary["steps_this_run"], 20);
+
+    // Resuming on other data would no longer be "exactly where it stopped": refused, the run
+    // as it was.
+    let other = tmp.path().join("other");
+    synthetic_table(&other, 259, 7);
+    let before = std::fs::read(run.join("checkpoint/manifest.json")).unwrap();
+    let o = hdsac(&[
+        "train",
+        "--algo",
+        "bc",
+        "--replay",
+        other.to_str().unwrap(),
+        "--steps",
+        "80",
+        "-o",
+        r,
+        "--resume",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("is not the data this run trained on"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(run.join("checkpoint/manifest.json")).unwrap(),
+        before
+    );
+    // A new run in the folder: refused without --force, a fresh run with it.
+    let fresh = |extra: &[&str]| {
+        let mut args = vec![
+            "train", "--algo", "bc", "--replay", t, "--steps", "10", "-o", r, "--json",
+        ];
+        args.extend_from_slice(extra);
+        hdsac(&args)
+    };
+    let o = fresh(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("already holds a run") && err.contains("--force"),
+        "{err}"
+    );
+    let replaced: serde_json::Value =
+        serde_json::from_str(ok(&fresh(&["--force"])).trim()).unwrap();
+    assert_eq!(replaced["steps"], 10);
+    // Put the 60-step run back for what follows.
+    ok(&hdsac(&[
+        "train", "--algo", "bc", "--replay", t, "--steps", "60", "-o", r, "--force", "--json",
+    ]));
 
     // One episode on test seed 1000, the figures as JSON.
     let eval_one = |extra: &[&str]| -> String {
@@ -260,7 +308,7 @@ fn train_writes_results_resumes_and_eval_speaks_the_sim_keys() {
         .to_ascii_uppercase();
     assert!(svg.contains("#FF00C8"), "no path drawn");
     ok(&hdsac(&[
-        "sim", "render", "--seed", "1000", "--ckpt", r, "--steps", "0", "-o", p,
+        "sim", "render", "--seed", "1000", "--ckpt", r, "--steps", "0", "-o", p, "--force",
     ]));
     let svg = std::fs::read_to_string(&picture)
         .unwrap()

@@ -38,6 +38,9 @@ impl Default for RecorderOptions {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
+    /// A recording is never overwritten: the caller removes the old file first when asked to.
+    #[error("{path} exists: a recording is never overwritten")]
+    Exists { path: String },
     #[error("cannot create recording {path}: {source}")]
     Create {
         path: String,
@@ -77,15 +80,25 @@ impl<W: Write + Seek> std::fmt::Debug for Recorder<W> {
 }
 
 impl Recorder<BufWriter<File>> {
-    /// Creates (truncates) a recording file.
+    /// Creates a new recording file; one that exists is refused, never truncated (checked by
+    /// the create itself, so two recorders cannot both take one path).
     ///
     /// # Errors
-    /// [`RecordError::Create`] or [`RecordError::Mcap`] when the header cannot be written.
+    /// [`RecordError::Exists`], [`RecordError::Create`], or [`RecordError::Mcap`] when the
+    /// header cannot be written.
     pub fn create(path: &Path, options: RecorderOptions) -> Result<Self, RecordError> {
-        let file = File::create(path).map_err(|source| RecordError::Create {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| {
+                let path = path.display().to_string();
+                if source.kind() == std::io::ErrorKind::AlreadyExists {
+                    RecordError::Exists { path }
+                } else {
+                    RecordError::Create { path, source }
+                }
+            })?;
         Self::new(BufWriter::with_capacity(1 << 16, file), options)
     }
 }
@@ -309,6 +322,22 @@ mod tests {
                 .iter()
                 .all(|c| c.compression == "zstd")
         );
+    }
+
+    #[test]
+    fn an_existing_file_is_refused_and_left_as_it_was() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("drive.mcap");
+        std::fs::write(&path, b"an earlier drive").unwrap();
+        let e = Recorder::create(&path, RecorderOptions::default()).unwrap_err();
+        assert!(matches!(e, RecordError::Exists { .. }), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"an earlier drive");
+        let fresh = dir.path().join("new.mcap");
+        Recorder::create(&fresh, RecorderOptions::default())
+            .unwrap()
+            .finish()
+            .unwrap();
+        assert!(std::fs::metadata(&fresh).unwrap().len() > 0);
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! | `checkpoint/` | [`SessionRun::checkpoint`] |
 //! | `validation.csv`, `checkpoint-best/` | [`SessionRun::validate`], [`SessionRun::choose`] |
 //! | `eval-metadrive.log` | [`SessionRun::evaluate`] on MetaDrive |
+//! | `progress.json` | [`SessionRun::checkpoint`]: what `checkpoint/` has learned from (its recordings, steps, human steps, cost, updates) |
 //! | `summary.json` | [`SessionRun::finish`] |
 //! | `curve.csv`, `metrics.csv/.parquet`, `fig5.png/.svg`, `validation.png/.svg` | the program's [`RunFigures`] |
 
@@ -38,6 +39,104 @@ use crate::{SessionAlgo, SessionConfig};
 /// and optimiser, for evaluation; `--resume` and `--init` take `checkpoint/`).
 pub const BEST_CHECKPOINT: &str = "checkpoint-best";
 
+/// What `checkpoint/` has learned from, written right after it: `--resume` reads the run's
+/// counters here, and treats any recording not named in it as a session stopped before its
+/// end (the recording is the truth).
+pub const PROGRESS_FILE: &str = "progress.json";
+
+/// The files that make a folder hold a run, besides its recordings (`*.mcap`): what it has
+/// learned or recorded. (Worker logs and figures alone do not; `--force` removes them too.)
+const RUN_DATA: [&str; 6] = [
+    "config.toml",
+    PROGRESS_FILE,
+    "summary.json",
+    "replay",
+    "checkpoint",
+    BEST_CHECKPOINT,
+];
+
+/// A run's own files in its folder besides its recordings: what `--force` removes.
+pub const RUN_ENTRIES: [&str; 17] = [
+    "config.toml",
+    PROGRESS_FILE,
+    "summary.json",
+    "replay",
+    "checkpoint",
+    BEST_CHECKPOINT,
+    "workers",
+    "validation.csv",
+    "validation.png",
+    "validation.svg",
+    "eval-metadrive.log",
+    "curve.csv",
+    "metrics.csv",
+    "metrics.parquet",
+    "fig5.png",
+    "fig5.svg",
+    "initial-policy.safetensors",
+];
+
+/// The run's files that exist in `out` among `names`, and its recordings, sorted.
+fn held_entries(out: &Path, names: &[&str]) -> Result<Vec<PathBuf>, RunError> {
+    let mut held: Vec<PathBuf> = names
+        .iter()
+        .map(|n| out.join(n))
+        .filter(|p| p.symlink_metadata().is_ok())
+        .collect();
+    held.extend(recordings_in(out)?);
+    held.sort();
+    Ok(held)
+}
+
+/// The session recordings (`*.mcap`) in `out`, in the order the sessions ran
+/// (`session.mcap`, `session-2.mcap`, ...); none when `out` does not exist.
+fn recordings_in(out: &Path) -> Result<Vec<PathBuf>, RunError> {
+    let entries = match std::fs::read_dir(out) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).context(|| format!("listing {}", out.display())),
+    };
+    let mut found: Vec<(u64, PathBuf)> = entries
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap") && p.is_file())
+        .map(|p| (session_number(&p), p))
+        .collect();
+    found.sort();
+    Ok(found.into_iter().map(|(_, p)| p).collect())
+}
+
+/// N of `session-N.mcap`, 1 for `session.mcap`, and after them any other name.
+fn session_number(path: &Path) -> u64 {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+    match stem.as_deref() {
+        Some("session") => 1,
+        Some(s) => s
+            .strip_prefix("session-")
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(u64::MAX),
+        None => u64::MAX,
+    }
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+}
+
+/// The run's counters as of its checkpoint ([`PROGRESS_FILE`]).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunProgress {
+    /// Recordings (file names in the run folder) the checkpoint's learner has seen.
+    pub recordings: Vec<String>,
+    pub total_steps: u64,
+    pub human_steps: u64,
+    pub training_cost: f64,
+    pub wall_seconds: f64,
+    /// Updates counted by the ratio over every session so far.
+    pub updates_total: u64,
+}
+
 /// Which vehicles a run drives.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum VehicleKind {
@@ -64,6 +163,9 @@ pub struct RunOptions {
     pub init: Option<PathBuf>,
     /// Continue the session in `out`.
     pub resume: bool,
+    /// Start a new run in an `out` that holds one, removing the old run's files first
+    /// ([`RUN_ENTRIES`] and its recordings; nothing else in the folder).
+    pub force: bool,
     pub workers: Option<u32>,
     pub vehicle: VehicleKind,
     /// Vehicles running elsewhere, by id.
@@ -313,35 +415,125 @@ fn check_evaluations(cfg: &SessionConfig, opts: &RunOptions) -> Result<(), RunEr
 /// What `--resume` continues from.
 #[derive(Debug)]
 struct Previous {
-    summary: OnlineSummary,
+    /// The run's counters: the checkpoint's, plus the sessions stopped before their end.
+    progress: RunProgress,
     resume: Resume,
     recordings: usize,
+    /// Sessions stopped before their end, recovered from their recordings: (file, rows).
+    recovered: Vec<(String, u64)>,
 }
 
-fn previous(out: &Path) -> Result<Previous, RunError> {
+/// The counters `checkpoint/` was written with: `progress.json`, or for runs from before it
+/// the `summary.json` of their last session (which covered every recording in the table);
+/// none for a run stopped before its first checkpoint.
+fn checkpointed_progress(out: &Path) -> Result<Option<RunProgress>, RunError> {
+    let progress = out.join(PROGRESS_FILE);
+    if progress.exists() {
+        let bytes =
+            std::fs::read(&progress).context(|| format!("reading {}", progress.display()))?;
+        return Ok(Some(
+            serde_json::from_slice(&bytes).context(|| format!("parsing {}", progress.display()))?,
+        ));
+    }
     let path = out.join("summary.json");
+    if !path.exists() {
+        return Ok(None);
+    }
     let bytes = std::fs::read(&path).context(|| format!("reading {}", path.display()))?;
     let full: serde_json::Value =
         serde_json::from_slice(&bytes).context(|| format!("parsing {}", path.display()))?;
     let summary: OnlineSummary = serde_json::from_value(full["summary"].clone())
         .context(|| format!("{} has no session summary", path.display()))?;
-    let updates_before = full["learner"]["updates_total"].as_u64().ok_or_else(|| {
+    let updates_total = full["learner"]["updates_total"].as_u64().ok_or_else(|| {
         RunError::refused(format!("{} has no learner update count", path.display()))
     })?;
-    let (_, columns) = read_table(&out.join("replay")).context(|| "reading the session's table")?;
-    let recordings = std::fs::read_dir(out)
-        .context(|| format!("listing {}", out.display()))?
-        .filter_map(Result::ok)
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".mcap"))
-        .count();
+    let table = out.join("replay");
+    let recordings = if table.join(hdsac_dataset::table::INFO_FILE).exists() {
+        hdsac_dataset::table::read_info(&table)
+            .context(|| "reading the session's table")?
+            .recordings
+            .into_iter()
+            .map(|r| r.file_name)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Ok(Some(RunProgress {
+        recordings,
+        total_steps: summary.total_steps,
+        human_steps: summary.human_steps,
+        training_cost: summary.training_cost,
+        wall_seconds: summary.wall_seconds,
+        updates_total,
+    }))
+}
+
+/// The run in `out` to continue: its checkpoint's counters, its table with every recording
+/// of the folder in it. A recording the checkpoint has not seen is a session stopped before
+/// its end (killed, a machine that went down): it is ingested now (the damage-tolerant
+/// reader keeps every complete chunk of a killed recorder), and its rows count as driven;
+/// the learner owes their updates and catches up on them first.
+fn previous(out: &Path) -> Result<Previous, RunError> {
+    let checkpointed = checkpointed_progress(out)?;
+    let recordings = recordings_in(out)?;
+    if checkpointed.is_none() && recordings.is_empty() {
+        return Err(RunError::refused(format!(
+            "{} holds no session to resume (no {PROGRESS_FILE}, summary.json or recording)",
+            out.display()
+        )));
+    }
+    let mut progress = checkpointed.unwrap_or_default();
+    let unseen: Vec<PathBuf> = recordings
+        .iter()
+        .filter(|p| !progress.recordings.contains(&file_name(p)))
+        .cloned()
+        .collect();
+    let table = out.join("replay");
+    if !unseen.is_empty() {
+        let append = table.join(hdsac_dataset::table::INFO_FILE).exists();
+        hdsac_ingest::ingest_files(&unseen, &table, append)
+            .context(|| "ingesting the recordings of the sessions stopped before their end")?;
+    }
+    let (_, columns) = read_table(&table).context(|| "reading the session's table")?;
+    let mut recovered = Vec::new();
+    for path in &unseen {
+        let name = file_name(path);
+        let rows = recover_counters(&columns, &name, &mut progress);
+        progress.recordings.push(name.clone());
+        recovered.push((name, rows));
+    }
     Ok(Previous {
-        summary,
         resume: Resume {
             previous: columns,
-            updates_before,
+            updates_before: progress.updates_total,
         },
-        recordings,
+        progress,
+        recordings: recordings.len(),
+        recovered,
     })
+}
+
+/// Adds the rows of recording `source` to the counters (steps, human steps, cost, and its
+/// span of time as wall time); returns its rows.
+fn recover_counters(
+    columns: &hdsac_dataset::TransitionColumns,
+    source: &str,
+    p: &mut RunProgress,
+) -> u64 {
+    let mut rows = 0u64;
+    let mut span: Option<(i64, i64)> = None;
+    for i in (0..columns.len()).filter(|&i| columns.source[i] == source) {
+        rows += 1;
+        p.human_steps += u64::from(columns.takeover[i]);
+        p.training_cost += f64::from(columns.cost[i]);
+        let t = columns.stamp_ns[i];
+        span = Some(span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+    }
+    p.total_steps += rows;
+    if let Some((a, b)) = span {
+        p.wall_seconds += (b.saturating_sub(a)) as f64 * 1e-9;
+    }
+    rows
 }
 
 /// The algorithm a run starts with: `--resume`'s checkpoint, `--init`'s, or a fresh one.
@@ -351,6 +543,11 @@ fn starting_algo(
     out: &Path,
 ) -> Result<SessionAlgo, RunError> {
     let ckpt = match &opts.init {
+        // A run stopped before its first checkpoint starts afresh (its config.toml has the
+        // algorithm's full config) and learns from the recovered rows.
+        _ if opts.resume && !out.join("checkpoint").join("manifest.json").exists() => {
+            return Ok(SessionAlgo::Fresh);
+        }
         _ if opts.resume => out.join("checkpoint"),
         Some(dir) => {
             if !cfg.algo.is_empty() {
@@ -425,24 +622,50 @@ impl SessionRun {
             cfg.algo
                 .insert("preset".into(), serde_json::Value::String(p.name().into()));
         }
+        if opts.resume && opts.force {
+            return Err(RunError::refused(
+                "--resume continues the run in --out and --force replaces it: give one",
+            ));
+        }
+        // A new run never writes over an old one: --resume continues it, --force replaces it.
+        let replaced = if opts.resume {
+            Vec::new()
+        } else {
+            let held = held_entries(&out, &RUN_DATA)?;
+            if !held.is_empty() && !opts.force {
+                let names: Vec<String> = held.iter().map(|p| file_name(p)).collect();
+                return Err(RunError::refused(format!(
+                    "{} already holds a run ({}); pass --resume to continue it, --force to replace it, or choose another --out",
+                    out.display(),
+                    names.join(", ")
+                )));
+            }
+            if opts.force {
+                held_entries(&out, &RUN_ENTRIES)?
+            } else {
+                Vec::new()
+            }
+        };
         let prev = if opts.resume {
             Some(previous(&out)?)
         } else {
-            if out.join("checkpoint").join("manifest.json").exists() {
-                return Err(RunError::refused(format!(
-                    "{} already holds a session; pass --resume to continue it or choose another --out",
-                    out.display()
-                )));
-            }
             None
         };
-        let steps_before = prev.as_ref().map_or(0, |p| p.summary.total_steps);
+        let steps_before = prev.as_ref().map_or(0, |p| p.progress.total_steps);
         if cfg.steps <= steps_before {
             return Err(RunError::refused(format!(
                 "the run already has {steps_before} steps; --steps is the total to reach"
             )));
         }
         check_evaluations(&cfg, &opts)?;
+        for path in &replaced {
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(path)
+            } else {
+                std::fs::remove_file(path)
+            };
+            removed.context(|| format!("removing {} (--force)", path.display()))?;
+        }
         std::fs::create_dir_all(&out).context(|| format!("creating {}", out.display()))?;
         // Built or loaded now, checked against what the vehicles announce before the first action.
         let algo = starting_algo(&opts, &cfg, &out)?;
@@ -478,7 +701,7 @@ impl SessionRun {
     /// Steps the run's earlier sessions drove (0 for a new run).
     #[must_use]
     pub fn steps_before(&self) -> u64 {
-        self.prev.as_ref().map_or(0, |p| p.summary.total_steps)
+        self.prev.as_ref().map_or(0, |p| p.progress.total_steps)
     }
 
     /// This session's config: the steps still to drive.
@@ -592,7 +815,9 @@ impl SessionRun {
             .collect())
     }
 
-    /// Writes the learner's final state to `checkpoint/`.
+    /// Writes the learner's final state to `checkpoint/`, then what it has learned from to
+    /// [`PROGRESS_FILE`] (each written atomically; a stop between the two leaves the previous
+    /// counters, and `--resume` then counts this session's recording again as recovered).
     ///
     /// # Errors
     /// IO failures.
@@ -603,7 +828,29 @@ impl SessionRun {
     ) -> Result<(), RunError> {
         let dir = self.out.join("checkpoint");
         save_checkpoint(&dir, session.learner.algo.as_ref(), None, provenance)?;
+        let mut progress = self
+            .prev
+            .as_ref()
+            .map(|p| p.progress.clone())
+            .unwrap_or_default();
+        let v = &session.vehicle;
+        progress.recordings.push(file_name(&self.recording()));
+        progress.total_steps += v.steps;
+        progress.human_steps += v.human_steps;
+        progress.training_cost += v.total_cost;
+        progress.wall_seconds += self.started.map_or(0.0, |s| s.elapsed().as_secs_f64());
+        progress.updates_total = session.learner.report.updates_total;
+        let text =
+            serde_json::to_string_pretty(&progress).context(|| "writing the run's progress")?;
+        hdsac_train::checkpoint::write_atomic(&self.out.join(PROGRESS_FILE), text.as_bytes())?;
         Ok(())
+    }
+
+    /// Sessions of the run stopped before their end that `--resume` recovered from their
+    /// recordings: (file, rows).
+    #[must_use]
+    pub fn recovered(&self) -> &[(String, u64)] {
+        self.prev.as_ref().map_or(&[], |p| p.recovered.as_slice())
     }
 
     /// `[validation]`: every snapshot and the final policy on the held-out maps of the native
@@ -703,7 +950,7 @@ impl SessionRun {
         let before = self
             .prev
             .as_ref()
-            .map(|p| p.summary.clone())
+            .map(|p| p.progress.clone())
             .unwrap_or_default();
         let (human, total) = (
             before.human_steps + v.human_steps,

@@ -63,6 +63,9 @@ pub struct EvalArgs {
     /// Foxglove or turn them into a table with `hdsac ingest`.
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Replace the --record file when it exists (refused otherwise).
+    #[arg(long, requires = "record")]
+    pub force: bool,
 }
 
 impl EvalArgs {
@@ -138,6 +141,9 @@ pub fn evaluate(args: &EvalArgs, show_progress: bool) -> Result<(RunReport, Stri
             seconds: 0.0,
         };
         return Ok((report, title));
+    }
+    if let Some(path) = &args.record {
+        super::claim_recording(path, args.force)?;
     }
     let mut human = simulated_human(args.takeover, args.human_config.as_deref())?;
     let mut driver = PolicyDriver::new(algo.as_mut(), !args.stochastic)?;

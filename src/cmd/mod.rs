@@ -20,7 +20,43 @@ pub mod sim;
 pub mod train;
 pub mod view;
 
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
+
+/// An output file a command is about to write: refused when one is there already, unless
+/// `force` (an output is never overwritten silently). Checked before any work starts.
+///
+/// # Errors
+/// The file exists (without `force`), the path is a directory, or it cannot be inspected.
+pub fn claim_output_file(path: &Path, force: bool) -> Result<()> {
+    match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("checking the output {}", path.display())),
+        Ok(m) if m.is_dir() => bail!("the output {} is a directory, not a file", path.display()),
+        Ok(_) if force => Ok(()),
+        Ok(_) => bail!(
+            "{} exists; pass --force to replace it, or choose another path",
+            path.display()
+        ),
+    }
+}
+
+/// [`claim_output_file`] for a recording, which is written in place as it goes (a killed
+/// recorder keeps its complete chunks): with `force` the old file is removed first, since
+/// the recorder refuses to open a file that exists.
+///
+/// # Errors
+/// As [`claim_output_file`], or the old file cannot be removed.
+pub fn claim_recording(path: &Path, force: bool) -> Result<()> {
+    claim_output_file(path, force)?;
+    if force && path.exists() {
+        std::fs::remove_file(path)
+            .with_context(|| format!("removing the old recording {}", path.display()))?;
+    }
+    Ok(())
+}
 
 /// Who drives the ego.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]

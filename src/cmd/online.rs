@@ -45,9 +45,16 @@ pub struct OnlineArgs {
     pub init: Option<PathBuf>,
     /// Continue the session in --out: its checkpoint (weights, optimiser, counters), its replay
     /// table refilled into the buffers, a new recording appended to the table. --steps is then
-    /// the total to reach; the session file defaults to the run's config.toml.
+    /// the total to reach; the session file defaults to the run's config.toml. A session
+    /// stopped before its end (killed, before its checkpoint) is recovered from its recording:
+    /// its rows join the table and count as driven, and the learner catches up on them.
     #[arg(long, conflicts_with = "init")]
     pub resume: bool,
+    /// Start a new run in an --out that holds one, removing the old run's files (its
+    /// recordings, table, checkpoints, summary, figures; nothing else in the folder). Without
+    /// it such an --out is refused: a run is never overwritten silently.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// Start N `hdsac sim serve` worker processes (vehicle ids w1..wN, this same binary) that
     /// all feed the one learner, each driving its share of --steps; a worker that dies is
     /// detected (heartbeats), its episode closed as truncated, and it is started again.
@@ -134,6 +141,7 @@ impl OnlineArgs {
             eval_episodes: self.eval_episodes,
             init: self.init.clone(),
             resume: self.resume,
+            force: self.force,
             workers: self.workers,
             vehicle: self.vehicle.into(),
             vehicles: self.vehicles.clone(),
@@ -153,6 +161,11 @@ impl OnlineArgs {
 /// As [`SessionRun::open`] and its steps.
 pub fn run_online(args: &OnlineArgs) -> Result<OnlineRun> {
     let mut run = SessionRun::open(args.options())?;
+    for (recording, rows) in run.recovered() {
+        eprintln!(
+            "{recording}: a session stopped before its end; its {rows} recorded transitions are in the table and the learner catches up on them"
+        );
+    }
     let bar = progress(run.session_config().steps, "online", args.json);
     let mut on_step = |r: &VehicleReport| {
         bar.set_position(r.steps);

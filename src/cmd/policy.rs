@@ -38,6 +38,9 @@ pub struct InitArgs {
     /// The policy file to write (safetensors; written atomically).
     #[arg(short = 'o', long = "out")]
     pub out: PathBuf,
+    /// Replace --out when it exists (refused otherwise).
+    #[arg(long)]
+    pub force: bool,
     /// TOML session file (its `[algo]` overrides, e.g. `hidden`, and `seed`).
     #[arg(long, conflicts_with = "init")]
     pub config: Option<PathBuf>,
@@ -87,6 +90,7 @@ fn read_rows(path: &Path, width: usize, what: &str) -> Result<Vec<Vec<f32>>> {
 pub fn run(c: &PolicyCommand) -> Result<()> {
     match &c.command {
         PolicySub::Init(a) => {
+            super::claim_output_file(&a.out, a.force)?;
             let algo = match &a.init {
                 Some(dir) => {
                     let ckpt = checkpoint_dir(dir);

@@ -31,6 +31,10 @@ pub struct RecordArgs {
     /// Output MCAP file (chunked, zstd; a killed recorder keeps every complete chunk).
     #[arg(short = 'o', long = "output")]
     pub output: PathBuf,
+    /// Replace --output when it exists (refused otherwise: a recording is never overwritten
+    /// silently).
+    #[arg(long)]
+    pub force: bool,
     /// Stop after this many seconds instead of waiting for Ctrl-C.
     #[arg(long, value_parser = crate::cmd::parse_seconds)]
     pub duration: Option<f64>,
@@ -97,6 +101,7 @@ pub fn run(args: &RecordArgs) -> Result<()> {
     if args.connect.is_empty() && args.listen.is_empty() {
         anyhow::bail!("nothing to record from: give --connect ENDPOINT and/or --listen ENDPOINT");
     }
+    crate::cmd::claim_recording(&args.output, args.force)?;
     let session = net::open(&args.security.net(&args.listen, &args.connect))
         .context("opening the zenoh session")?;
     let recorder = RecorderHandle::spawn_keys(&session, &args.output, &args.keys)

@@ -148,6 +148,9 @@ pub struct RunArgs {
     /// foxglove.SceneUpdate top-down view.
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Replace the --record file when it exists (refused otherwise).
+    #[arg(long, requires = "record")]
+    pub force: bool,
 }
 
 /// Options of `hdsac sim render`.
@@ -163,6 +166,9 @@ pub struct RenderArgs {
     /// Output file; the extension picks the format: `.png` or `.svg`.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace --output when it exists (refused otherwise).
+    #[arg(long)]
+    pub force: bool,
     /// Draw the ego's 240 lidar rays (to their hit points).
     #[arg(long)]
     pub lidar: bool,
@@ -293,6 +299,9 @@ pub fn simulate(args: &RunArgs, show_progress: bool) -> anyhow::Result<RunReport
         Some(path) => args.env.build_on_scenario_file(path)?,
         None => (args.env.build()?, args.scenarios),
     };
+    if let Some(path) = &args.record {
+        super::claim_recording(path, args.force)?;
+    }
     let mut driver = args.driver.build(args.seed);
     if args.action_noise > 0.0 {
         driver = Box::new(NoisyDriver::new(driver, args.action_noise, args.seed));
@@ -354,6 +363,7 @@ fn render(args: &RenderArgs) -> anyhow::Result<()> {
         lidar: args.lidar,
         size: args.size,
     };
+    super::claim_output_file(&args.output, args.force)?;
     picture.check_output()?;
     let mut policy = match &args.ckpt {
         Some(path) => {

@@ -36,9 +36,14 @@ pub struct TrainArgs {
     /// Seed of the minibatch stream (and of network initialisation).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Continue the run in --out from its last checkpoint, exactly where it stopped.
+    /// Continue the run in --out from its last checkpoint, exactly where it stopped (on the
+    /// same recordings: a --replay whose recordings differ from the checkpoint's is refused).
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run in an --out that holds one, replacing the old run's files (refused
+    /// otherwise; other files in --out are left alone).
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// Average and log metrics every this many steps.
     #[arg(long)]
     pub log_every: Option<u64>,
@@ -205,12 +210,79 @@ fn load_data(args: &TrainArgs, holdout_every: u64) -> Result<Data> {
     })
 }
 
+/// What a training run writes in its --out (what `--force` replaces).
+const TRAIN_RUN_ENTRIES: [&str; 7] = [
+    "checkpoint",
+    "config.toml",
+    "summary.json",
+    "metrics.csv",
+    "metrics.parquet",
+    "curves.png",
+    "curves.svg",
+];
+
+/// The entries of a training run in `out`, those that exist.
+fn train_run_entries(out: &Path) -> Vec<PathBuf> {
+    TRAIN_RUN_ENTRIES
+        .iter()
+        .map(|n| out.join(n))
+        .filter(|p| p.symlink_metadata().is_ok())
+        .collect()
+}
+
+/// File names of `paths`, comma-separated, for a message.
+fn names(paths: &[PathBuf]) -> String {
+    paths
+        .iter()
+        .filter_map(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn remove_entries(paths: &[PathBuf]) -> Result<()> {
+    for p in paths {
+        let removed = if p.is_dir() {
+            std::fs::remove_dir_all(p)
+        } else {
+            std::fs::remove_file(p)
+        };
+        removed.with_context(|| format!("removing {} (--force)", p.display()))?;
+    }
+    Ok(())
+}
+
+/// `--resume` continues exactly where the run stopped only on the data it trained on: the
+/// recordings (name and blake3) in the checkpoint's provenance must be those of `--replay`
+/// (the table's path itself may differ: a moved table is the same data).
+fn check_same_recordings(checkpoint: &[String], now: &[String], replay: &Path) -> Result<()> {
+    let recordings = |p: &[String]| -> std::collections::BTreeSet<String> {
+        p.iter()
+            .filter(|l| !l.starts_with("table:"))
+            .cloned()
+            .collect()
+    };
+    let (was, is) = (recordings(checkpoint), recordings(now));
+    if was != is {
+        let gone = was.difference(&is).count();
+        let new = is.difference(&was).count();
+        bail!(
+            "--replay {} is not the data this run trained on: {gone} of the checkpoint's {} recordings are not in it and {new} of its {} are new; resume with the run's table, or start a new run",
+            replay.display(),
+            was.len(),
+            is.len()
+        );
+    }
+    Ok(())
+}
+
 /// The algorithm and its metric log: resumed from `--out`'s checkpoint, or fresh from the
 /// config file's `[algo]` (and `--preset`) over the algorithm's defaults.
 fn open_algorithm(
     args: &TrainArgs,
     set: &Settings,
     dims: hdsac_dataset::Dims,
+    provenance: &[String],
 ) -> Result<(Box<dyn Algorithm + Send>, MetricLog)> {
     let kind = set.kind;
     let ckpt_dir = args.checkpoint_dir();
@@ -225,14 +297,20 @@ fn open_algorithm(
                 manifest.algorithm
             );
         }
+        check_same_recordings(&manifest.provenance, provenance, &args.replay)?;
         let log = MetricLog::read_csv(&args.metrics_csv())?.truncated_to(algo.steps());
         return Ok((algo, log));
     }
-    if ckpt_dir.join("manifest.json").exists() {
-        bail!(
-            "{} already holds a run; pass --resume to continue it or choose another --out",
-            args.out.display()
-        );
+    let held = train_run_entries(&args.out);
+    if !held.is_empty() {
+        if !args.force {
+            bail!(
+                "{} already holds a run ({}); pass --resume to continue it, --force to replace it, or choose another --out",
+                args.out.display(),
+                names(&held)
+            );
+        }
+        remove_entries(&held)?;
     }
     let mut overrides = set.file.algo.as_ref().map(toml_to_json).transpose()?;
     if let Some(p) = args.preset {
@@ -255,10 +333,6 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     let set = Settings::of(args)?;
     let data = load_data(args, set.holdout_every)?;
     let dims = data.buffers.dims();
-    let (mut algo, mut log) = open_algorithm(args, &set, dims)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-
     let provenance: Vec<String> = std::iter::once(format!("table:{}", args.replay.display()))
         .chain(
             data.info
@@ -267,6 +341,10 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
                 .map(|r| format!("{}:{}", r.file_name, r.blake3)),
         )
         .collect();
+    let (mut algo, mut log) = open_algorithm(args, &set, dims, &provenance)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+
     let run_config = RunConfig {
         hdsac_version: env!("CARGO_PKG_VERSION").into(),
         algo: set.kind,
