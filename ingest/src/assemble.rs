@@ -219,14 +219,9 @@ impl Assembler {
             StreamMessage::Heartbeat(h) => limits::check_heartbeat(h),
         };
         if let Err(e) = bounded {
-            let header = match &msg {
-                StreamMessage::Observation(o) => o.header.as_ref(),
-                StreamMessage::Step(r) => r.header.as_ref(),
-                StreamMessage::Episode(e) => e.header.as_ref(),
-                StreamMessage::Heartbeat(h) => h.header.as_ref(),
-            };
             // Counted for a valid id only: a forged one must not grow the report.
-            let id = header
+            let id = msg
+                .header()
                 .map(|h| h.vehicle_id.as_str())
                 .filter(|v| VehicleId::new(*v).is_ok())
                 .unwrap_or("");

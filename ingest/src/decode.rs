@@ -16,6 +16,19 @@ pub enum StreamMessage {
     Heartbeat(v1::Heartbeat),
 }
 
+impl StreamMessage {
+    /// The message's header (whose vehicle id streams are assembled by).
+    #[must_use]
+    pub fn header(&self) -> Option<&v1::Header> {
+        match self {
+            Self::Observation(o) => o.header.as_ref(),
+            Self::Step(r) => r.header.as_ref(),
+            Self::Episode(e) => e.header.as_ref(),
+            Self::Heartbeat(h) => h.header.as_ref(),
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum DecodeError {
     #[error("{schema}: {message}")]

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use hdsac_dataset::{ReplayBuffers, TransitionColumns};
 use hdsac_ingest::decode::{DecodeError, StreamMessage};
 use hdsac_ingest::{Assembler, AssemblerConfig, AssemblyReport, DecoderRegistry};
-use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, v1};
+use hdsac_schemas::{SCHEMA_ENCODING_PROTOBUF, Topic, VehicleId, limits, v1};
 use hdsac_train::metric_log::MetricLog;
 use hdsac_train::{Algorithm, UpdateMetrics, train_offline};
 
@@ -171,6 +171,10 @@ fn take_in(
             return None;
         }
     };
+    if let Err(error) = limits::check_header_vehicle(m.header(), vehicle.as_str()) {
+        assembler.refuse(vehicle.as_str(), &error);
+        return None;
+    }
     let seq = match &m {
         StreamMessage::Step(s) => Some(s.header.as_ref().map_or(0, |h| h.sequence)),
         _ => None,
@@ -486,6 +490,78 @@ mod tests {
     /// Fuzzing the learner's entry point: arbitrary bytes and arbitrary step reports on every
     /// topic it reads never panic, and what reaches the buffers is finite and of the
     /// algorithm's sizes whatever sizes a peer sent.
+    #[test]
+    fn a_header_naming_another_vehicle_is_refused_and_counted_for_the_key() {
+        let registry = DecoderRegistry::hdsac();
+        let config = AssemblerConfig {
+            dims: Some(hdsac_dataset::Dims { obs: 2, action: 2 }),
+            reorder_window: 8,
+        };
+        let mut a = Assembler::new(config, "test");
+        let key = VehicleId::new("v1").unwrap();
+        let message = |vehicle: &str, sequence: u64, step: u32| {
+            let header = Some(v1::Header {
+                vehicle_id: vehicle.into(),
+                sequence,
+                stamp_ns: 0,
+                episode_id: 1,
+                step,
+            });
+            (
+                v1::Observation {
+                    header: header.clone(),
+                    values: vec![0.1, 0.2],
+                    dims: 2,
+                    ..Default::default()
+                }
+                .encode_to_vec(),
+                v1::StepReport {
+                    header,
+                    next_obs: vec![0.3, 0.4],
+                    a_n: vec![0.0, 0.0],
+                    a_b: vec![0.0, 0.0],
+                    ..Default::default()
+                }
+                .encode_to_vec(),
+            )
+        };
+        let mut malformed = 0;
+        // On v1's keys, messages that say they are v2's: none may start or move v2's stream.
+        for step in 0..3 {
+            let (obs, report) = message("v2", u64::from(step), step);
+            take_in(&registry, &mut a, &key, Topic::Obs, &obs, &mut malformed);
+            let seq = take_in(
+                &registry,
+                &mut a,
+                &key,
+                Topic::Step,
+                &report,
+                &mut malformed,
+            );
+            assert_eq!(seq, None, "a foreign report is not passed on");
+        }
+        // v1's own go through.
+        for step in 0..3 {
+            let (obs, report) = message("v1", u64::from(step), step);
+            take_in(&registry, &mut a, &key, Topic::Obs, &obs, &mut malformed);
+            take_in(
+                &registry,
+                &mut a,
+                &key,
+                Topic::Step,
+                &report,
+                &mut malformed,
+            );
+        }
+        let r = a.report();
+        assert_eq!(r.refused["v1"].foreign_vehicle_headers, 6, "{r:?}");
+        assert!(!r.refused.contains_key("v2"), "{r:?}");
+        let rows = a.pop();
+        assert_eq!(rows.len(), 3);
+        assert!(rows.vehicle_id.iter().all(|v| v == "v1"));
+        assert_eq!(malformed, 0);
+    }
+
     mod fuzz {
         use super::*;
         use hdsac_dataset::Dims;

@@ -60,6 +60,10 @@ pub enum LimitError {
     Version { got: u64, current: u64 },
     #[error("tensor {tensor} holds a NaN or infinite value")]
     NotFinite { tensor: String },
+    /// A message on one vehicle's key whose header names another: the key is what access
+    /// control authorised, the header is the peer's to write.
+    #[error("the header names vehicle {header:?} on the keys of {key:?}")]
+    ForeignVehicle { header: String, key: String },
 }
 
 /// The counter a [`LimitError`] goes to.
@@ -70,6 +74,7 @@ pub enum RefusalKind {
     OutOfWindowSequence,
     OutOfWindowVersion,
     NonFiniteUpdate,
+    ForeignVehicleHeader,
 }
 
 impl RefusalKind {
@@ -82,6 +87,7 @@ impl RefusalKind {
             Self::OutOfWindowSequence => "out_of_window_sequences",
             Self::OutOfWindowVersion => "out_of_window_versions",
             Self::NonFiniteUpdate => "non_finite_updates",
+            Self::ForeignVehicleHeader => "foreign_vehicle_headers",
         }
     }
 }
@@ -95,6 +101,7 @@ impl LimitError {
             Self::Sequence { .. } => RefusalKind::OutOfWindowSequence,
             Self::Version { .. } => RefusalKind::OutOfWindowVersion,
             Self::NotFinite { .. } => RefusalKind::NonFiniteUpdate,
+            Self::ForeignVehicle { .. } => RefusalKind::ForeignVehicleHeader,
         }
     }
 }
@@ -115,6 +122,8 @@ pub struct Refusals {
     pub out_of_window_versions: u64,
     /// PolicyUpdates with a NaN or infinite weight.
     pub non_finite_updates: u64,
+    /// Messages on a vehicle's keys whose header names another vehicle.
+    pub foreign_vehicle_headers: u64,
 }
 
 impl Refusals {
@@ -125,6 +134,7 @@ impl Refusals {
             RefusalKind::OutOfWindowSequence => &mut self.out_of_window_sequences,
             RefusalKind::OutOfWindowVersion => &mut self.out_of_window_versions,
             RefusalKind::NonFiniteUpdate => &mut self.non_finite_updates,
+            RefusalKind::ForeignVehicleHeader => &mut self.foreign_vehicle_headers,
         }
     }
 
@@ -143,6 +153,7 @@ impl Refusals {
         self.out_of_window_sequences += other.out_of_window_sequences;
         self.out_of_window_versions += other.out_of_window_versions;
         self.non_finite_updates += other.non_finite_updates;
+        self.foreign_vehicle_headers += other.foreign_vehicle_headers;
     }
 
     #[must_use]
@@ -152,6 +163,7 @@ impl Refusals {
             + self.out_of_window_sequences
             + self.out_of_window_versions
             + self.non_finite_updates
+            + self.foreign_vehicle_headers
     }
 
     /// The non-zero counts as `name n` pairs, for a summary line.
@@ -166,12 +178,35 @@ impl Refusals {
             ),
             (RefusalKind::OutOfWindowVersion, self.out_of_window_versions),
             (RefusalKind::NonFiniteUpdate, self.non_finite_updates),
+            (
+                RefusalKind::ForeignVehicleHeader,
+                self.foreign_vehicle_headers,
+            ),
         ]
         .iter()
         .filter(|(_, n)| *n > 0)
         .map(|(k, n)| format!("{} {n}", k.name()))
         .collect::<Vec<_>>()
         .join(", ")
+    }
+}
+
+/// A message received on `key_vehicle`'s keys names that vehicle in its header (or has no
+/// header, which the assembler refuses on its own). Streams are assembled by the header's
+/// id, so without this a peer authorised for one vehicle could write into another's stream.
+///
+/// # Errors
+/// [`LimitError::ForeignVehicle`].
+pub fn check_header_vehicle(
+    header: Option<&v1::Header>,
+    key_vehicle: &str,
+) -> Result<(), LimitError> {
+    match header {
+        Some(h) if h.vehicle_id != key_vehicle => Err(LimitError::ForeignVehicle {
+            header: h.vehicle_id.chars().take(64).collect(),
+            key: key_vehicle.to_owned(),
+        }),
+        _ => Ok(()),
     }
 }
 
