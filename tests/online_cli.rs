@@ -654,3 +654,104 @@ fn a_run_is_never_overwritten_and_a_killed_session_resumes_from_its_recording() 
     assert_eq!((cols.len(), info.recordings.len()), (50, 1));
     assert_eq!(std::fs::read_to_string(&notes).unwrap(), "mine");
 }
+
+#[test]
+fn every_human_in_the_loop_method_and_the_rl_baselines_learn_live() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("session.toml");
+    std::fs::write(&session, QUICK_SESSION).unwrap();
+    for (algo, human) in [
+        ("pvp", "simulated"),
+        ("hg-dagger", "simulated"),
+        ("iwr", "simulated"),
+        ("sac", "none"),
+        ("dsac", "none"),
+    ] {
+        let out = dir.path().join(algo);
+        let v = printed_json(&online(
+            &[
+                "--algo",
+                algo,
+                "--human",
+                human,
+                "--steps",
+                "120",
+                "--eval-episodes",
+                "1",
+                "--json",
+            ],
+            Some(&session),
+            &out,
+        ));
+        let obj = v.as_object().unwrap();
+        assert_eq!(obj.len(), KEYS.len() + 3, "{algo}: {v}");
+        assert_eq!(v["total_steps"], 120, "{algo}: {v}");
+        // 0.5 updates per transition after 40.
+        assert_eq!(v["policy_updates"], 40, "{algo}: {v}");
+        assert!(v["success_rate"].is_number(), "{algo}: {v}");
+        if human == "none" {
+            assert_eq!(v["human_steps"], 0, "{algo}: nobody took over: {v}");
+        } else {
+            assert!(v["human_steps"].as_u64().unwrap() > 0, "{algo}: {v}");
+        }
+        let name = algo.replace('-', "_");
+        let manifest = read_json(&out.join("checkpoint/manifest.json"));
+        assert_eq!(manifest["algorithm"], name.as_str());
+        let config: toml::Value =
+            toml::from_str(&std::fs::read_to_string(out.join("config.toml")).unwrap()).unwrap();
+        assert_eq!(config["algo"]["name"].as_str(), Some(name.as_str()));
+        assert_eq!(
+            config["human"]["disabled"].as_bool(),
+            Some(human == "none"),
+            "{algo}"
+        );
+        let (_, rows) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+        assert_eq!(rows.len(), 120);
+    }
+    // A resumed run keeps its algorithm.
+    let v = printed_json(&online(
+        &[
+            "--resume",
+            "--steps",
+            "160",
+            "--eval-episodes",
+            "0",
+            "--json",
+        ],
+        None,
+        &dir.path().join("pvp"),
+    ));
+    assert_eq!(v["total_steps"], 160);
+    let manifest = read_json(&dir.path().join("pvp/checkpoint/manifest.json"));
+    assert_eq!(manifest["algorithm"], "pvp");
+
+    // Refused before anything is written: an unknown method, a preset of another method.
+    for (args, says) in [
+        (vec!["--algo", "ppo-ish"], "unknown algorithm"),
+        (
+            vec!["--algo", "pvp", "--preset", "paper"],
+            "only hdsac has presets",
+        ),
+    ] {
+        let out = dir.path().join("refused");
+        let mut all = args.clone();
+        all.extend(["--steps", "20"]);
+        let o = online(&all, Some(&session), &out);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(says), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?}: nothing written");
+    }
+    let named = dir.path().join("named.toml");
+    std::fs::write(&named, format!("{QUICK_SESSION}name = \"nope\"\n")).unwrap();
+    let o = online(
+        &["--steps", "20"],
+        Some(&named),
+        &dir.path().join("refused"),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("unknown algorithm \"nope\""),
+        "{err}"
+    );
+    assert!(!dir.path().join("refused").exists());
+}

@@ -146,8 +146,9 @@ impl Actor {
             }
         };
         self.action.resize(dims.action, 0.0);
+        let deterministic = self.settings.deterministic || !self.algo.samples_live();
         self.algo
-            .act_into(&obs.values, self.settings.deterministic, &mut self.action);
+            .act_into(&obs.values, deterministic, &mut self.action);
         let h = obs.header.unwrap_or_default();
         let cmd = v1::ActionCommand {
             header: Some(v1::Header {

@@ -21,9 +21,9 @@ use std::time::Instant;
 use hdsac_dataset::read_table;
 use hdsac_sim::rollout::RunSummary;
 use hdsac_sim::{Env, ScenarioSet};
-use hdsac_train::{Algorithm, Preset, registry, save_checkpoint};
+use hdsac_train::{AlgoKind, Algorithm, Preset, registry, save_checkpoint};
 
-use crate::config::{ActorPlacement, ValidationConfig};
+use crate::config::{ActorPlacement, HumanSource, ValidationConfig};
 use crate::error::{Context, RunError};
 use crate::evaluation::{check_episodes, drive_alone, seed_count};
 use crate::fleet::WorkerSpec;
@@ -175,8 +175,24 @@ pub struct RunOptions {
     pub actor: Option<ActorPlacement>,
     /// H-DSAC's starting configuration (`[algo] preset`).
     pub preset: Option<Preset>,
+    /// The algorithm that learns (`[algo] name`; default the session file's, else H-DSAC).
+    pub algo: Option<AlgoKind>,
+    /// Who supervises (`[human]`; default the session file's).
+    pub human: Option<HumanChoice>,
     /// The `hdsac` program worker processes run (default: this process's executable).
     pub program: Option<PathBuf>,
+}
+
+/// Who supervises a session's vehicles, as `hdsac online --human` says it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HumanChoice {
+    /// Nobody: the policy drives alone, learning from the environment's reward (the RL
+    /// baselines).
+    None,
+    /// The simulated human (`[human.expert]`, `[human.takeover]`).
+    Simulated,
+    /// A person at `hdsac human` (HumanInput messages).
+    Input,
 }
 
 /// A run's figures (over all its sessions, with `--resume`).
@@ -618,9 +634,27 @@ impl SessionRun {
         apply_fleet_options(&mut cfg, &opts)?;
         // The command line's values too (--steps, --workers).
         cfg.check().map_err(|e| RunError::refused(e.to_string()))?;
+        if let Some(kind) = opts.algo {
+            cfg.algo.insert(
+                crate::session::ALGO_NAME_KEY.into(),
+                serde_json::Value::String(kind.name().into()),
+            );
+        }
         if let Some(p) = opts.preset {
             cfg.algo
                 .insert("preset".into(), serde_json::Value::String(p.name().into()));
+        }
+        match opts.human {
+            Some(HumanChoice::None) => cfg.human.disabled = true,
+            Some(HumanChoice::Simulated) => {
+                cfg.human.disabled = false;
+                cfg.human.source = HumanSource::Simulated;
+            }
+            Some(HumanChoice::Input) => {
+                cfg.human.disabled = false;
+                cfg.human.source = HumanSource::Input;
+            }
+            None => {}
         }
         if opts.resume && opts.force {
             return Err(RunError::refused(
@@ -658,6 +692,10 @@ impl SessionRun {
             )));
         }
         check_evaluations(&cfg, &opts)?;
+        if !opts.resume && opts.init.is_none() {
+            // An unknown algorithm or override is refused before the folder is touched.
+            crate::session::fresh_algo_config(&cfg)?;
+        }
         for path in &replaced {
             let removed = if path.is_dir() {
                 std::fs::remove_dir_all(path)
@@ -669,9 +707,23 @@ impl SessionRun {
         std::fs::create_dir_all(&out).context(|| format!("creating {}", out.display()))?;
         // Built or loaded now, checked against what the vehicles announce before the first action.
         let algo = starting_algo(&opts, &cfg, &out)?;
-        let algo_config = match &algo {
-            SessionAlgo::Loaded { algo, .. } => algo.state().config,
-            SessionAlgo::Fresh => crate::session::fresh_algo_config(&cfg)?,
+        let (algo_name, algo_config) = match &algo {
+            SessionAlgo::Loaded { algo, .. } => (algo.name(), algo.state().config),
+            SessionAlgo::Fresh => (
+                crate::session::session_algo_kind(&cfg)?.name(),
+                crate::session::fresh_algo_config(&cfg)?,
+            ),
+        };
+        // config.toml names the algorithm, so that a rerun or a resume from it builds the same.
+        let algo_config = match algo_config {
+            serde_json::Value::Object(mut m) => {
+                m.insert(
+                    crate::session::ALGO_NAME_KEY.into(),
+                    serde_json::Value::String(algo_name.into()),
+                );
+                serde_json::Value::Object(m)
+            }
+            other => other,
         };
         let run = Self {
             opts,

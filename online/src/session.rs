@@ -77,8 +77,8 @@ pub const LIVE_ALGO_DEFAULTS: [(&str, f64); 1] = [("lr_alpha", 5e-3)];
 
 /// The algorithm of a session.
 pub enum SessionAlgo {
-    /// A fresh H-DSAC with the session's `[algo]` overrides, sized by what the vehicles
-    /// announce.
+    /// A fresh algorithm (`[algo] name`, H-DSAC by default) with the session's `[algo]`
+    /// overrides, sized by what the vehicles announce.
     Fresh,
     /// An algorithm already built (a checkpoint); `origin` names it in errors. Its sizes must
     /// be those the vehicles announce.
@@ -97,32 +97,61 @@ impl std::fmt::Debug for SessionAlgo {
     }
 }
 
-/// The full config of a fresh session's H-DSAC: [`LIVE_ALGO_DEFAULTS`], then the session's
-/// `[algo]` overrides (what [`build_algorithm`] builds, and what the session file next to the
-/// results records).
+/// The `[algo]` key naming a session's algorithm (H-DSAC without it); the other keys are
+/// that algorithm's config overrides.
+pub const ALGO_NAME_KEY: &str = "name";
+
+/// The algorithm a session file names (`[algo] name`, e.g. `"pvp"`), H-DSAC without a name.
 ///
 /// # Errors
-/// Unknown override keys or values of the wrong type.
-pub fn fresh_algo_config(cfg: &SessionConfig) -> Result<serde_json::Value, OnlineError> {
-    let mut merged: serde_json::Map<String, serde_json::Value> = LIVE_ALGO_DEFAULTS
-        .iter()
-        .map(|&(k, v)| (k.to_owned(), serde_json::json!(v)))
-        .collect();
-    merged.extend(cfg.algo.clone());
-    let overrides = serde_json::Value::Object(merged);
-    Ok(registry::resolve_config(AlgoKind::Hdsac, Some(&overrides))?)
+/// A name that is not a string or names no algorithm.
+pub fn session_algo_kind(cfg: &SessionConfig) -> Result<AlgoKind, OnlineError> {
+    match cfg.algo.get(ALGO_NAME_KEY) {
+        None => Ok(AlgoKind::Hdsac),
+        Some(serde_json::Value::String(s)) => Ok(s.parse()?),
+        Some(other) => Err(OnlineError::Config(format!(
+            "[algo] {ALGO_NAME_KEY} = {other}: must be the name of an algorithm ({})",
+            AlgoKind::ALL.map(AlgoKind::name).join(", ")
+        ))),
+    }
 }
 
-/// A fresh H-DSAC of `dims` with [`fresh_algo_config`].
+/// The full config of a fresh session's algorithm ([`session_algo_kind`]): for H-DSAC
+/// [`LIVE_ALGO_DEFAULTS`] first, then the session's `[algo]` overrides (what
+/// [`build_algorithm`] builds, and what the session file next to the results records).
 ///
 /// # Errors
-/// Unknown override keys or values of the wrong type.
+/// An unknown algorithm, unknown override keys or values of the wrong type.
+pub fn fresh_algo_config(cfg: &SessionConfig) -> Result<serde_json::Value, OnlineError> {
+    let kind = session_algo_kind(cfg)?;
+    let mut merged: serde_json::Map<String, serde_json::Value> = if kind == AlgoKind::Hdsac {
+        LIVE_ALGO_DEFAULTS
+            .iter()
+            .map(|&(k, v)| (k.to_owned(), serde_json::json!(v)))
+            .collect()
+    } else {
+        serde_json::Map::new()
+    };
+    merged.extend(
+        cfg.algo
+            .iter()
+            .filter(|(k, _)| k.as_str() != ALGO_NAME_KEY)
+            .map(|(k, v)| (k.clone(), v.clone())),
+    );
+    let overrides = serde_json::Value::Object(merged);
+    Ok(registry::resolve_config(kind, Some(&overrides))?)
+}
+
+/// A fresh algorithm of `dims`: [`session_algo_kind`] with [`fresh_algo_config`].
+///
+/// # Errors
+/// An unknown algorithm, unknown override keys or values of the wrong type.
 pub fn build_algorithm(
     cfg: &SessionConfig,
     dims: Dims,
 ) -> Result<Box<dyn Algorithm + Send>, OnlineError> {
     let config = fresh_algo_config(cfg)?;
-    Ok(registry::build(AlgoKind::Hdsac, dims, &config)?)
+    Ok(registry::build(session_algo_kind(cfg)?, dims, &config)?)
 }
 
 /// A second instance with the same config and weights (an actor's own copy).

@@ -10,10 +10,10 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use hdsac_online::config::ActorPlacement;
-use hdsac_online::run_dir::{OnlineRun, RunOptions, SessionRun, read_config};
+use hdsac_online::run_dir::{HumanChoice, OnlineRun, RunOptions, SessionRun, read_config};
 use hdsac_online::vehicle::VehicleReport;
 use hdsac_online::{SessionAlgo, run_session};
-use hdsac_train::Preset;
+use hdsac_train::{AlgoKind, Preset};
 
 use super::metadrive::VehicleKind;
 use crate::online_figures::Figures;
@@ -99,9 +99,49 @@ pub struct OnlineArgs {
     /// the session file's other `[algo]` keys still apply on top. Recorded in config.toml.
     #[arg(long, value_parser = parse_preset, conflicts_with_all = ["init", "resume"])]
     pub preset: Option<Preset>,
+    /// The algorithm that learns live (sets `[algo] name`; the session file's other `[algo]`
+    /// keys are its config overrides): `hdsac` (default), the human-in-the-loop baselines
+    /// `pvp` (proxy values on the human and novice actions, TD3 critic), `hg-dagger`
+    /// (imitates the human's rows; the policy drives between takeovers), `iwr`
+    /// (intervention-weighted regression), `bc`, or with `--human none` the RL baselines
+    /// `sac`, `dsac` on the environment's reward. Recorded in config.toml.
+    #[arg(long, value_parser = parse_algo, conflicts_with_all = ["init", "resume"])]
+    pub algo: Option<AlgoKind>,
+    /// Who supervises: `none` (the policy drives alone, for the RL baselines), `simulated`
+    /// (the simulated human of `[human.expert]`/`[human.takeover]`), `input` (a person at
+    /// `hdsac human`). Default: the session file's `[human]` (the simulated human).
+    #[arg(long, value_enum)]
+    pub human: Option<HumanArg>,
     /// Print the summary as one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--algo NAME`.
+///
+/// # Errors
+/// A name that is no algorithm (the message lists them).
+pub fn parse_algo(s: &str) -> Result<AlgoKind, String> {
+    s.parse()
+        .map_err(|e: hdsac_train::RegistryError| e.to_string())
+}
+
+/// `--human`: who supervises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum HumanArg {
+    None,
+    Simulated,
+    Input,
+}
+
+impl From<HumanArg> for HumanChoice {
+    fn from(h: HumanArg) -> Self {
+        match h {
+            HumanArg::None => Self::None,
+            HumanArg::Simulated => Self::Simulated,
+            HumanArg::Input => Self::Input,
+        }
+    }
 }
 
 /// `--preset NAME`.
@@ -149,6 +189,8 @@ impl OnlineArgs {
             listen: self.listen.clone(),
             actor: self.actor.map(Into::into),
             preset: self.preset,
+            algo: self.algo,
+            human: self.human.map(Into::into),
             program: None,
         }
     }

@@ -148,6 +148,12 @@ pub trait Algorithm {
     fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]);
     /// How the `policy.*` tensors map an observation to an action.
     fn policy_spec(&self) -> PolicySpec;
+    /// Whether the policy drives by sampling while it learns live (its exploration); `false`:
+    /// it drives with its mean, as HG-DAgger's and IWR's novice does (a policy fitted to the
+    /// mean alone, BC's MSE, has an untrained spread). Default: samples.
+    fn samples_live(&self) -> bool {
+        true
+    }
     /// Convenience form of [`Algorithm::act_into`].
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Vec<f32> {
         let mut a = vec![0.0; self.dims().action];

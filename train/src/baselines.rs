@@ -415,6 +415,9 @@ impl Algorithm for Sac {
     fn policy_spec(&self) -> PolicySpec {
         self.head.policy_spec(self.cfg.activation)
     }
+    fn q_values(&mut self, obs: &[f32], act: &[f32], rows: usize) -> Option<Vec<f32>> {
+        Some(q_forward(&mut self.q[0], obs, act, self.dims, rows).to_vec())
+    }
     fn steps(&self) -> u64 {
         self.steps
     }
@@ -742,6 +745,9 @@ impl Algorithm for Pvp {
             obs_pool: None,
         }
     }
+    fn q_values(&mut self, obs: &[f32], act: &[f32], rows: usize) -> Option<Vec<f32>> {
+        Some(q_forward(&mut self.q[0], obs, act, self.dims, rows).to_vec())
+    }
     fn steps(&self) -> u64 {
         self.steps
     }
@@ -1026,6 +1032,9 @@ impl Algorithm for Bc {
     }
     fn policy_spec(&self) -> PolicySpec {
         self.head.policy_spec(self.cfg.activation)
+    }
+    fn samples_live(&self) -> bool {
+        self.cfg.loss == BcLoss::Nll
     }
     fn steps(&self) -> u64 {
         self.steps
