@@ -9,6 +9,11 @@
 //! it into place, so a writer killed at any point leaves the previous version readable
 //! ([`recover`] finishes or undoes an interrupted swap).
 //!
+//! A recording of any size is written without holding its rows: [`Staging::part`] encodes
+//! rows as they come, row group by row group (on its own thread if asked), into a part file
+//! in a staging directory beside the table, and [`commit_staged`] renames the finished parts
+//! into the new version under the lock, like any other change.
+//!
 //! Writers take an exclusive advisory lock ([`TableLock`], a `flock` on `.<table>.lock`
 //! beside the table: the table directory itself is replaced whole by every change, so a lock
 //! file inside it would not outlive one) from reading the old version to the swap, so two
@@ -19,6 +24,9 @@ use std::fs::{self, File};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::thread::JoinHandle;
 
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Int64Type, UInt32Type, UInt64Type};
@@ -33,7 +41,7 @@ use hdsac_schemas::{FormatVersion, TABLE_FORMAT_VERSION, replay_table_schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::{ArrowSchemaConverter, ArrowWriter};
 use parquet::basic::{Compression, Encoding, ZstdLevel};
-use parquet::file::properties::WriterProperties;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
 use crate::transitions::{ColumnsError, Dims, TransitionColumns};
@@ -42,6 +50,12 @@ pub const INFO_FILE: &str = "meta/info.json";
 pub const DATA_DIR: &str = "data";
 /// Rows per Parquet row group.
 pub const ROW_GROUP_ROWS: usize = 65_536;
+/// Rows handed to the Parquet encoder at a time: a row group is encoded from several such
+/// batches, so that the encoder's working buffers (levels, gathered values) stay a few MB and
+/// are reused rather than mapped fresh for every row group.
+pub const WRITE_BATCH_ROWS: usize = 8_192;
+/// Batches of rows waiting for a part's encoder thread ([`Staging::part`]).
+const WRITE_QUEUE: usize = 2;
 
 /// Where one recording's rows came from.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -160,6 +174,8 @@ pub enum TableError {
     /// [`WriteMode::Create`] found a table already there (another writer made it first).
     #[error("{0} already holds a replay table")]
     Exists(PathBuf),
+    #[error("{0}: the Parquet encoder thread panicked")]
+    EncoderPanicked(PathBuf),
 }
 
 /// How long a writer tries for a busy lock before it says that it waits
@@ -427,13 +443,46 @@ pub fn write_table_with(
     on_wait: &mut dyn FnMut(&Path),
 ) -> Result<AppendOutcome, TableError> {
     let _lock = TableLock::exclusive(dir, on_wait)?;
-    write_locked(dir, dims, recordings, mode, None)
+    write_locked(dir, dims, &in_memory(recordings), mode, None)
+}
+
+/// Where a new recording's rows are: in memory, or in a staged part file.
+#[derive(Clone, Copy, Debug)]
+enum Rows<'a> {
+    Memory(&'a TransitionColumns),
+    Staged(Option<&'a StagedPart>),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Adding<'a> {
+    provenance: &'a RecordingProvenance,
+    rows: Rows<'a>,
+}
+
+fn in_memory<'a>(recordings: &'a [NewRecording<'a>]) -> Vec<Adding<'a>> {
+    recordings
+        .iter()
+        .map(|r| Adding {
+            provenance: r.provenance,
+            rows: Rows::Memory(r.columns),
+        })
+        .collect()
+}
+
+fn staged(recordings: &[StagedRecording]) -> Vec<Adding<'_>> {
+    recordings
+        .iter()
+        .map(|r| Adding {
+            provenance: &r.provenance,
+            rows: Rows::Staged(r.part.as_ref()),
+        })
+        .collect()
 }
 
 fn write_locked(
     dir: &Path,
     dims: Dims,
-    recordings: &[NewRecording<'_>],
+    recordings: &[Adding<'_>],
     mode: WriteMode,
     fail: Option<FailPoint>,
 ) -> Result<AppendOutcome, TableError> {
@@ -472,14 +521,55 @@ pub fn append_table_failing_at(
     fail: Option<FailPoint>,
 ) -> Result<AppendOutcome, TableError> {
     let _lock = TableLock::exclusive(dir, &mut |_| {})?;
-    write_locked(dir, dims, recordings, WriteMode::Append, fail)
+    write_locked(dir, dims, &in_memory(recordings), WriteMode::Append, fail)
+}
+
+/// One recording for [`commit_staged`]: its provenance and its rows' staged part (`None`
+/// when it has no rows).
+#[derive(Debug)]
+pub struct StagedRecording {
+    pub provenance: RecordingProvenance,
+    pub part: Option<StagedPart>,
+}
+
+/// Commits recordings whose rows were written to staged parts ([`Staging::part`]) into the
+/// table at `dir` as `mode` says, exactly as [`write_table_with`] commits rows in memory:
+/// under the table's exclusive lock, the old version read under it, the new version built
+/// beside the table and renamed into place (each staged part becomes one part of the table,
+/// moved, not copied). Recordings the table already has are skipped; their staged parts are
+/// left to the staging directory, removed with it.
+///
+/// # Errors
+/// See [`TableError`]; [`TableError::DimsMismatch`] for a part of other dims than `dims`,
+/// [`TableError::Exists`] for [`WriteMode::Create`] over a table.
+pub fn commit_staged(
+    dir: &Path,
+    dims: Dims,
+    recordings: &[StagedRecording],
+    mode: WriteMode,
+    on_wait: &mut dyn FnMut(&Path),
+) -> Result<AppendOutcome, TableError> {
+    commit_staged_failing_at(dir, dims, recordings, mode, on_wait, None)
+}
+
+fn commit_staged_failing_at(
+    dir: &Path,
+    dims: Dims,
+    recordings: &[StagedRecording],
+    mode: WriteMode,
+    on_wait: &mut dyn FnMut(&Path),
+    fail: Option<FailPoint>,
+) -> Result<AppendOutcome, TableError> {
+    let _lock = TableLock::exclusive(dir, on_wait)?;
+    remove_stale_staging(dir);
+    write_locked(dir, dims, &staged(recordings), mode, fail)
 }
 
 fn commit(
     dir: &Path,
     dims: Dims,
     old: Option<TableInfo>,
-    recordings: &[NewRecording<'_>],
+    recordings: &[Adding<'_>],
     fail: Option<FailPoint>,
 ) -> Result<AppendOutcome, TableError> {
     let mut info = old.clone().unwrap_or(TableInfo {
@@ -498,21 +588,38 @@ fn commit(
     let mut added = Vec::new();
     let mut skipped = Vec::new();
     let mut rows = TransitionColumns::new(dims);
+    let mut parts = Vec::new();
     for r in recordings {
         let hash = &r.provenance.blake3;
         if info.has_recording(hash) {
             skipped.push(hash.clone());
             continue;
         }
-        r.columns.validate()?;
-        rows.extend_from(r.columns)
-            .map_err(|_| TableError::DimsMismatch {
-                table: dims,
-                rows: r.columns.dims(),
-            })?;
+        let (n, human) = match r.rows {
+            Rows::Memory(columns) => {
+                columns.validate()?;
+                rows.extend_from(columns)
+                    .map_err(|_| TableError::DimsMismatch {
+                        table: dims,
+                        rows: columns.dims(),
+                    })?;
+                (columns.len() as u64, columns.human_rows() as u64)
+            }
+            Rows::Staged(None) => (0, 0),
+            Rows::Staged(Some(part)) => {
+                if part.dims != dims {
+                    return Err(TableError::DimsMismatch {
+                        table: dims,
+                        rows: part.dims,
+                    });
+                }
+                parts.push(part);
+                (part.rows, part.human_rows)
+            }
+        };
         info.recordings.push(r.provenance.clone());
-        info.counts.transitions += r.columns.len() as u64;
-        info.counts.human_transitions += r.columns.human_rows() as u64;
+        info.counts.transitions += n;
+        info.counts.human_transitions += human;
         info.counts.episodes += r.provenance.episodes;
         info.counts.successes += r.provenance.successes;
         info.counts.recordings += 1;
@@ -534,7 +641,7 @@ fn commit(
     if tmp.exists() {
         fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let result = build_version(dir, &tmp, &mut info, &rows, old.is_some(), fail)
+    let result = build_version(dir, &tmp, &mut info, &rows, &parts, old.is_some(), fail)
         .and_then(|()| swap(dir, &tmp, fail));
     if result.is_err() && fail != Some(FailPoint::AfterOldMovedAside) {
         // Best effort: the error being returned matters more than a leftover temp dir.
@@ -553,6 +660,7 @@ fn build_version(
     tmp: &Path,
     info: &mut TableInfo,
     rows: &TransitionColumns,
+    staged: &[&StagedPart],
     has_old: bool,
     fail: Option<FailPoint>,
 ) -> Result<(), TableError> {
@@ -578,6 +686,16 @@ fn build_version(
         info.parts.push(PartInfo {
             file,
             rows: rows.len() as u64,
+        });
+    }
+    for part in staged.iter().filter(|p| p.rows > 0) {
+        // Written and synced beside the table (same file system): moved, not copied.
+        let file = format!("part-{:05}.parquet", info.parts.len());
+        let to = data.join(&file);
+        fs::rename(&part.path, &to).map_err(io_err(&part.path))?;
+        info.parts.push(PartInfo {
+            file,
+            rows: part.rows,
         });
     }
     let info_path = tmp.join(INFO_FILE);
@@ -627,6 +745,14 @@ fn writer_properties(schema: &arrow_schema::Schema) -> Result<WriterProperties, 
     for column in descr.columns() {
         let path = column.path().clone();
         let top = path.parts().first().map(String::as_str).unwrap_or_default();
+        if col::FLOAT_LISTS.contains(&top) {
+            // Min/max of a page of observation entries prunes nothing a reader asks for and
+            // costs a pass over every value.
+            props = props.set_column_statistics_enabled(
+                ColumnPath::new(path.parts().to_vec()),
+                EnabledStatistics::None,
+            );
+        }
         if col::FLOAT_LISTS.contains(&top) || top == col::REWARD || top == col::COST {
             props = props
                 .set_column_encoding(
@@ -694,31 +820,438 @@ fn batch(
 /// [`TableError::Parquet`], [`TableError::Arrow`], [`TableError::Io`].
 pub fn write_part(path: &Path, rows: &TransitionColumns) -> Result<(), TableError> {
     rows.validate()?;
-    let schema = Arc::new(replay_table_schema(rows.obs_dim, rows.action_dim));
-    let props = writer_properties(&schema)?;
-    let pq = |source| TableError::Parquet {
+    let mut encoder = Encoder::create(path, rows.dims())?;
+    encoder.write_borrowed(rows)?;
+    encoder.finish()
+}
+
+fn pq_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> TableError + '_ {
+    move |source| TableError::Parquet {
         path: path.to_owned(),
         source,
-    };
-    let file = File::create(path).map_err(io_err(path))?;
-    let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq)?;
-    let n = rows.len();
-    let mut a = 0;
-    while a < n {
-        let b = (a + ROW_GROUP_ROWS).min(n);
-        let rb = batch(&schema, rows, a, b).map_err(|source| TableError::Arrow {
-            path: path.to_owned(),
-            source,
-        })?;
-        w.write(&rb).map_err(pq)?;
-        a = b;
     }
-    let file = w.into_inner().map_err(pq)?;
-    file.sync_all().map_err(io_err(path))?;
-    Ok(())
+}
+
+fn arrow_err(path: &Path) -> impl FnOnce(arrow_schema::ArrowError) -> TableError + '_ {
+    move |source| TableError::Arrow {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// The Parquet writer of one part file.
+struct Encoder {
+    writer: ArrowWriter<File>,
+    schema: SchemaRef,
+    path: PathBuf,
+}
+
+impl Encoder {
+    fn create(path: &Path, dims: Dims) -> Result<Self, TableError> {
+        let schema = Arc::new(replay_table_schema(dims.obs, dims.action));
+        let props = writer_properties(&schema)?;
+        let file = File::create(path).map_err(io_err(path))?;
+        let writer =
+            ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq_err(path))?;
+        Ok(Self {
+            writer,
+            schema,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Rows it may keep: their vectors become the Arrow arrays without a copy.
+    fn write_owned(&mut self, rows: TransitionColumns) -> Result<(), TableError> {
+        let rb = owned_batch(&self.schema, rows).map_err(arrow_err(&self.path))?;
+        let n = rb.num_rows();
+        let mut a = 0;
+        while a < n {
+            let k = WRITE_BATCH_ROWS.min(n - a);
+            self.writer
+                .write(&rb.slice(a, k))
+                .map_err(pq_err(&self.path))?;
+            a += k;
+        }
+        Ok(())
+    }
+
+    /// Rows it borrows: copied a batch at a time.
+    fn write_borrowed(&mut self, rows: &TransitionColumns) -> Result<(), TableError> {
+        let n = rows.len();
+        let mut a = 0;
+        while a < n {
+            let b = (a + WRITE_BATCH_ROWS).min(n);
+            let rb = batch(&self.schema, rows, a, b).map_err(arrow_err(&self.path))?;
+            self.writer.write(&rb).map_err(pq_err(&self.path))?;
+            a = b;
+        }
+        Ok(())
+    }
+
+    /// Writes the last row group and the footer, and syncs the file.
+    fn finish(self) -> Result<(), TableError> {
+        let file = self.writer.into_inner().map_err(pq_err(&self.path))?;
+        file.sync_all().map_err(io_err(&self.path))
+    }
+}
+
+fn f32_list_owned(
+    values: Vec<f32>,
+    size: usize,
+    nulls: Option<NullBuffer>,
+) -> Result<ArrayRef, arrow_schema::ArrowError> {
+    let field = Arc::new(Field::new(LIST_ITEM, DataType::Float32, false));
+    let size = i32::try_from(size)
+        .map_err(|_| arrow_schema::ArrowError::InvalidArgumentError("list size".into()))?;
+    Ok(Arc::new(FixedSizeListArray::try_new(
+        field,
+        size,
+        Arc::new(Float32Array::from(values)),
+        nulls,
+    )?))
+}
+
+/// `c` as one record batch, its numeric vectors moved into the arrays.
+fn owned_batch(
+    schema: &SchemaRef,
+    c: TransitionColumns,
+) -> Result<RecordBatch, arrow_schema::ArrowError> {
+    let (o, k) = (c.obs_dim, c.action_dim);
+    let arrays: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from(c.episode_id)),
+        Arc::new(UInt32Array::from(c.step)),
+        Arc::new(Int64Array::from(c.stamp_ns)),
+        Arc::new(StringArray::from_iter_values(&c.vehicle_id)),
+        Arc::new(StringArray::from_iter_values(&c.source)),
+        f32_list_owned(c.obs, o, None)?,
+        f32_list_owned(c.next_obs, o, None)?,
+        f32_list_owned(c.action_novice, k, None)?,
+        f32_list_owned(c.action_human, k, Some(NullBuffer::from(c.has_human)))?,
+        f32_list_owned(c.action_behavior, k, None)?,
+        Arc::new(BooleanArray::from(c.takeover)),
+        Arc::new(BooleanArray::from(c.takeover_start)),
+        Arc::new(Float32Array::from(c.reward)),
+        Arc::new(Float32Array::from(c.cost)),
+        Arc::new(BooleanArray::from(c.terminated)),
+        Arc::new(BooleanArray::from(c.truncated)),
+        Arc::new(UInt64Array::from(c.policy_version)),
+    ];
+    RecordBatch::try_new(schema.clone(), arrays)
+}
+
+/// Where one writer builds new parts before [`commit_staged`] takes them into the table: a
+/// directory beside the table, `.<table>.staging-<pid>-<n>` (on the table's file system, so
+/// that the commit renames the parts rather than copying them), removed when dropped. A writer
+/// killed mid-write leaves it behind and the table untouched; a later commit removes it once
+/// its process is gone (Linux).
+#[derive(Debug)]
+pub struct Staging {
+    dir: PathBuf,
+    next: AtomicUsize,
+}
+
+impl Staging {
+    /// A new staging directory for the table at `table` (its parent is created if needed).
+    ///
+    /// # Errors
+    /// [`TableError::Io`] when the directory cannot be made.
+    pub fn new(table: &Path) -> Result<Self, TableError> {
+        static SEQ: AtomicUsize = AtomicUsize::new(0);
+        if let Some(parent) = table.parent().filter(|p| !p.as_os_str().is_empty()) {
+            fs::create_dir_all(parent).map_err(io_err(parent))?;
+        }
+        let n = SEQ.fetch_add(1, Ordering::Relaxed);
+        let dir = sibling(table, &format!("staging-{}-{n}", std::process::id()));
+        if dir.exists() {
+            // Left by an earlier process of the same id.
+            fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+        }
+        fs::create_dir(&dir).map_err(io_err(&dir))?;
+        Ok(Self {
+            dir,
+            next: AtomicUsize::new(0),
+        })
+    }
+
+    /// The staging directory.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// A new part for rows of `dims`, encoded on a thread of its own (`threaded`: the caller
+    /// only hands rows over, through a queue of [`WRITE_QUEUE`] batches) or in the caller's.
+    ///
+    /// # Errors
+    /// [`TableError::Io`], [`TableError::Parquet`] when the file cannot be started.
+    pub fn part(&self, dims: Dims, threaded: bool) -> Result<PartWriter, TableError> {
+        let n = self.next.fetch_add(1, Ordering::Relaxed);
+        PartWriter::create(&self.dir.join(format!("part-{n}.parquet")), dims, threaded)
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        // Committed parts were moved out; what is left is not needed by anyone.
+        let _ = fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Staging directories of writers that are gone (killed mid-write): on Linux, those whose
+/// process id no longer runs. Elsewhere they are left.
+fn remove_stale_staging(dir: &Path) {
+    if !cfg!(target_os = "linux") || !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Some(name) = dir.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        return;
+    };
+    let prefix = format!(".{name}.staging-");
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let Ok(entries) = fs::read_dir(parent) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let file_name = e.file_name();
+        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else {
+            continue;
+        };
+        let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists() {
+            let _ = fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+enum ToEncoder {
+    Rows(Box<TransitionColumns>),
+    Finish,
+}
+
+enum Sink {
+    Here(Box<Encoder>),
+    Thread {
+        queue: Option<SyncSender<ToEncoder>>,
+        encoder: Option<JoinHandle<Result<(), TableError>>>,
+    },
+}
+
+/// A new part written row group by row group as rows arrive ([`Staging::part`]): memory
+/// holds the row group being encoded, not the part. [`PartWriter::finish`] completes and
+/// syncs it for [`commit_staged`]; dropped unfinished, it is abandoned (the staging
+/// directory goes with it).
+pub struct PartWriter {
+    path: PathBuf,
+    dims: Dims,
+    rows: u64,
+    human_rows: u64,
+    sink: Option<Sink>,
+}
+
+impl std::fmt::Debug for PartWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PartWriter")
+            .field("path", &self.path)
+            .field("dims", &self.dims)
+            .field("rows", &self.rows)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PartWriter {
+    fn create(path: &Path, dims: Dims, threaded: bool) -> Result<Self, TableError> {
+        let mut encoder = Encoder::create(path, dims)?;
+        let sink = if threaded {
+            let (queue, rx) = sync_channel::<ToEncoder>(WRITE_QUEUE);
+            let handle = std::thread::Builder::new()
+                .name("parquet-encode".into())
+                .spawn(move || {
+                    for message in rx {
+                        match message {
+                            ToEncoder::Rows(rows) => encoder.write_owned(*rows)?,
+                            ToEncoder::Finish => return encoder.finish(),
+                        }
+                    }
+                    // The writer was dropped unfinished: the part is abandoned.
+                    Ok(())
+                })
+                .map_err(io_err(path))?;
+            Sink::Thread {
+                queue: Some(queue),
+                encoder: Some(handle),
+            }
+        } else {
+            Sink::Here(Box::new(encoder))
+        };
+        Ok(Self {
+            path: path.to_owned(),
+            dims,
+            rows: 0,
+            human_rows: 0,
+            sink: Some(sink),
+        })
+    }
+
+    /// Rows written so far.
+    #[must_use]
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Adds `rows` (of the part's dims) to the part.
+    ///
+    /// # Errors
+    /// [`TableError::DimsMismatch`], [`TableError::Ragged`], or the encoder's error (from its
+    /// thread: the first one it met).
+    pub fn push(&mut self, rows: TransitionColumns) -> Result<(), TableError> {
+        if rows.dims() != self.dims {
+            return Err(TableError::DimsMismatch {
+                table: self.dims,
+                rows: rows.dims(),
+            });
+        }
+        rows.validate()?;
+        if rows.is_empty() {
+            return Ok(());
+        }
+        self.rows += rows.len() as u64;
+        self.human_rows += rows.human_rows() as u64;
+        match &mut self.sink {
+            Some(Sink::Here(encoder)) => encoder.write_owned(rows),
+            Some(Sink::Thread { queue, .. }) => {
+                if queue
+                    .as_ref()
+                    .is_some_and(|q| q.send(ToEncoder::Rows(Box::new(rows))).is_ok())
+                {
+                    return Ok(());
+                }
+                // The encoder stopped early: its error says why.
+                self.join()
+                    .and(Err(TableError::EncoderPanicked(self.path.clone())))
+            }
+            None => Err(TableError::EncoderPanicked(self.path.clone())),
+        }
+    }
+
+    /// Waits for the encoder thread (its queue closed first), with its result.
+    fn join(&mut self) -> Result<(), TableError> {
+        let Some(Sink::Thread { queue, encoder }) = &mut self.sink else {
+            return Ok(());
+        };
+        drop(queue.take());
+        match encoder.take().map(JoinHandle::join) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e),
+            Some(Err(_)) => Err(TableError::EncoderPanicked(self.path.clone())),
+        }
+    }
+
+    /// Writes the part's last row group and footer and syncs it.
+    ///
+    /// # Errors
+    /// The encoder's error.
+    pub fn finish(mut self) -> Result<StagedPart, TableError> {
+        match self.sink.take() {
+            Some(Sink::Here(encoder)) => encoder.finish()?,
+            Some(Sink::Thread { queue, encoder }) => {
+                let sent = queue
+                    .as_ref()
+                    .is_some_and(|q| q.send(ToEncoder::Finish).is_ok());
+                self.sink = Some(Sink::Thread { queue, encoder });
+                self.join()?;
+                if !sent {
+                    return Err(TableError::EncoderPanicked(self.path.clone()));
+                }
+            }
+            None => return Err(TableError::EncoderPanicked(self.path.clone())),
+        }
+        Ok(StagedPart {
+            path: self.path.clone(),
+            dims: self.dims,
+            rows: self.rows,
+            human_rows: self.human_rows,
+        })
+    }
+}
+
+impl Drop for PartWriter {
+    fn drop(&mut self) {
+        // An abandoned part: the encoder thread stops at the closed queue.
+        let _ = self.join();
+    }
+}
+
+/// A finished part in a [`Staging`] directory, waiting for [`commit_staged`].
+#[derive(Debug, PartialEq, Eq)]
+pub struct StagedPart {
+    path: PathBuf,
+    dims: Dims,
+    rows: u64,
+    human_rows: u64,
+}
+
+impl StagedPart {
+    #[must_use]
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    #[must_use]
+    pub fn human_rows(&self) -> u64 {
+        self.human_rows
+    }
+
+    #[must_use]
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    /// The part file (in its staging directory until committed).
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
 }
 
 fn read_part(path: &Path, dims: Dims, out: &mut TransitionColumns) -> Result<(), TableError> {
+    read_part_batches(path, dims, &mut |rb| append_batch(path, rb, dims, out))
+}
+
+/// Reads a table one record batch (at most [`ROW_GROUP_ROWS`] rows) at a time, in order,
+/// handing each to `each`: memory holds one batch, not the table. Under the table's shared
+/// lock, as [`read_table`].
+///
+/// # Errors
+/// See [`TableError`]; a part whose schema differs from the contract is refused.
+pub fn for_each_batch(
+    dir: &Path,
+    each: &mut dyn FnMut(TransitionColumns),
+) -> Result<TableInfo, TableError> {
+    let _lock = read_lock(dir, &mut |_| {})?;
+    let info = read_info_unlocked(dir)?;
+    for part in &info.parts {
+        let path = dir.join(DATA_DIR).join(&part.file);
+        read_part_batches(&path, info.dims, &mut |rb| {
+            let mut rows = TransitionColumns::new(info.dims);
+            append_batch(&path, rb, info.dims, &mut rows)?;
+            rows.validate()?;
+            each(rows);
+            Ok(())
+        })?;
+    }
+    Ok(info)
+}
+
+fn read_part_batches(
+    path: &Path,
+    dims: Dims,
+    on_batch: &mut dyn FnMut(&RecordBatch) -> Result<(), TableError>,
+) -> Result<(), TableError> {
     let pq = |source| TableError::Parquet {
         path: path.to_owned(),
         source,
@@ -761,7 +1294,7 @@ fn read_part(path: &Path, dims: Dims, out: &mut TransitionColumns) -> Result<(),
                 ),
             });
         }
-        append_batch(path, &rb, dims, out)?;
+        on_batch(&rb)?;
     }
     Ok(())
 }
@@ -947,6 +1480,7 @@ mod tests {
                     c.dictionary_page_offset().is_none(),
                     "{top} has a dictionary"
                 );
+                assert!(c.statistics().is_none(), "{top} has statistics");
                 checked += 1;
             }
         }
@@ -1057,8 +1591,14 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_millis(100));
             assert!(!writer.is_finished());
             // The holder commits first (as another ingest would), then lets go.
-            write_locked(&dir, a.dims(), &one(&pa, &a), WriteMode::Append, None)
-                .expect("first writer");
+            write_locked(
+                &dir,
+                a.dims(),
+                &in_memory(&one(&pa, &a)),
+                WriteMode::Append,
+                None,
+            )
+            .expect("first writer");
             drop(held);
             let outcome = writer.join().expect("thread").expect("second writer");
             assert_eq!(outcome.info.counts.recordings, 2);
@@ -1125,6 +1665,275 @@ mod tests {
         )
         .expect("write");
         assert_eq!(read_table(&dir).expect("minor ok").1, a);
+    }
+
+    /// `c` pushed to a staged part in pieces of `pieces` rows (cycled).
+    fn stage(
+        staging: &Staging,
+        c: &TransitionColumns,
+        pieces: &[usize],
+        threaded: bool,
+    ) -> StagedPart {
+        let mut w = staging.part(c.dims(), threaded).expect("part");
+        let (mut a, mut i) = (0, 0);
+        while a < c.len() {
+            let b = (a + pieces[i % pieces.len()]).min(c.len());
+            w.push(c.select(|r| (a..b).contains(&r))).expect("push");
+            a = b;
+            i += 1;
+        }
+        assert_eq!(w.rows(), c.len() as u64);
+        w.finish().expect("finish")
+    }
+
+    fn staged_one(p: &RecordingProvenance, part: StagedPart) -> [StagedRecording; 1] {
+        [StagedRecording {
+            provenance: p.clone(),
+            part: Some(part),
+        }]
+    }
+
+    #[test]
+    fn a_staged_part_commits_the_same_table_as_rows_in_memory() {
+        use parquet::file::reader::{FileReader, SerializedFileReader};
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let c = rows(150_000, 1);
+        let p = prov("aa", &c);
+        let memory = tmp.path().join("memory");
+        write_table(&memory, c.dims(), &one(&p, &c)).expect("write");
+        for threaded in [false, true] {
+            let dir = tmp.path().join(format!("staged-{threaded}"));
+            let staging = Staging::new(&dir).expect("staging");
+            let part = stage(&staging, &c, &[10_000, 7, 70_001, 1], threaded);
+            assert_eq!(part.human_rows(), c.human_rows() as u64);
+            let out = commit_staged(
+                &dir,
+                c.dims(),
+                &staged_one(&p, part),
+                WriteMode::Create,
+                &mut |_| {},
+            )
+            .expect("commit");
+            assert_eq!(out.added, vec!["aa".to_owned()]);
+            let (info, back) = read_table(&dir).expect("read");
+            assert_eq!(back, c, "threaded {threaded}");
+            assert_eq!(info, read_info(&memory).expect("info"));
+            // Full row groups however the rows came in.
+            let file = dir.join(DATA_DIR).join(&info.parts[0].file);
+            let r = SerializedFileReader::new(File::open(&file).expect("open")).expect("reader");
+            let groups: Vec<i64> = r
+                .metadata()
+                .row_groups()
+                .iter()
+                .map(|g| g.num_rows())
+                .collect();
+            assert_eq!(groups, [65_536, 65_536, 150_000 - 2 * 65_536]);
+            drop(staging);
+            assert!(!sibling(&dir, "staging").exists());
+            let left: Vec<_> = fs::read_dir(tmp.path())
+                .expect("ls")
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().contains("staging"))
+                .collect();
+            assert!(left.is_empty(), "staging directories left: {left:?}");
+        }
+        // Batch by batch, the rows a whole read gives.
+        let mut batches = TransitionColumns::new(c.dims());
+        let mut n = 0;
+        for_each_batch(&memory, &mut |b| {
+            assert!(b.len() <= ROW_GROUP_ROWS);
+            n += 1;
+            batches.extend_from(&b).expect("dims");
+        })
+        .expect("batches");
+        assert!(n >= 3);
+        assert_eq!(batches, c);
+    }
+
+    #[test]
+    fn a_failed_or_abandoned_staged_write_leaves_the_old_table() {
+        for fail in [
+            Some(FailPoint::AfterNewVersionWritten),
+            Some(FailPoint::AfterOldMovedAside),
+            None,
+        ] {
+            let tmp = tempfile::tempdir().expect("tempdir");
+            let dir = tmp.path().join("t");
+            let (a, b) = (rows(10, 1), rows(20_000, 2));
+            let (pa, pb) = (prov("aa", &a), prov("bb", &b));
+            append_table(&dir, a.dims(), &one(&pa, &a)).expect("first");
+            let staging = Staging::new(&dir).expect("staging");
+            match fail {
+                Some(fail) => {
+                    let part = stage(&staging, &b, &[5000], true);
+                    let err = commit_staged_failing_at(
+                        &dir,
+                        b.dims(),
+                        &staged_one(&pb, part),
+                        WriteMode::Append,
+                        &mut |_| {},
+                        Some(fail),
+                    );
+                    assert!(matches!(err, Err(TableError::Injected(f)) if f == fail));
+                }
+                None => {
+                    // Killed mid-write: rows pushed, never finished nor committed.
+                    let mut w = staging.part(b.dims(), true).expect("part");
+                    w.push(b.clone()).expect("push");
+                    drop(w);
+                }
+            }
+            drop(staging);
+            let (info, back) = read_table(&dir).expect("old table readable");
+            assert_eq!(back, a, "{fail:?}");
+            assert_eq!(info.recordings.len(), 1);
+            // It can simply be run again.
+            let staging = Staging::new(&dir).expect("staging");
+            let part = stage(&staging, &b, &[20_000], false);
+            commit_staged(
+                &dir,
+                b.dims(),
+                &staged_one(&pb, part),
+                WriteMode::Append,
+                &mut |_| {},
+            )
+            .expect("retry");
+            assert_eq!(read_table(&dir).expect("read").1.len(), 20_010);
+        }
+    }
+
+    #[test]
+    fn a_dead_writers_staging_directory_is_removed_by_the_next_commit() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        // Above any pid_max: no such process.
+        let dead = sibling(&dir, "staging-4294967-0");
+        fs::create_dir_all(&dead).expect("mkdir");
+        fs::write(dead.join("part-0.parquet"), b"half a part").expect("write");
+        let alive = sibling(&dir, &format!("staging-{}-999999", std::process::id()));
+        fs::create_dir_all(&alive).expect("mkdir");
+        let a = rows(10, 1);
+        let pa = prov("aa", &a);
+        let staging = Staging::new(&dir).expect("staging");
+        let part = stage(&staging, &a, &[10], false);
+        commit_staged(
+            &dir,
+            a.dims(),
+            &staged_one(&pa, part),
+            WriteMode::Append,
+            &mut |_| {},
+        )
+        .expect("commit");
+        if cfg!(target_os = "linux") {
+            assert!(!dead.exists());
+        }
+        assert!(alive.exists(), "a live process's staging is not touched");
+        assert_eq!(read_table(&dir).expect("read").1, a);
+    }
+
+    #[test]
+    fn staged_commits_skip_known_recordings_and_refuse_other_dims() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        let a = rows(10, 1);
+        let pa = prov("aa", &a);
+        append_table(&dir, a.dims(), &one(&pa, &a)).expect("first");
+        let staging = Staging::new(&dir).expect("staging");
+        let again = commit_staged(
+            &dir,
+            a.dims(),
+            &staged_one(&pa, stage(&staging, &a, &[3], true)),
+            WriteMode::Append,
+            &mut |_| {},
+        )
+        .expect("again");
+        assert!(again.added.is_empty());
+        assert_eq!(again.skipped_duplicates, vec!["aa".to_owned()]);
+        // Rows of other dims: refused, the table as it was.
+        let other = Dims { obs: 4, action: 2 };
+        let mut w = staging.part(other, false).expect("part");
+        let bad = TransitionColumns::new(other);
+        w.push(bad).expect("no rows");
+        assert!(matches!(
+            w.push(a.clone()),
+            Err(TableError::DimsMismatch { .. })
+        ));
+        let c = rows(5, 3).select(|_| true);
+        let mut odd = TransitionColumns::new(other);
+        for i in 0..c.len() {
+            let r = c.row(i).expect("row");
+            let obs = &r.obs[..4];
+            let next = &r.next_obs[..4];
+            odd.push(&TransitionRow {
+                obs,
+                next_obs: next,
+                ..r
+            });
+        }
+        w.push(odd).expect("push");
+        let part = w.finish().expect("finish");
+        let pc = prov("cc", &c);
+        let err = commit_staged(
+            &dir,
+            a.dims(),
+            &staged_one(&pc, part),
+            WriteMode::Append,
+            &mut |_| {},
+        );
+        assert!(
+            matches!(err, Err(TableError::DimsMismatch { .. })),
+            "{err:?}"
+        );
+        let (info, back) = read_table(&dir).expect("read");
+        assert_eq!((info.recordings.len(), &back), (1, &a));
+        // A recording without rows is recorded, with no part.
+        let pe = prov("ee", &TransitionColumns::new(a.dims()));
+        let out = commit_staged(
+            &dir,
+            a.dims(),
+            &[StagedRecording {
+                provenance: pe,
+                part: None,
+            }],
+            WriteMode::Append,
+            &mut |_| {},
+        )
+        .expect("empty");
+        assert_eq!(out.info.recordings.len(), 2);
+        assert_eq!(out.info.parts.len(), 1);
+    }
+
+    #[test]
+    fn concurrent_staged_commits_all_end_up_in_the_table() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("t");
+        let recordings: Vec<(RecordingProvenance, TransitionColumns)> = (0..6)
+            .map(|i| {
+                let c = rows(500 + i, i as u64);
+                (prov(&format!("h{i}"), &c), c)
+            })
+            .collect();
+        std::thread::scope(|s| {
+            for (p, c) in &recordings {
+                let dir = &dir;
+                s.spawn(move || {
+                    let staging = Staging::new(dir).expect("staging");
+                    let part = stage(&staging, c, &[128], true);
+                    commit_staged(
+                        dir,
+                        c.dims(),
+                        &staged_one(p, part),
+                        WriteMode::Append,
+                        &mut |_| {},
+                    )
+                    .expect("commit")
+                });
+            }
+        });
+        let (info, back) = read_table(&dir).expect("read");
+        assert_eq!(info.counts.recordings, 6);
+        assert_eq!(info.parts.len(), 6);
+        assert_eq!(back.len(), (0..6).map(|i| 500 + i).sum::<usize>());
     }
 
     #[test]
