@@ -175,7 +175,11 @@ pub fn plot_fig5(out: &Path, curve: &[CurvePoint], log: &MetricLog) -> Result<()
         ),
         Panel::new("critic loss", "environment step")
             .line("proxy value", s("pv_loss"))
-            .line("TD", s("td_loss")),
+            .line("TD", s("td_loss"))
+            .line("total", s("critic_loss")),
+        Panel::new("policy loss / entropy", "environment step")
+            .line("policy loss", s("policy_loss"))
+            .line("entropy", s("entropy")),
         Panel::new("critic std / temperature", "environment step")
             .line("mean std", s("mean_std"))
             .line("alpha", s("alpha")),
@@ -187,6 +191,11 @@ pub fn plot_fig5(out: &Path, curve: &[CurvePoint], log: &MetricLog) -> Result<()
                 .collect(),
         ),
     ];
+    // A session with no curve of its own (outside vehicles) and a learner without these
+    // figures has nothing to draw: no figure, rather than a failed session.
+    if !panels.iter().any(Panel::has_data) {
+        return Ok(());
+    }
     for ext in ["png", "svg"] {
         plot_panels(
             &out.join(format!("fig5.{ext}")),

@@ -51,7 +51,8 @@ impl Panel {
         self
     }
 
-    fn has_data(&self) -> bool {
+    /// Whether any of its series has a point.
+    pub fn has_data(&self) -> bool {
         self.series.iter().any(|s| !s.points.is_empty())
     }
 }

@@ -755,3 +755,79 @@ fn every_human_in_the_loop_method_and_the_rl_baselines_learn_live() {
     );
     assert!(!dir.path().join("refused").exists());
 }
+
+#[test]
+fn ppo_learns_live_from_rollouts_of_several_vehicles_and_never_from_a_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("ppo.toml");
+    std::fs::write(
+        &session,
+        r#"
+[env]
+horizon = 100
+
+[validation]
+episodes = 0
+
+[algo]
+hidden = [32, 32]
+rollout = 200
+minibatch = 50
+epochs = 2
+"#,
+    )
+    .unwrap();
+    let out = dir.path().join("run");
+    let v = printed_json(&online(
+        &[
+            "--algo",
+            "ppo",
+            "--human",
+            "none",
+            "--workers",
+            "2",
+            "--steps",
+            "640",
+            "--eval-episodes",
+            "1",
+            "--json",
+        ],
+        Some(&session),
+        &out,
+    ));
+    assert_eq!(v["total_steps"], 640, "{v}");
+    assert_eq!(v["human_steps"], 0, "{v}");
+    // Three rollouts of at least 200 rows (rows arrive in bursts, so a rollout may hold a
+    // few more): 2 epochs of at least 4 minibatches each, nothing for the partial fourth.
+    let updates = v["policy_updates"].as_u64().unwrap();
+    assert!((24..=30).contains(&updates), "{updates} updates: {v}");
+    let manifest = read_json(&out.join("checkpoint/manifest.json"));
+    assert_eq!(manifest["algorithm"], "ppo");
+    let full = read_json(&out.join("summary.json"));
+    let vehicles = full["fleet"]["vehicles"].as_array().unwrap();
+    assert_eq!(vehicles.len(), 2, "both workers fed it");
+    assert!(
+        vehicles.iter().all(|w| w["steps"].as_u64().unwrap() > 0),
+        "{vehicles:?}"
+    );
+    assert!(
+        full["learner"]["policy_versions_published"]
+            .as_u64()
+            .unwrap()
+            >= 3
+    );
+
+    // Offline, a table is not its own rollouts: refused with what to do instead.
+    let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["train", "--algo", "ppo", "--steps", "10", "--replay"])
+        .arg(out.join("replay"))
+        .arg("-o")
+        .arg(dir.path().join("offline"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("ppo is on-policy"),
+        "{err}"
+    );
+}

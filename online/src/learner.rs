@@ -146,6 +146,8 @@ struct Learner {
     updates_before: u64,
     metrics: MetricLog,
     snapshots: Vec<PolicySnapshot>,
+    /// An on-policy algorithm's rows since its last rollout was learned (unused otherwise).
+    rollout: TransitionColumns,
 }
 
 /// One message off the wire into `assembler`, as the learner takes it: decoded (and bounded)
@@ -213,7 +215,54 @@ impl Learner {
         }
         self.buffers.extend_from_columns(&cols)?;
         self.live.extend_from(&cols)?;
+        if self.algo.on_policy().is_some() {
+            self.rollout.extend_from(&cols)?;
+        }
         self.report.transitions += cols.len() as u64;
+        Ok(())
+    }
+
+    /// An on-policy algorithm's rollout length (`None`: the algorithm learns from replay
+    /// minibatches at the update ratio).
+    fn rollout_len(&mut self) -> Option<usize> {
+        self.algo.on_policy().map(|p| p.rollout_len())
+    }
+
+    /// Learns the complete rollout (an on-policy algorithm): its gradient steps count as
+    /// updates, the new policy goes out at once (the vehicles' next rows are its own), and a
+    /// snapshot is kept when the steps crossed a multiple of `snapshot_every`.
+    fn learn_rollout(&mut self) -> Result<(), OnlineError> {
+        let rollout =
+            std::mem::replace(&mut self.rollout, TransitionColumns::new(self.algo.dims()));
+        let t = Instant::now();
+        let Some(learner) = self.algo.on_policy() else {
+            return Ok(());
+        };
+        let (m, steps) = learner.learn_rollout(&rollout);
+        self.report.update_seconds += t.elapsed().as_secs_f64();
+        let terms = m.non_finite();
+        if !terms.is_empty() {
+            return Err(hdsac_train::TrainError::NonFinite {
+                step: self.updates,
+                terms,
+            }
+            .into());
+        }
+        let before = self.updates;
+        self.updates += steps;
+        self.metrics.accumulate(&m);
+        self.metrics
+            .close_window(self.transitions_before + self.report.transitions);
+        self.report.last_metrics = m;
+        self.publish()?;
+        let every = self.cfg.snapshot_every;
+        if every > 0 && before / every != self.updates / every {
+            self.snapshots.push(PolicySnapshot {
+                transitions: self.transitions_before + self.report.transitions,
+                updates: self.updates,
+                policy: crate::policy::update_bytes(self.algo.as_ref())?,
+            });
+        }
         Ok(())
     }
 
@@ -227,8 +276,13 @@ impl Learner {
         ((n - warm) as f64 * self.cfg.updates_per_step).floor() as u64
     }
 
-    /// Transitions received whose owed updates are not all done yet.
-    fn lag(&self) -> u64 {
+    /// Transitions received whose owed updates are not all done yet: for an on-policy
+    /// algorithm, a complete rollout not learned yet (the vehicles wait for its policy).
+    fn lag(&mut self) -> u64 {
+        if let Some(len) = self.rollout_len() {
+            let n = self.rollout.len();
+            return if n >= len { n as u64 } else { 0 };
+        }
         let (n, warm, utd) = (
             self.transitions_before + self.report.transitions,
             self.cfg.warmup as u64,
@@ -337,11 +391,19 @@ impl Learner {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            let due = self.due();
-            if self.updates < due {
-                self.report.max_lag_updates = self.report.max_lag_updates.max(due - self.updates);
-                self.update_once()?;
-                continue;
+            if let Some(len) = self.rollout_len() {
+                if self.rollout.len() >= len {
+                    self.learn_rollout()?;
+                    continue;
+                }
+            } else {
+                let due = self.due();
+                if self.updates < due {
+                    self.report.max_lag_updates =
+                        self.report.max_lag_updates.max(due - self.updates);
+                    self.update_once()?;
+                    continue;
+                }
             }
             match self.rx.recv_timeout(POLL) {
                 Ok(r) => self.push(&r),
@@ -356,7 +418,8 @@ impl Learner {
         self.assembler.finish();
         self.absorb()?;
         self.report.updates_live = self.updates - self.updates_before;
-        if self.cfg.catch_up {
+        // An on-policy learner owes nothing for a partial rollout: it is not learned.
+        if self.cfg.catch_up && self.rollout_len().is_none() {
             while self.updates < self.due() {
                 self.update_once()?;
             }
@@ -451,6 +514,7 @@ impl LearnerHandle {
             updates_before: resume.updates_before,
             metrics: MetricLog::new(),
             snapshots: Vec::new(),
+            rollout: TransitionColumns::new(dims),
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

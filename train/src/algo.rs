@@ -154,6 +154,12 @@ pub trait Algorithm {
     fn samples_live(&self) -> bool {
         true
     }
+    /// An algorithm that learns from whole rollouts instead of replay minibatches (PPO):
+    /// the live learner hands it each rollout, and [`crate::train_offline`] refuses it.
+    /// Default: `None`.
+    fn on_policy(&mut self) -> Option<&mut dyn crate::ppo::OnPolicy> {
+        None
+    }
     /// Convenience form of [`Algorithm::act_into`].
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Vec<f32> {
         let mut a = vec![0.0; self.dims().action];

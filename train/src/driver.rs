@@ -8,6 +8,12 @@ use crate::algo::{Algorithm, UpdateMetrics};
 pub enum TrainError {
     #[error(transparent)]
     Buffer(#[from] BufferError),
+    /// An on-policy learner (PPO) learns from rollouts of its own policy, not from a table.
+    #[error(
+        "{algorithm} is on-policy: it learns from rollouts of its own policy, live \
+         (`hdsac online --algo {algorithm} --human none`), not from a replay table"
+    )]
+    OnPolicy { algorithm: &'static str },
     #[error(
         "buffers hold obs {buffer_obs} / action {buffer_action}, the model obs {model_obs} / action {model_action}"
     )]
@@ -61,6 +67,11 @@ pub fn train_offline(
     seed: u64,
     mut on_metrics: impl FnMut(u64, &UpdateMetrics),
 ) -> Result<(), TrainError> {
+    if algo.on_policy().is_some() {
+        return Err(TrainError::OnPolicy {
+            algorithm: algo.name(),
+        });
+    }
     let (bd, md) = (buffers.dims(), algo.dims());
     if bd != md {
         return Err(TrainError::Dims {

@@ -1,4 +1,4 @@
-//! H-DSAC and its baselines, networks, optimisers and checkpoints.
+//! H-DSAC and its baselines (off-policy on the replay buffers, PPO on its own rollouts), networks, optimisers and checkpoints.
 //!
 //! Dense layers are a fused MLP with its own forward/backward on faer matmuls (see [`nn`] for
 //! why not candle); checkpoints are safetensors, the format candle loads.
@@ -14,6 +14,7 @@ pub mod metric_log;
 pub mod nn;
 pub mod obs_pool;
 pub mod policy_file;
+pub mod ppo;
 pub mod registry;
 
 pub use algo::{AlgoState, Algorithm, PolicyHead, PolicySpec, UpdateMetrics};
@@ -21,4 +22,5 @@ pub use baselines::{Bc, BcConfig, BcLoss, BcTarget, Pvp, PvpConfig, Sac, SacConf
 pub use checkpoint::{CheckpointError, Manifest, load_checkpoint, save_checkpoint};
 pub use driver::{TrainError, train_offline};
 pub use hdsac::{Hdsac, HdsacConfig, Preset};
+pub use ppo::{OnPolicy, Ppo, PpoConfig};
 pub use registry::{AlgoKind, RegistryError, build, from_checkpoint, resolve_config};

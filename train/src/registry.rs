@@ -10,6 +10,7 @@ use crate::algo::{Algorithm, ConfigError};
 use crate::baselines::{Bc, BcConfig, Pvp, PvpConfig, Sac, SacConfig};
 use crate::checkpoint::{CheckpointError, Manifest, read_checkpoint};
 use crate::hdsac::{Hdsac, HdsacConfig, Preset};
+use crate::ppo::{Ppo, PpoConfig};
 
 /// Every algorithm this crate implements.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -23,10 +24,11 @@ pub enum AlgoKind {
     Bc,
     HgDagger,
     Iwr,
+    Ppo,
 }
 
 impl AlgoKind {
-    pub const ALL: [Self; 8] = [
+    pub const ALL: [Self; 9] = [
         Self::Hdsac,
         Self::Dsac,
         Self::Sac,
@@ -35,6 +37,7 @@ impl AlgoKind {
         Self::Bc,
         Self::HgDagger,
         Self::Iwr,
+        Self::Ppo,
     ];
 
     /// The name written into checkpoints (equal to [`Algorithm::name`] of what `build` makes).
@@ -49,13 +52,14 @@ impl AlgoKind {
             Self::Bc => "bc",
             Self::HgDagger => "hg_dagger",
             Self::Iwr => "iwr",
+            Self::Ppo => "ppo",
         }
     }
 
     /// Whether the algorithm learns from the environment reward (the others are reward-free).
     #[must_use]
     pub fn uses_reward(self) -> bool {
-        matches!(self, Self::Dsac | Self::Sac | Self::Cql)
+        matches!(self, Self::Dsac | Self::Sac | Self::Cql | Self::Ppo)
     }
 
     /// The default configuration as a JSON object (the paper's / reference defaults).
@@ -70,6 +74,7 @@ impl AlgoKind {
             Self::Bc => serde_json::to_value(BcConfig::default()),
             Self::HgDagger => serde_json::to_value(BcConfig::hg_dagger()),
             Self::Iwr => serde_json::to_value(BcConfig::iwr()),
+            Self::Ppo => serde_json::to_value(PpoConfig::default()),
         };
         v.unwrap_or_default()
     }
@@ -94,7 +99,9 @@ impl FromStr for AlgoKind {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RegistryError {
-    #[error("unknown algorithm {name:?} (known: hdsac, dsac, sac, cql, pvp, bc, hg-dagger, iwr)")]
+    #[error(
+        "unknown algorithm {name:?} (known: hdsac, dsac, sac, cql, pvp, bc, hg-dagger, iwr, ppo)"
+    )]
     UnknownAlgorithm { name: String },
     #[error("unknown {algorithm} config key {key:?} (known: {known})")]
     UnknownKey {
@@ -220,6 +227,11 @@ pub fn build(
             cfg.validate()?;
             Box::new(Bc::new(dims, cfg))
         }
+        AlgoKind::Ppo => {
+            let cfg: PpoConfig = typed(kind, config)?;
+            cfg.validate()?;
+            Box::new(Ppo::new(dims, cfg))
+        }
     })
 }
 
@@ -251,7 +263,7 @@ mod tests {
             assert_eq!(algo.name(), kind.name(), "{kind:?}");
         }
         assert_eq!("HG-DAgger".parse::<AlgoKind>().unwrap(), AlgoKind::HgDagger);
-        assert!("ppo".parse::<AlgoKind>().is_err());
+        assert!("ppo2".parse::<AlgoKind>().is_err());
     }
 
     #[test]
