@@ -30,32 +30,42 @@ use std::thread::JoinHandle;
 
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Int64Type, UInt32Type, UInt64Type};
+use arrow_array::{Array, RecordBatch};
+#[cfg(test)]
 use arrow_array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
-    StringArray, UInt32Array, UInt64Array,
+    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, StringArray, UInt32Array,
+    UInt64Array,
 };
+#[cfg(test)]
 use arrow_buffer::NullBuffer;
+#[cfg(test)]
 use arrow_schema::{DataType, Field, SchemaRef};
-use hdsac_schemas::table::{LIST_ITEM, columns as col};
+#[cfg(test)]
+use hdsac_schemas::table::LIST_ITEM;
+use hdsac_schemas::table::columns as col;
 use hdsac_schemas::{FormatVersion, TABLE_FORMAT_VERSION, replay_table_schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::{ArrowSchemaConverter, ArrowWriter};
+use parquet::arrow::{ArrowSchemaConverter, add_encoded_arrow_schema_to_metadata};
 use parquet::basic::{Compression, Encoding, ZstdLevel};
+use parquet::column::writer::{ColumnWriter, ColumnWriterImpl};
+use parquet::data_type::{ByteArray, FloatType};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::ColumnPath;
 
 use crate::transitions::{ColumnsError, Dims, TransitionColumns};
 
 pub const INFO_FILE: &str = "meta/info.json";
 pub const DATA_DIR: &str = "data";
-/// Rows per Parquet row group.
+/// Rows per Parquet row group. A part's writer holds the rows of one row group before it
+/// encodes them (about 135 MB at 259-float observations), in a buffer reused for the next.
 pub const ROW_GROUP_ROWS: usize = 65_536;
-/// Rows handed to the Parquet encoder at a time: a row group is encoded from several such
-/// batches, so that the encoder's working buffers (levels, gathered values) stay a few MB and
-/// are reused rather than mapped fresh for every row group.
-pub const WRITE_BATCH_ROWS: usize = 8_192;
 /// Batches of rows waiting for a part's encoder thread ([`Staging::part`]).
 const WRITE_QUEUE: usize = 2;
+/// zstd level of every column. -1 compresses the byte-stream-split floats as well as the
+/// default level 1 (157.0 against 156.3 MB for 100k synthetic transitions) in about half the
+/// time; the observation columns are most of the bytes and most of the encode.
+const ZSTD_LEVEL: i32 = -1;
 
 /// Where one recording's rows came from.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -731,8 +741,12 @@ fn swap(dir: &Path, tmp: &Path, fail: Option<FailPoint>) -> Result<(), TableErro
 }
 
 fn writer_properties(schema: &arrow_schema::Schema) -> Result<WriterProperties, TableError> {
+    let level = ZstdLevel::try_new(ZSTD_LEVEL).map_err(|source| TableError::Parquet {
+        path: PathBuf::new(),
+        source,
+    })?;
     let mut props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .set_compression(Compression::ZSTD(level))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS));
     // Per-column settings need the full leaf path (obs.list.item or whatever the converter
     // names it): take it from the Parquet schema itself rather than spelling it out.
@@ -765,6 +779,7 @@ fn writer_properties(schema: &arrow_schema::Schema) -> Result<WriterProperties, 
     Ok(props.build())
 }
 
+#[cfg(test)]
 fn f32_list(
     values: &[f32],
     size: usize,
@@ -781,6 +796,7 @@ fn f32_list(
     )?))
 }
 
+#[cfg(test)]
 fn batch(
     schema: &SchemaRef,
     c: &TransitionColumns,
@@ -817,11 +833,16 @@ fn batch(
 /// Writes `rows` as one Parquet file.
 ///
 /// # Errors
-/// [`TableError::Parquet`], [`TableError::Arrow`], [`TableError::Io`].
+/// [`TableError::Parquet`], [`TableError::Ragged`], [`TableError::Io`].
 pub fn write_part(path: &Path, rows: &TransitionColumns) -> Result<(), TableError> {
     rows.validate()?;
     let mut encoder = Encoder::create(path, rows.dims())?;
-    encoder.write_borrowed(rows)?;
+    let mut a = 0;
+    while a < rows.len() {
+        let b = (a + ROW_GROUP_ROWS).min(rows.len());
+        encoder.write_row_group(rows, a, b)?;
+        a = b;
+    }
     encoder.finish()
 }
 
@@ -832,111 +853,364 @@ fn pq_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> TableErr
     }
 }
 
-fn arrow_err(path: &Path) -> impl FnOnce(arrow_schema::ArrowError) -> TableError + '_ {
-    move |source| TableError::Arrow {
+fn layout_err(path: &Path, what: &str) -> TableError {
+    TableError::Column {
         path: path.to_owned(),
-        source,
+        column: col::OBS,
+        what: format!("Parquet layout: {what}"),
     }
 }
 
-/// The Parquet writer of one part file.
+/// Rows of a list column handed to the column writer at a time: the levels of this many
+/// rows are built once per part and reused.
+const LEVEL_ROWS: usize = 1024;
+
+/// Definition and repetition levels of [`LEVEL_ROWS`] rows of a fixed-size list of `size`
+/// items, every list and item present.
+#[derive(Debug)]
+struct ListLevels {
+    size: usize,
+    def: Vec<i16>,
+    rep: Vec<i16>,
+}
+
+impl ListLevels {
+    fn new(size: usize, max_def: i16) -> Self {
+        if size == 0 {
+            // An empty list: one level per row, "list present, no item".
+            return Self {
+                size,
+                def: vec![max_def - 1; LEVEL_ROWS],
+                rep: vec![0; LEVEL_ROWS],
+            };
+        }
+        let n = LEVEL_ROWS * size;
+        Self {
+            size,
+            def: vec![max_def; n],
+            rep: (0..n).map(|i| i16::from(i % size != 0)).collect(),
+        }
+    }
+
+    fn rows(&self, rows: usize) -> (&[i16], &[i16]) {
+        let n = rows * self.size.max(1);
+        (&self.def[..n], &self.rep[..n])
+    }
+}
+
+/// The Parquet writer of one part file. Each row group is written column by column with
+/// Parquet's column writers, fed from the rows' own vectors (the list columns with levels
+/// built once): the Arrow writer's route (Arrow arrays, levels computed per value, values
+/// gathered by index, every encoded page of the row group held until it ends) cost about as
+/// much CPU again as the encoding itself. The file is the Arrow writer's: same Parquet
+/// schema, same `ARROW:schema` metadata, same encodings and compression.
 struct Encoder {
-    writer: ArrowWriter<File>,
-    schema: SchemaRef,
+    writer: SerializedFileWriter<File>,
     path: PathBuf,
+    /// The row group being filled from small batches; its vectors are reused.
+    pending: TransitionColumns,
+    obs_levels: ListLevels,
+    action_levels: ListLevels,
+    /// Max definition level of the nullable `action_human` list.
+    human_max_def: i16,
+}
+
+impl std::fmt::Debug for Encoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Encoder")
+            .field("path", &self.path)
+            .field("pending", &self.pending.len())
+            .finish_non_exhaustive()
+    }
 }
 
 impl Encoder {
     fn create(path: &Path, dims: Dims) -> Result<Self, TableError> {
-        let schema = Arc::new(replay_table_schema(dims.obs, dims.action));
-        let props = writer_properties(&schema)?;
+        let schema = replay_table_schema(dims.obs, dims.action);
+        let mut props = writer_properties(&schema)?;
+        add_encoded_arrow_schema_to_metadata(&schema, &mut props);
+        let descr = ArrowSchemaConverter::new()
+            .convert(&schema)
+            .map_err(pq_err(path))?;
+        // The column order and levels below assume one leaf per field, lists of one level.
+        let fields: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+        let leaves: Vec<&str> = descr
+            .columns()
+            .iter()
+            .map(|c| c.path().parts().first().map_or("", String::as_str))
+            .collect();
+        if fields != leaves || fields.len() != 17 {
+            return Err(layout_err(path, "one leaf per field expected"));
+        }
+        let mut max_def = [0i16; 17];
+        for (i, c) in descr.columns().iter().enumerate() {
+            max_def[i] = c.max_def_level();
+            let list = col::FLOAT_LISTS.contains(&leaves[i]);
+            let expected = match leaves[i] {
+                col::ACTION_HUMAN => (2, 1),
+                _ if list => (1, 1),
+                _ => (0, 0),
+            };
+            if (c.max_def_level(), c.max_rep_level()) != expected {
+                return Err(layout_err(path, "unexpected levels"));
+            }
+        }
         let file = File::create(path).map_err(io_err(path))?;
-        let writer =
-            ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq_err(path))?;
+        let writer = SerializedFileWriter::new(file, descr.root_schema_ptr(), Arc::new(props))
+            .map_err(pq_err(path))?;
         Ok(Self {
             writer,
-            schema,
             path: path.to_owned(),
+            pending: TransitionColumns::new(dims),
+            obs_levels: ListLevels::new(dims.obs, 1),
+            action_levels: ListLevels::new(dims.action, 1),
+            human_max_def: max_def[8],
         })
     }
 
-    /// Rows it may keep: their vectors become the Arrow arrays without a copy.
-    fn write_owned(&mut self, rows: TransitionColumns) -> Result<(), TableError> {
-        let rb = owned_batch(&self.schema, rows).map_err(arrow_err(&self.path))?;
-        let n = rb.num_rows();
+    /// Adds rows to the part: full row groups of [`ROW_GROUP_ROWS`] are written as they
+    /// fill, the rest waits for more rows or [`Self::finish`].
+    fn push(&mut self, rows: &TransitionColumns) -> Result<(), TableError> {
+        let n = rows.len();
         let mut a = 0;
         while a < n {
-            let k = WRITE_BATCH_ROWS.min(n - a);
-            self.writer
-                .write(&rb.slice(a, k))
-                .map_err(pq_err(&self.path))?;
-            a += k;
+            if self.pending.is_empty() && n - a >= ROW_GROUP_ROWS {
+                // A whole row group in the batch itself: written from it, not copied.
+                self.write_row_group(rows, a, a + ROW_GROUP_ROWS)?;
+                a += ROW_GROUP_ROWS;
+                continue;
+            }
+            let take = (ROW_GROUP_ROWS - self.pending.len()).min(n - a);
+            self.pending.extend_from_range(rows, a..a + take)?;
+            a += take;
+            if self.pending.len() == ROW_GROUP_ROWS {
+                self.flush()?;
+            }
         }
         Ok(())
     }
 
-    /// Rows it borrows: copied a batch at a time.
-    fn write_borrowed(&mut self, rows: &TransitionColumns) -> Result<(), TableError> {
-        let n = rows.len();
-        let mut a = 0;
-        while a < n {
-            let b = (a + WRITE_BATCH_ROWS).min(n);
-            let rb = batch(&self.schema, rows, a, b).map_err(arrow_err(&self.path))?;
-            self.writer.write(&rb).map_err(pq_err(&self.path))?;
-            a = b;
+    fn flush(&mut self) -> Result<(), TableError> {
+        let mut pending = std::mem::take(&mut self.pending);
+        let written = self.write_row_group(&pending, 0, pending.len());
+        pending.clear();
+        self.pending = pending;
+        written
+    }
+
+    /// Rows `a..b` of `c` as one row group.
+    fn write_row_group(
+        &mut self,
+        c: &TransitionColumns,
+        a: usize,
+        b: usize,
+    ) -> Result<(), TableError> {
+        let Self {
+            writer,
+            path,
+            obs_levels,
+            action_levels,
+            human_max_def,
+            ..
+        } = self;
+        let path: &Path = path;
+        let (o, k) = (c.obs_dim, c.action_dim);
+        let rows = b - a;
+        let mut rg = writer.next_row_group().map_err(pq_err(path))?;
+        macro_rules! column {
+            ($variant:ident, |$w:ident| $body:expr) => {{
+                let mut column = rg
+                    .next_column()
+                    .map_err(pq_err(path))?
+                    .ok_or_else(|| layout_err(path, "too few columns"))?;
+                match column.untyped() {
+                    ColumnWriter::$variant($w) => {
+                        $body.map_err(pq_err(path))?;
+                    }
+                    _ => return Err(layout_err(path, "unexpected physical type")),
+                }
+                column.close().map_err(pq_err(path))?;
+            }};
         }
+        // Unsigned integers are stored reinterpreted as signed, as the Arrow writer does.
+        column!(Int64ColumnWriter, |w| w.write_batch(
+            &as_i64(&c.episode_id[a..b]),
+            None,
+            None
+        ));
+        column!(Int32ColumnWriter, |w| w.write_batch(
+            &c.step[a..b]
+                .iter()
+                .map(|&x| x.cast_signed())
+                .collect::<Vec<i32>>(),
+            None,
+            None
+        ));
+        column!(Int64ColumnWriter, |w| w.write_batch(
+            &c.stamp_ns[a..b],
+            None,
+            None
+        ));
+        column!(ByteArrayColumnWriter, |w| w.write_batch(
+            &byte_arrays(&c.vehicle_id[a..b]),
+            None,
+            None
+        ));
+        column!(ByteArrayColumnWriter, |w| w.write_batch(
+            &byte_arrays(&c.source[a..b]),
+            None,
+            None
+        ));
+        column!(FloatColumnWriter, |w| write_list(
+            w,
+            &c.obs[a * o..b * o],
+            rows,
+            obs_levels
+        ));
+        column!(FloatColumnWriter, |w| write_list(
+            w,
+            &c.next_obs[a * o..b * o],
+            rows,
+            obs_levels
+        ));
+        column!(FloatColumnWriter, |w| write_list(
+            w,
+            &c.action_novice[a * k..b * k],
+            rows,
+            action_levels
+        ));
+        column!(FloatColumnWriter, |w| write_nullable_list(
+            w,
+            &c.action_human[a * k..b * k],
+            &c.has_human[a..b],
+            k,
+            *human_max_def
+        ));
+        column!(FloatColumnWriter, |w| write_list(
+            w,
+            &c.action_behavior[a * k..b * k],
+            rows,
+            action_levels
+        ));
+        column!(BoolColumnWriter, |w| w.write_batch(
+            &c.takeover[a..b],
+            None,
+            None
+        ));
+        column!(BoolColumnWriter, |w| w.write_batch(
+            &c.takeover_start[a..b],
+            None,
+            None
+        ));
+        column!(FloatColumnWriter, |w| w.write_batch(
+            &c.reward[a..b],
+            None,
+            None
+        ));
+        column!(FloatColumnWriter, |w| w.write_batch(
+            &c.cost[a..b],
+            None,
+            None
+        ));
+        column!(BoolColumnWriter, |w| w.write_batch(
+            &c.terminated[a..b],
+            None,
+            None
+        ));
+        column!(BoolColumnWriter, |w| w.write_batch(
+            &c.truncated[a..b],
+            None,
+            None
+        ));
+        column!(Int64ColumnWriter, |w| w.write_batch(
+            &as_i64(&c.policy_version[a..b]),
+            None,
+            None
+        ));
+        rg.close().map_err(pq_err(path))?;
         Ok(())
     }
 
     /// Writes the last row group and the footer, and syncs the file.
-    fn finish(self) -> Result<(), TableError> {
-        let file = self.writer.into_inner().map_err(pq_err(&self.path))?;
-        file.sync_all().map_err(io_err(&self.path))
+    fn finish(mut self) -> Result<(), TableError> {
+        if !self.pending.is_empty() {
+            self.flush()?;
+        }
+        let path = self.path.clone();
+        let file = self.writer.into_inner().map_err(pq_err(&path))?;
+        file.sync_all().map_err(io_err(&path))
     }
 }
 
-fn f32_list_owned(
-    values: Vec<f32>,
-    size: usize,
-    nulls: Option<NullBuffer>,
-) -> Result<ArrayRef, arrow_schema::ArrowError> {
-    let field = Arc::new(Field::new(LIST_ITEM, DataType::Float32, false));
-    let size = i32::try_from(size)
-        .map_err(|_| arrow_schema::ArrowError::InvalidArgumentError("list size".into()))?;
-    Ok(Arc::new(FixedSizeListArray::try_new(
-        field,
-        size,
-        Arc::new(Float32Array::from(values)),
-        nulls,
-    )?))
+fn as_i64(v: &[u64]) -> Vec<i64> {
+    v.iter().map(|&x| x.cast_signed()).collect()
 }
 
-/// `c` as one record batch, its numeric vectors moved into the arrays.
-fn owned_batch(
-    schema: &SchemaRef,
-    c: TransitionColumns,
-) -> Result<RecordBatch, arrow_schema::ArrowError> {
-    let (o, k) = (c.obs_dim, c.action_dim);
-    let arrays: Vec<ArrayRef> = vec![
-        Arc::new(UInt64Array::from(c.episode_id)),
-        Arc::new(UInt32Array::from(c.step)),
-        Arc::new(Int64Array::from(c.stamp_ns)),
-        Arc::new(StringArray::from_iter_values(&c.vehicle_id)),
-        Arc::new(StringArray::from_iter_values(&c.source)),
-        f32_list_owned(c.obs, o, None)?,
-        f32_list_owned(c.next_obs, o, None)?,
-        f32_list_owned(c.action_novice, k, None)?,
-        f32_list_owned(c.action_human, k, Some(NullBuffer::from(c.has_human)))?,
-        f32_list_owned(c.action_behavior, k, None)?,
-        Arc::new(BooleanArray::from(c.takeover)),
-        Arc::new(BooleanArray::from(c.takeover_start)),
-        Arc::new(Float32Array::from(c.reward)),
-        Arc::new(Float32Array::from(c.cost)),
-        Arc::new(BooleanArray::from(c.terminated)),
-        Arc::new(BooleanArray::from(c.truncated)),
-        Arc::new(UInt64Array::from(c.policy_version)),
-    ];
-    RecordBatch::try_new(schema.clone(), arrays)
+/// Strings as Parquet byte arrays; a run of equal strings (a vehicle's id, the recording's
+/// name) shares one buffer.
+fn byte_arrays(v: &[String]) -> Vec<ByteArray> {
+    let mut out = Vec::with_capacity(v.len());
+    let mut last: Option<(&str, ByteArray)> = None;
+    for s in v {
+        match &last {
+            Some((l, bytes)) if *l == s.as_str() => out.push(bytes.clone()),
+            _ => {
+                let bytes = ByteArray::from(s.as_str());
+                out.push(bytes.clone());
+                last = Some((s, bytes));
+            }
+        }
+    }
+    out
+}
+
+fn write_list(
+    w: &mut ColumnWriterImpl<'_, FloatType>,
+    values: &[f32],
+    rows: usize,
+    levels: &ListLevels,
+) -> parquet::errors::Result<()> {
+    let mut r = 0;
+    while r < rows {
+        let n = LEVEL_ROWS.min(rows - r);
+        let (def, rep) = levels.rows(n);
+        w.write_batch(
+            &values[r * levels.size..(r + n) * levels.size],
+            Some(def),
+            Some(rep),
+        )?;
+        r += n;
+    }
+    Ok(())
+}
+
+/// A nullable fixed-size list: a missing row is one level ("list null") and no values.
+fn write_nullable_list(
+    w: &mut ColumnWriterImpl<'_, FloatType>,
+    values: &[f32],
+    present: &[bool],
+    size: usize,
+    max_def: i16,
+) -> parquet::errors::Result<()> {
+    let mut def = Vec::with_capacity(present.len() * size.max(1));
+    let mut rep = Vec::with_capacity(def.capacity());
+    let mut items = Vec::with_capacity(values.len());
+    for (i, &p) in present.iter().enumerate() {
+        if !p {
+            def.push(max_def - 2);
+            rep.push(0);
+        } else if size == 0 {
+            def.push(max_def - 1);
+            rep.push(0);
+        } else {
+            def.push(max_def);
+            rep.push(0);
+            def.extend(std::iter::repeat_n(max_def, size - 1));
+            rep.extend(std::iter::repeat_n(1, size - 1));
+            items.extend_from_slice(&values[i * size..(i + 1) * size]);
+        }
+    }
+    w.write_batch(&items, Some(&def), Some(&rep)).map(drop)
 }
 
 /// Where one writer builds new parts before [`commit_staged`] takes them into the table: a
@@ -1073,7 +1347,7 @@ impl PartWriter {
                 .spawn(move || {
                     for message in rx {
                         match message {
-                            ToEncoder::Rows(rows) => encoder.write_owned(*rows)?,
+                            ToEncoder::Rows(rows) => encoder.push(&rows)?,
                             ToEncoder::Finish => return encoder.finish(),
                         }
                     }
@@ -1122,7 +1396,7 @@ impl PartWriter {
         self.rows += rows.len() as u64;
         self.human_rows += rows.human_rows() as u64;
         match &mut self.sink {
-            Some(Sink::Here(encoder)) => encoder.write_owned(rows),
+            Some(Sink::Here(encoder)) => encoder.push(&rows),
             Some(Sink::Thread { queue, .. }) => {
                 if queue
                     .as_ref()
@@ -1485,6 +1759,78 @@ mod tests {
             }
         }
         assert_eq!(checked, 5);
+    }
+
+    /// The Arrow writer's file for `rows`, with the table's properties: what parts were.
+    fn arrow_writer_part(path: &Path, rows: &TransitionColumns) {
+        let schema = Arc::new(replay_table_schema(rows.obs_dim, rows.action_dim));
+        let props = writer_properties(&schema).expect("props");
+        let file = File::create(path).expect("create");
+        let mut w = parquet::arrow::ArrowWriter::try_new(file, schema.clone(), Some(props))
+            .expect("writer");
+        let mut a = 0;
+        while a < rows.len() {
+            let b = (a + 10_000).min(rows.len());
+            w.write(&batch(&schema, rows, a, b).expect("batch"))
+                .expect("write");
+            a = b;
+        }
+        w.close().expect("close");
+    }
+
+    #[test]
+    fn parts_are_the_files_the_arrow_writer_makes() {
+        use parquet::file::reader::{FileReader, SerializedFileReader};
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let rows = rows(140_000, 4);
+        let (ours, theirs) = (
+            tmp.path().join("ours.parquet"),
+            tmp.path().join("arrow.parquet"),
+        );
+        write_part(&ours, &rows).expect("write");
+        arrow_writer_part(&theirs, &rows);
+        let open =
+            |p: &Path| SerializedFileReader::new(File::open(p).expect("open")).expect("reader");
+        let (a, b) = (open(&ours), open(&theirs));
+        let (ma, mb) = (a.metadata().file_metadata(), b.metadata().file_metadata());
+        assert_eq!(ma.schema_descr(), mb.schema_descr());
+        assert_eq!(
+            ma.key_value_metadata(),
+            mb.key_value_metadata(),
+            "ARROW:schema"
+        );
+        assert_eq!(ma.num_rows(), mb.num_rows());
+        assert_eq!(a.metadata().num_row_groups(), b.metadata().num_row_groups());
+        for (ga, gb) in a
+            .metadata()
+            .row_groups()
+            .iter()
+            .zip(b.metadata().row_groups())
+        {
+            assert_eq!(ga.num_rows(), gb.num_rows());
+            for (ca, cb) in ga.columns().iter().zip(gb.columns()) {
+                let path = ca.column_path().string();
+                assert_eq!(ca.compression(), cb.compression(), "{path}");
+                let (mut ea, mut eb): (Vec<_>, Vec<_>) =
+                    (ca.encodings().collect(), cb.encodings().collect());
+                ea.sort_by_key(|e| format!("{e:?}"));
+                eb.sort_by_key(|e| format!("{e:?}"));
+                assert_eq!(ea, eb, "{path}");
+                assert_eq!(ca.num_values(), cb.num_values(), "{path}");
+                assert_eq!(
+                    ca.statistics().is_some(),
+                    cb.statistics().is_some(),
+                    "{path}"
+                );
+            }
+        }
+        // Read back through Arrow: the same rows.
+        let mut back = TransitionColumns::new(rows.dims());
+        read_part(&ours, rows.dims(), &mut back).expect("read ours");
+        assert_eq!(back, rows);
+        let mut back = TransitionColumns::new(rows.dims());
+        read_part(&theirs, rows.dims(), &mut back).expect("read theirs");
+        assert_eq!(back, rows);
     }
 
     #[test]

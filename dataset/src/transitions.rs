@@ -51,6 +51,37 @@ impl TransitionColumns {
         }
     }
 
+    /// An empty set with room for `rows` rows (no reallocation while it fills to that).
+    #[must_use]
+    pub fn with_capacity(dims: Dims, rows: usize) -> Self {
+        let (o, k) = (
+            rows.saturating_mul(dims.obs),
+            rows.saturating_mul(dims.action),
+        );
+        Self {
+            obs_dim: dims.obs,
+            action_dim: dims.action,
+            episode_id: Vec::with_capacity(rows),
+            step: Vec::with_capacity(rows),
+            stamp_ns: Vec::with_capacity(rows),
+            vehicle_id: Vec::with_capacity(rows),
+            source: Vec::with_capacity(rows),
+            obs: Vec::with_capacity(o),
+            next_obs: Vec::with_capacity(o),
+            action_novice: Vec::with_capacity(k),
+            action_human: Vec::with_capacity(k),
+            has_human: Vec::with_capacity(rows),
+            action_behavior: Vec::with_capacity(k),
+            takeover: Vec::with_capacity(rows),
+            takeover_start: Vec::with_capacity(rows),
+            reward: Vec::with_capacity(rows),
+            cost: Vec::with_capacity(rows),
+            terminated: Vec::with_capacity(rows),
+            truncated: Vec::with_capacity(rows),
+            policy_version: Vec::with_capacity(rows),
+        }
+    }
+
     #[must_use]
     pub fn dims(&self) -> Dims {
         Dims {
@@ -115,32 +146,81 @@ impl TransitionColumns {
     /// # Errors
     /// [`ColumnsError::DimsMismatch`] when the vector sizes differ.
     pub fn extend_from(&mut self, other: &TransitionColumns) -> Result<(), ColumnsError> {
+        self.extend_from_range(other, 0..other.len())
+    }
+
+    /// Appends rows `rows` of `other`.
+    ///
+    /// # Errors
+    /// [`ColumnsError::DimsMismatch`] when the vector sizes differ, [`ColumnsError::Ragged`]
+    /// when `rows` goes past `other`'s rows (nothing is appended then).
+    pub fn extend_from_range(
+        &mut self,
+        other: &TransitionColumns,
+        rows: std::ops::Range<usize>,
+    ) -> Result<(), ColumnsError> {
         if other.dims() != self.dims() {
             return Err(ColumnsError::DimsMismatch {
                 expected: self.dims(),
                 found: other.dims(),
             });
         }
-        self.episode_id.extend_from_slice(&other.episode_id);
-        self.step.extend_from_slice(&other.step);
-        self.stamp_ns.extend_from_slice(&other.stamp_ns);
-        self.vehicle_id.extend_from_slice(&other.vehicle_id);
-        self.source.extend_from_slice(&other.source);
-        self.obs.extend_from_slice(&other.obs);
-        self.next_obs.extend_from_slice(&other.next_obs);
-        self.action_novice.extend_from_slice(&other.action_novice);
-        self.action_human.extend_from_slice(&other.action_human);
-        self.has_human.extend_from_slice(&other.has_human);
+        if rows.start > rows.end || rows.end > other.len() {
+            return Err(ColumnsError::Ragged {
+                column: "rows",
+                found: other.len(),
+                expected: rows.end,
+            });
+        }
+        let (a, b) = (rows.start, rows.end);
+        let (o, k) = (self.obs_dim, self.action_dim);
+        self.episode_id.extend_from_slice(&other.episode_id[a..b]);
+        self.step.extend_from_slice(&other.step[a..b]);
+        self.stamp_ns.extend_from_slice(&other.stamp_ns[a..b]);
+        self.vehicle_id.extend_from_slice(&other.vehicle_id[a..b]);
+        self.source.extend_from_slice(&other.source[a..b]);
+        self.obs.extend_from_slice(&other.obs[a * o..b * o]);
+        self.next_obs
+            .extend_from_slice(&other.next_obs[a * o..b * o]);
+        self.action_novice
+            .extend_from_slice(&other.action_novice[a * k..b * k]);
+        self.action_human
+            .extend_from_slice(&other.action_human[a * k..b * k]);
+        self.has_human.extend_from_slice(&other.has_human[a..b]);
         self.action_behavior
-            .extend_from_slice(&other.action_behavior);
-        self.takeover.extend_from_slice(&other.takeover);
-        self.takeover_start.extend_from_slice(&other.takeover_start);
-        self.reward.extend_from_slice(&other.reward);
-        self.cost.extend_from_slice(&other.cost);
-        self.terminated.extend_from_slice(&other.terminated);
-        self.truncated.extend_from_slice(&other.truncated);
-        self.policy_version.extend_from_slice(&other.policy_version);
+            .extend_from_slice(&other.action_behavior[a * k..b * k]);
+        self.takeover.extend_from_slice(&other.takeover[a..b]);
+        self.takeover_start
+            .extend_from_slice(&other.takeover_start[a..b]);
+        self.reward.extend_from_slice(&other.reward[a..b]);
+        self.cost.extend_from_slice(&other.cost[a..b]);
+        self.terminated.extend_from_slice(&other.terminated[a..b]);
+        self.truncated.extend_from_slice(&other.truncated[a..b]);
+        self.policy_version
+            .extend_from_slice(&other.policy_version[a..b]);
         Ok(())
+    }
+
+    /// Removes every row; the vectors keep their capacity (a buffer refilled many times).
+    pub fn clear(&mut self) {
+        self.episode_id.clear();
+        self.step.clear();
+        self.stamp_ns.clear();
+        self.vehicle_id.clear();
+        self.source.clear();
+        self.obs.clear();
+        self.next_obs.clear();
+        self.action_novice.clear();
+        self.action_human.clear();
+        self.has_human.clear();
+        self.action_behavior.clear();
+        self.takeover.clear();
+        self.takeover_start.clear();
+        self.reward.clear();
+        self.cost.clear();
+        self.terminated.clear();
+        self.truncated.clear();
+        self.policy_version.clear();
     }
 
     /// Row `i` as borrowed slices (`None` when out of range).
@@ -311,5 +391,14 @@ mod select_tests {
         let even = cols.select(|i| i % 2 == 0);
         assert_eq!(even.action_human, vec![0.0, 20.0, 40.0]);
         assert!(cols.row(5).is_none());
+        // A range of rows: the rows select gives; past the end, nothing.
+        let mut middle = TransitionColumns::new(cols.dims());
+        middle.extend_from_range(&cols, 1..4).unwrap();
+        assert_eq!(middle, cols.select(|i| (1..4).contains(&i)));
+        assert!(middle.extend_from_range(&cols, 3..6).is_err());
+        assert_eq!(middle.len(), 3);
+        middle.clear();
+        assert!(middle.is_empty() && middle.validate().is_ok());
+        assert_eq!(middle.dims(), cols.dims());
     }
 }
