@@ -202,9 +202,21 @@ impl Assembler {
         &self.report
     }
 
+    /// Transitions completed and not yet taken ([`Self::pop`]).
+    #[must_use]
+    pub fn pending_rows(&self) -> usize {
+        self.out.len()
+    }
+
     /// Takes the transitions completed so far.
     pub fn pop(&mut self) -> TransitionColumns {
-        let empty = TransitionColumns::new(self.out.dims());
+        self.pop_reserving(0)
+    }
+
+    /// [`Self::pop`], leaving room for `rows` rows: a reader that takes batches of about
+    /// that size spares the vectors their regrowth from empty every batch.
+    pub fn pop_reserving(&mut self, rows: usize) -> TransitionColumns {
+        let empty = TransitionColumns::with_capacity(self.out.dims(), rows);
         std::mem::replace(&mut self.out, empty)
     }
 

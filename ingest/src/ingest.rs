@@ -1,17 +1,26 @@
 //! Recordings in, replay table out: the library side of `hdsac ingest`.
+//!
+//! A recording of any size: each file is hashed and then read through the scan's window
+//! ([`FileSource`]), and its rows go to a new part of the table as they are assembled
+//! ([`table::Staging`]), row group by row group; the parts are committed together under the
+//! table's lock at the end. Memory is the window, a chunk, one batch of rows and the row
+//! group being encoded, per file read at once: not the files.
 
+use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock, PoisonError};
 use std::time::Instant;
 
+use hdsac_dataset::Dims;
 use hdsac_dataset::table::{
-    self, NewRecording, RecordingProvenance, TableError, TableInfo, WriteMode,
+    self, PartWriter, RecordingProvenance, StagedPart, StagedRecording, Staging, TableError,
+    TableInfo, WriteMode,
 };
-use hdsac_dataset::{Dims, TransitionColumns};
 
 use crate::assemble::{AssemblerConfig, AssemblyReport};
 use crate::decode::DecoderRegistry;
-use crate::mcap_read::{MAGIC, ReadLimits, ScanReport};
-use crate::pipeline::{DecodeReport, RecordingRead, read_recording};
+use crate::mcap_read::{FileSource, MAGIC, ReadAt, ReadLimits, ScanReport};
+use crate::pipeline::{DecodeReport, STREAM_BATCH_ROWS, StreamRead, read_stream};
 
 /// Ingest settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -20,6 +29,9 @@ pub struct IngestOptions {
     pub limits: ReadLimits,
     /// Files read in parallel (1: one core).
     pub threads: usize,
+    /// Each file's Parquet encode on a thread of its own, fed through a bounded queue (else
+    /// in the thread that reads the file).
+    pub write_thread: bool,
 }
 
 impl Default for IngestOptions {
@@ -28,6 +40,7 @@ impl Default for IngestOptions {
             assembler: AssemblerConfig::default(),
             limits: ReadLimits::default(),
             threads: std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
+            write_thread: true,
         }
     }
 }
@@ -60,10 +73,7 @@ pub struct IngestReport {
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
     #[error("cannot read {path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Read { path: PathBuf, source: io::Error },
     #[error("{path}: vectors of {found:?}, the other inputs have {expected:?}")]
     DimsMismatch {
         path: PathBuf,
@@ -97,23 +107,43 @@ pub fn is_mcap(bytes: &[u8]) -> bool {
     bytes.starts_with(MAGIC) || bytes.ends_with(MAGIC)
 }
 
-/// Provenance of one recording from what was read.
+/// [`is_mcap`] of a source, reading only its first and last bytes.
+///
+/// # Errors
+/// The source's read error.
+pub fn is_mcap_source<R: ReadAt + ?Sized>(src: &R) -> io::Result<bool> {
+    let n = src.size();
+    let m = MAGIC.len() as u64;
+    if n < m {
+        return Ok(false);
+    }
+    let mut buf = [0u8; MAGIC.len()];
+    for at in [0, n - m] {
+        src.read_exact_at(at, &mut buf)?;
+        if buf == *MAGIC {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// Provenance of one recording of `size_bytes` from what was read.
 #[must_use]
 pub fn provenance(
     path: &Path,
-    bytes: &[u8],
+    size_bytes: u64,
     hash: &str,
-    read: &RecordingRead,
+    read: &StreamRead,
 ) -> RecordingProvenance {
     let a = &read.assembly;
     RecordingProvenance {
         file_name: path
             .file_name()
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-        size_bytes: bytes.len() as u64,
+        size_bytes,
         blake3: hash.to_owned(),
         messages: read.scan.messages,
-        transitions: read.columns.len() as u64,
+        transitions: read.transitions,
         episodes: a.episodes.values().filter(|e| e.transitions > 0).count() as u64,
         successes: a
             .episodes
@@ -133,47 +163,143 @@ pub fn hash_bytes(bytes: &[u8]) -> String {
     blake3::hash(bytes).to_hex().to_string()
 }
 
+/// Bytes hashed at a time by [`hash_source`].
+const HASH_READ: usize = 1 << 20;
+
+/// [`hash_bytes`] of a source, read [`HASH_READ`] bytes at a time.
+///
+/// # Errors
+/// The source's read error.
+pub fn hash_source<R: ReadAt + ?Sized>(src: &R) -> io::Result<String> {
+    let mut hasher = blake3::Hasher::new();
+    let size = src.size();
+    let mut buf = vec![0u8; HASH_READ.min(usize::try_from(size).unwrap_or(HASH_READ))];
+    let mut at = 0u64;
+    while at < size {
+        let n = buf
+            .len()
+            .min(usize::try_from(size - at).unwrap_or(usize::MAX));
+        src.read_exact_at(at, &mut buf[..n])?;
+        hasher.update(&buf[..n]);
+        at += n as u64;
+    }
+    Ok(hasher.finalize().to_hex().to_string())
+}
+
+/// What was read of one recording.
+struct LoadedRead {
+    provenance: RecordingProvenance,
+    read: StreamRead,
+    /// Sizes of its rows (None: it has none).
+    dims: Option<Dims>,
+    part: Option<StagedPart>,
+}
+
 struct Loaded {
     path: PathBuf,
     bytes_len: u64,
     hash: String,
     not_mcap: bool,
-    read: Option<(RecordingProvenance, RecordingRead)>,
+    read: Option<LoadedRead>,
+}
+
+/// The staging directory of one ingest, made when the first file has rows to write (an
+/// ingest that adds nothing makes none).
+struct LazyStaging<'a> {
+    table: &'a Path,
+    cell: OnceLock<Staging>,
+    making: Mutex<()>,
+}
+
+impl LazyStaging<'_> {
+    fn get(&self) -> Result<&Staging, TableError> {
+        if let Some(s) = self.cell.get() {
+            return Ok(s);
+        }
+        let _making = self.making.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(s) = self.cell.get() {
+            return Ok(s);
+        }
+        let s = Staging::new(self.table)?;
+        Ok(self.cell.get_or_init(|| s))
+    }
 }
 
 fn load(
     path: &Path,
     skip: &dyn Fn(&str) -> bool,
     opts: &IngestOptions,
+    staging: &LazyStaging<'_>,
+    known_dims: Option<Dims>,
 ) -> Result<Loaded, IngestError> {
-    let bytes = std::fs::read(path).map_err(|source| IngestError::Read {
+    let read_err = |source| IngestError::Read {
         path: path.to_owned(),
         source,
-    })?;
-    let hash = hash_bytes(&bytes);
-    let not_mcap = !is_mcap(&bytes);
-    let read = if not_mcap || skip(&hash) {
-        None
-    } else {
-        let source = path
-            .file_name()
-            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-        let r = read_recording(
-            &bytes,
-            &source,
-            &DecoderRegistry::hdsac(),
-            opts.assembler,
-            &opts.limits,
-        );
-        Some((provenance(path, &bytes, &hash, &r), r))
     };
-    Ok(Loaded {
+    let src = FileSource::open(path).map_err(read_err)?;
+    let hash = hash_source(&src).map_err(read_err)?;
+    let not_mcap = !is_mcap_source(&src).map_err(read_err)?;
+    let mut loaded = Loaded {
         path: path.to_owned(),
-        bytes_len: bytes.len() as u64,
+        bytes_len: src.size(),
         hash,
         not_mcap,
+        read: None,
+    };
+    if not_mcap || skip(&loaded.hash) {
+        return Ok(loaded);
+    }
+    let source = path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let mut part: Option<PartWriter> = None;
+    let mut dims = None;
+    let mut failed = None;
+    let read = read_stream(
+        &src,
+        &source,
+        &DecoderRegistry::hdsac(),
+        opts.assembler,
+        &opts.limits,
+        STREAM_BATCH_ROWS,
+        &mut |rows| {
+            if rows.is_empty() || failed.is_some() {
+                return;
+            }
+            let found = *dims.get_or_insert(rows.dims());
+            // Rows the table cannot take are not written; the caller refuses the file.
+            if known_dims.is_some_and(|k| k != found) {
+                return;
+            }
+            if part.is_none() {
+                match staging.get().and_then(|s| s.part(found, opts.write_thread)) {
+                    Ok(w) => part = Some(w),
+                    Err(e) => {
+                        failed = Some(e);
+                        return;
+                    }
+                }
+            }
+            if let Some(Err(e)) = part.as_mut().map(|w| w.push(rows)) {
+                failed = Some(e);
+            }
+        },
+    );
+    // A disk that fails mid-file is not damage to skip: nothing of the file is ingested.
+    if let Some(issue) = &read.scan.io_error {
+        return Err(read_err(io::Error::other(issue.to_string())));
+    }
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    let part = part.map(PartWriter::finish).transpose()?;
+    loaded.read = Some(LoadedRead {
+        provenance: provenance(path, loaded.bytes_len, &loaded.hash, &read),
         read,
-    })
+        dims,
+        part,
+    });
+    Ok(loaded)
 }
 
 /// Ingests `paths` into the table at `out_dir`: a new table, or with `append` added to the
@@ -233,20 +359,26 @@ pub fn ingest_files_waiting(
     };
     // Only to avoid decoding what is already there: the commit checks again under the lock.
     let skip = |hash: &str| existing.as_ref().is_some_and(|i| i.has_recording(hash));
-    let loaded = load_all(paths, &skip, opts)?;
+    let known_dims = existing.as_ref().map(|i| i.dims).or(opts.assembler.dims);
+    let staging = LazyStaging {
+        table: out_dir,
+        cell: OnceLock::new(),
+        making: Mutex::new(()),
+    };
+    let mut loaded = load_all(paths, &skip, opts, &staging, known_dims)?;
     if !loaded.is_empty() && loaded.iter().all(|l| l.not_mcap) {
         return Err(IngestError::NotMcap {
             paths: loaded.into_iter().map(|l| l.path).collect(),
         });
     }
 
-    let mut dims = existing.as_ref().map(|i| i.dims).or(opts.assembler.dims);
+    let mut dims = known_dims;
     for l in &loaded {
-        if let Some((_, r)) = &l.read {
-            if r.columns.is_empty() {
-                continue;
-            }
-            let found = r.columns.dims();
+        if let Some(LoadedRead {
+            dims: Some(found), ..
+        }) = &l.read
+        {
+            let found = *found;
             match dims {
                 None => dims = Some(found),
                 Some(expected) if expected != found => {
@@ -263,18 +395,13 @@ pub fn ingest_files_waiting(
     let Some(dims) = dims else {
         return Err(IngestError::NoDims);
     };
-    // Files with no rows carry dims (0, 0); give them the table's so they can be recorded.
-    let empty = TransitionColumns::new(dims);
-    let new: Vec<NewRecording<'_>> = loaded
-        .iter()
-        .filter_map(|l| l.read.as_ref())
-        .map(|(p, r)| NewRecording {
-            provenance: p,
-            columns: if r.columns.is_empty() {
-                &empty
-            } else {
-                &r.columns
-            },
+    // Files with no rows are recorded without a part.
+    let new: Vec<StagedRecording> = loaded
+        .iter_mut()
+        .filter_map(|l| l.read.as_mut())
+        .map(|r| StagedRecording {
+            provenance: r.provenance.clone(),
+            part: r.part.take(),
         })
         .collect();
     // A table another ingest created meanwhile is appended to (`append`) or refused.
@@ -283,17 +410,24 @@ pub fn ingest_files_waiting(
     } else {
         WriteMode::Create
     };
-    let outcome = match table::write_table_with(out_dir, dims, &new, mode, on_wait) {
+    let outcome = match table::commit_staged(out_dir, dims, &new, mode, on_wait) {
         Err(TableError::Exists(dir)) => return Err(IngestError::TableExists(dir)),
         r => r?,
     };
+    // Parts of recordings another ingest committed meanwhile go with the staging directory.
+    drop(new);
+    drop(staging);
     let added: std::collections::HashSet<&String> = outcome.added.iter().collect();
     let mut transitions_added = 0;
     let files = loaded
         .into_iter()
         .map(|l| {
             let (transitions, scan, decode, assembly) = match l.read {
-                Some((p, r)) => {
+                Some(LoadedRead {
+                    provenance: p,
+                    read: r,
+                    ..
+                }) => {
                     if added.contains(&p.blake3) {
                         transitions_added += p.transitions;
                     }
@@ -331,23 +465,28 @@ fn load_all(
     paths: &[PathBuf],
     skip: &(dyn Fn(&str) -> bool + Sync),
     opts: &IngestOptions,
+    staging: &LazyStaging<'_>,
+    known_dims: Option<Dims>,
 ) -> Result<Vec<Loaded>, IngestError> {
     let threads = opts.threads.clamp(1, paths.len().max(1));
     if threads == 1 {
-        return paths.iter().map(|p| load(p, skip, opts)).collect();
+        return paths
+            .iter()
+            .map(|p| load(p, skip, opts, staging, known_dims))
+            .collect();
     }
     // One file per task, results kept in input order so the table is deterministic.
     let next = std::sync::atomic::AtomicUsize::new(0);
     let mut slots: Vec<Option<Result<Loaded, IngestError>>> =
         (0..paths.len()).map(|_| None).collect();
-    let results = std::sync::Mutex::new(&mut slots);
+    let results = Mutex::new(&mut slots);
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(p) = paths.get(i) else { break };
-                    let r = load(p, skip, opts);
+                    let r = load(p, skip, opts, staging, known_dims);
                     if let Ok(mut g) = results.lock() {
                         g[i] = Some(r);
                     }
@@ -362,7 +501,7 @@ fn load_all(
             r.unwrap_or_else(|| {
                 Err(IngestError::Read {
                     path: p.clone(),
-                    source: std::io::Error::other("reader thread failed"),
+                    source: io::Error::other("reader thread failed"),
                 })
             })
         })
@@ -373,7 +512,10 @@ fn load_all(
 mod tests {
     use super::*;
     use crate::RecorderOptions;
+    use crate::assemble::AssemblerConfig;
+    use crate::decode::DecoderRegistry;
     use crate::inspect::inspect_path;
+    use crate::mcap_read::ReadLimits;
     use crate::synth::{SynthConfig, expected_stats, record_to_vec};
 
     fn cfg(seed: u64) -> SynthConfig {
@@ -543,6 +685,94 @@ mod tests {
                 "{names:?}"
             );
         }
+    }
+
+    /// Names in `dir` that belong to staging directories.
+    fn staging_left(dir: &Path) -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains("staging"))
+            .collect()
+    }
+
+    #[test]
+    fn a_streamed_ingest_is_the_recording_read_whole_in_either_write_mode() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Rows over several stream batches, in two files.
+        let big = SynthConfig {
+            vehicles: 3,
+            episodes_per_vehicle: 4,
+            steps_per_episode: 250,
+            obs_dim: 8,
+            seed: 5,
+            ..SynthConfig::default()
+        };
+        let bytes = record_to_vec(big, RecorderOptions::default()).unwrap();
+        let a = tmp.path().join("big.mcap");
+        std::fs::write(&a, &bytes).unwrap();
+        let b = write(tmp.path(), "b.mcap", 6);
+        let whole = crate::pipeline::read_recording(
+            &bytes,
+            "big.mcap",
+            &DecoderRegistry::hdsac(),
+            AssemblerConfig::default(),
+            &ReadLimits::default(),
+        );
+        assert!(whole.columns.len() > 2 * STREAM_BATCH_ROWS);
+        let mut tables = Vec::new();
+        for write_thread in [false, true] {
+            let out = tmp.path().join(format!("t-{write_thread}"));
+            let opts = IngestOptions {
+                write_thread,
+                ..IngestOptions::default()
+            };
+            let r = ingest_files_with(&[a.clone(), b.clone()], &out, false, &opts).unwrap();
+            assert_eq!(r.files[0].transitions, whole.columns.len() as u64);
+            assert_eq!(r.files[0].scan.as_ref(), Some(&whole.scan));
+            let (info, rows) = table::read_table(&out).unwrap();
+            assert_eq!(info.parts.len(), 2, "one part per recording");
+            let first = rows.select(|i| i < whole.columns.len());
+            assert_eq!(first, whole.columns);
+            tables.push((info, rows));
+        }
+        assert_eq!(tables[0], tables[1]);
+        assert!(staging_left(tmp.path()).is_empty());
+    }
+
+    #[test]
+    fn other_dims_are_refused_and_leave_the_table_as_it_was() {
+        let tmp = tempfile::tempdir().unwrap();
+        let other = |name: &str| {
+            let p = tmp.path().join(name);
+            let c = SynthConfig {
+                obs_dim: 5,
+                ..cfg(8)
+            };
+            std::fs::write(&p, record_to_vec(c, RecorderOptions::default()).unwrap()).unwrap();
+            p
+        };
+        let (a, b, odd) = (
+            write(tmp.path(), "a.mcap", 1),
+            write(tmp.path(), "b.mcap", 2),
+            other("odd.mcap"),
+        );
+        // Between the inputs of one ingest: nothing is written.
+        let out = tmp.path().join("replay");
+        let err = ingest_files(&[a.clone(), odd.clone()], &out, false).unwrap_err();
+        assert!(
+            matches!(&err, IngestError::DimsMismatch { path, .. } if path == &odd),
+            "{err}"
+        );
+        assert!(!out.exists());
+        // Against the table: the table keeps what it had.
+        ingest_files(std::slice::from_ref(&a), &out, false).unwrap();
+        let before = table::read_table(&out).unwrap();
+        let err = ingest_files(&[b, odd], &out, true).unwrap_err();
+        assert!(matches!(err, IngestError::DimsMismatch { .. }), "{err}");
+        assert_eq!(table::read_table(&out).unwrap(), before);
+        assert!(staging_left(tmp.path()).is_empty());
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! Summaries of a recording or a replay table: the library side of `hdsac inspect`.
+//! Summaries of a recording or a replay table: the library side of `hdsac inspect`. Both are
+//! read a batch of rows at a time (a recording through the scan's window, a table a record
+//! batch at a time), so a file or table of any size fits in memory.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use hdsac_dataset::TransitionColumns;
@@ -8,9 +10,9 @@ use hdsac_dataset::table::{self, TableError};
 
 use crate::assemble::AssemblerConfig;
 use crate::decode::DecoderRegistry;
-use crate::ingest::{is_mcap, provenance};
-use crate::mcap_read::ReadLimits;
-use crate::pipeline::read_recording;
+use crate::ingest::{is_mcap_source, provenance};
+use crate::mcap_read::{FileSource, ReadAt, ReadLimits};
+use crate::pipeline::{STREAM_BATCH_ROWS, read_stream};
 
 /// What a recording or table holds, in the terms of learning.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -57,38 +59,68 @@ fn ratio(a: u64, b: u64) -> f64 {
     if b == 0 { 0.0 } else { a as f64 / b as f64 }
 }
 
-/// Figures computed from rows alone.
-fn from_columns(kind: &'static str, path: &Path, c: &TransitionColumns, successes: u64) -> Summary {
-    let vehicles: BTreeSet<&str> = c.vehicle_id.iter().map(String::as_str).collect();
-    let episodes: BTreeSet<(&str, u64)> = c
-        .vehicle_id
-        .iter()
-        .map(String::as_str)
-        .zip(c.episode_id.iter().copied())
-        .collect();
-    let human = c.human_rows() as u64;
-    let n = c.len() as u64;
-    let span = c.stamp_ns.iter().fold(None, |acc: Option<(i64, i64)>, &t| {
-        Some(acc.map_or((t, t), |(a, b)| (a.min(t), b.max(t))))
-    });
-    Summary {
-        kind,
-        path: path.to_owned(),
-        vehicles: vehicles.into_iter().map(str::to_owned).collect(),
-        episodes: episodes.len() as u64,
-        transitions: n,
-        human_transitions: human,
-        takeover_starts: c.takeover_start.iter().filter(|&&b| b).count() as u64,
-        takeover_rate: ratio(human, n),
-        total_cost: c.cost.iter().map(|&x| f64::from(x)).sum(),
-        total_reward: c.reward.iter().map(|&x| f64::from(x)).sum(),
-        successes,
-        success_rate: ratio(successes, episodes.len() as u64),
-        time_span_ns: span,
-        duration_s: span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
-        messages: None,
-        issues: None,
-        recordings: None,
+/// Figures computed from rows alone, a batch at a time.
+#[derive(Debug, Default)]
+struct Tally {
+    /// Episode ids per vehicle.
+    episodes: BTreeMap<String, BTreeSet<u64>>,
+    transitions: u64,
+    human: u64,
+    takeover_starts: u64,
+    cost: f64,
+    reward: f64,
+    span: Option<(i64, i64)>,
+}
+
+impl Tally {
+    fn add(&mut self, c: &TransitionColumns) {
+        for (v, &e) in c.vehicle_id.iter().zip(&c.episode_id) {
+            match self.episodes.get_mut(v) {
+                Some(ids) => {
+                    ids.insert(e);
+                }
+                None => {
+                    self.episodes.insert(v.clone(), BTreeSet::from([e]));
+                }
+            }
+        }
+        self.transitions += c.len() as u64;
+        self.human += c.human_rows() as u64;
+        self.takeover_starts += c.takeover_start.iter().filter(|&&b| b).count() as u64;
+        // Summed one by one in row order: the same figure as one pass over the whole table.
+        for &x in &c.cost {
+            self.cost += f64::from(x);
+        }
+        for &x in &c.reward {
+            self.reward += f64::from(x);
+        }
+        for &t in &c.stamp_ns {
+            self.span = Some(self.span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+        }
+    }
+
+    fn summary(self, kind: &'static str, path: &Path, successes: u64) -> Summary {
+        let episodes: u64 = self.episodes.values().map(|ids| ids.len() as u64).sum();
+        let n = self.transitions;
+        Summary {
+            kind,
+            path: path.to_owned(),
+            vehicles: self.episodes.into_keys().collect(),
+            episodes,
+            transitions: n,
+            human_transitions: self.human,
+            takeover_starts: self.takeover_starts,
+            takeover_rate: ratio(self.human, n),
+            total_cost: self.cost,
+            total_reward: self.reward,
+            successes,
+            success_rate: ratio(successes, episodes),
+            time_span_ns: self.span,
+            duration_s: self.span.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
+            messages: None,
+            issues: None,
+            recordings: None,
+        }
     }
 }
 
@@ -98,17 +130,19 @@ fn from_columns(kind: &'static str, path: &Path, c: &TransitionColumns, successe
 /// [`InspectError`] when the path cannot be read or is not an MCAP file
 /// ([`InspectError::NotMcap`]); damage inside a recording is counted in `issues`.
 pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
+    let mut tally = Tally::default();
     if path.is_dir() {
-        let (info, columns) = table::read_table(path)?;
-        let mut s = from_columns("table", path, &columns, info.counts.successes);
+        let info = table::for_each_batch(path, &mut |c| tally.add(&c))?;
+        let mut s = tally.summary("table", path, info.counts.successes);
         s.recordings = Some(info.counts.recordings);
         return Ok(s);
     }
-    let bytes = std::fs::read(path).map_err(|source| InspectError::Read {
+    let read_err = |source| InspectError::Read {
         path: path.to_owned(),
         source,
-    })?;
-    if !is_mcap(&bytes) {
+    };
+    let src = FileSource::open(path).map_err(read_err)?;
+    if !is_mcap_source(&src).map_err(read_err)? {
         return Err(InspectError::NotMcap {
             path: path.to_owned(),
         });
@@ -116,15 +150,20 @@ pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
     let source = path
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-    let read = read_recording(
-        &bytes,
+    let read = read_stream(
+        &src,
         &source,
         &DecoderRegistry::hdsac(),
         AssemblerConfig::default(),
         &ReadLimits::default(),
+        STREAM_BATCH_ROWS,
+        &mut |c| tally.add(&c),
     );
-    let p = provenance(path, &bytes, "", &read);
-    let mut s = from_columns("recording", path, &read.columns, p.successes);
+    if let Some(issue) = &read.scan.io_error {
+        return Err(read_err(std::io::Error::other(issue.to_string())));
+    }
+    let p = provenance(path, src.size(), "", &read);
+    let mut s = tally.summary("recording", path, p.successes);
     s.messages = Some(read.scan.messages);
     s.issues = Some(p.issues);
     Ok(s)

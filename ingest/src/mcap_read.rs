@@ -1136,7 +1136,9 @@ mod tests {
 
     /// Everything a scan delivers, for comparing scans: the messages (offset, channel,
     /// sequence, bytes) and the report.
-    fn delivered(src: &[u8], window: usize) -> (Vec<(u64, u16, u32, Vec<u8>)>, ScanReport) {
+    type Delivered = Vec<(u64, u16, u32, Vec<u8>)>;
+
+    fn delivered(src: &[u8], window: usize) -> (Delivered, ScanReport) {
         let mut got = Vec::new();
         let r = scan_windowed(src, &ReadLimits::default(), window, |m| {
             got.push((m.offset, m.channel.id, m.sequence, m.data.to_vec()));

@@ -1,4 +1,5 @@
-//! Scan, decode and assemble one recording.
+//! Scan, decode and assemble one recording: [`read_stream`] hands the rows over as they are
+//! completed (a recording of any size), [`read_recording`] collects them (one in memory).
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -8,7 +9,7 @@ use hdsac_schemas::{MESSAGE_ENCODING_PROTOBUF, Topic, VehicleId};
 
 use crate::assemble::{Assembler, AssemblerConfig, AssemblyReport};
 use crate::decode::{DecodeError, Decoder, DecoderRegistry, is_known_unused};
-use crate::mcap_read::{ReadLimits, ScanReport, scan};
+use crate::mcap_read::{ReadAt, ReadLimits, ScanReport, scan};
 
 /// What decoding skipped.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -37,6 +38,24 @@ pub struct RecordingRead {
     pub log_time_span: Option<(u64, u64)>,
 }
 
+/// Everything read from one recording but its rows, which [`read_stream`] handed over.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StreamRead {
+    pub scan: ScanReport,
+    pub decode: DecodeReport,
+    pub assembly: AssemblyReport,
+    /// Log time span of the messages read (ns), if any.
+    pub log_time_span: Option<(u64, u64)>,
+    /// Rows handed over.
+    pub transitions: u64,
+}
+
+/// Rows [`read_stream`] hands over at a time when streaming. Small on purpose: a batch's
+/// vectors (about 1 MB each at 259-float observations) are then reused by the allocator from
+/// batch to batch, where 8192-row batches were mapped and faulted in afresh each time (decode
+/// 0.42 s against 0.77 s of CPU per 100k transitions, `docs/experiments/ingest-throughput.md`).
+pub const STREAM_BATCH_ROWS: usize = 1024;
+
 const MAX_LISTED_OFFSETS: usize = 100;
 
 /// Reads one recording held in memory. Never panics on bad input: damage shows up in the
@@ -49,13 +68,50 @@ pub fn read_recording(
     config: AssemblerConfig,
     limits: &ReadLimits,
 ) -> RecordingRead {
+    let mut columns = None;
+    // One batch: the rows come over once, at the end, as the assembler holds them.
+    let read = read_stream(
+        bytes,
+        source,
+        registry,
+        config,
+        limits,
+        usize::MAX,
+        &mut |c| {
+            columns = Some(c);
+        },
+    );
+    RecordingRead {
+        columns: columns.unwrap_or_default(),
+        scan: read.scan,
+        decode: read.decode,
+        assembly: read.assembly,
+        log_time_span: read.log_time_span,
+    }
+}
+
+/// Reads one recording from `src` (a file: [`crate::mcap_read::FileSource`]) through the
+/// scan's window, handing the completed rows to `on_rows` whenever `batch_rows` of them are
+/// ready, and the rest at the end (that last call may have none). Memory holds the scan's
+/// window and chunk, the assembler's reordering state and one batch, not the recording.
+/// Never panics on bad input: damage shows up in the reports.
+pub fn read_stream<R: ReadAt + ?Sized>(
+    src: &R,
+    source: &str,
+    registry: &DecoderRegistry,
+    config: AssemblerConfig,
+    limits: &ReadLimits,
+    batch_rows: usize,
+    on_rows: &mut dyn FnMut(TransitionColumns),
+) -> StreamRead {
     let mut assembler = Assembler::new(config, source);
+    let mut transitions = 0u64;
     let mut decode = DecodeReport::default();
     // Decoder per channel id, resolved on first sight: the hash lookup by strings happens
     // once per channel, not once per message.
     let mut routes: Vec<Option<Route>> = Vec::new();
     let mut span: Option<(u64, u64)> = None;
-    let scan_report = scan(bytes, limits, |m| {
+    let scan_report = scan(src, limits, |m| {
         span = Some(match span {
             None => (m.log_time, m.log_time),
             Some((a, b)) => (a.min(m.log_time), b.max(m.log_time)),
@@ -70,6 +126,12 @@ pub fn read_recording(
                 Ok(msg) => {
                     decode.decoded += 1;
                     assembler.push(msg);
+                    if assembler.pending_rows() >= batch_rows {
+                        // A report can complete several rows at once: a little room over.
+                        let rows = assembler.pop_reserving(batch_rows.saturating_add(16));
+                        transitions += rows.len() as u64;
+                        on_rows(rows);
+                    }
                 }
                 Err(DecodeError::Refused { error, .. }) => {
                     // Counted for the channel's vehicle: a header's id is the peer's to forge.
@@ -89,12 +151,15 @@ pub fn read_recording(
         }
     });
     assembler.finish();
-    RecordingRead {
-        columns: assembler.pop(),
+    let rows = assembler.pop();
+    transitions += rows.len() as u64;
+    on_rows(rows);
+    StreamRead {
         scan: scan_report,
         decode,
         assembly: assembler.report().clone(),
         log_time_span: span,
+        transitions,
     }
 }
 
@@ -173,6 +238,51 @@ mod tests {
         assert!(
             r.decode.ignored > 0,
             "actions, human input and scenes are recorded, not decoded"
+        );
+    }
+
+    #[test]
+    fn streamed_batches_are_the_rows_read_whole() {
+        let cfg = SynthConfig {
+            vehicles: 3,
+            episodes_per_vehicle: 3,
+            steps_per_episode: 40,
+            obs_dim: 6,
+            ..SynthConfig::default()
+        };
+        let mut rec =
+            Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
+        record_synthetic(&mut rec, cfg).unwrap();
+        let bytes = rec.finish().unwrap().into_inner();
+        let args = (
+            DecoderRegistry::hdsac(),
+            AssemblerConfig::default(),
+            ReadLimits::default(),
+        );
+        let whole = read_recording(&bytes, "t.mcap", &args.0, args.1, &args.2);
+        assert_eq!(whole.columns.len() as u64, expected_stats(&cfg).transitions);
+        let mut batches = Vec::new();
+        let read = read_stream(&bytes, "t.mcap", &args.0, args.1, &args.2, 50, &mut |c| {
+            batches.push(c);
+        });
+        assert!(batches.len() > 3);
+        // Handed over once 50 are ready; the last has what finishing the stream released.
+        let (_, full) = batches.split_last().unwrap();
+        assert!(full.iter().all(|b| b.len() >= 50));
+        let mut all = TransitionColumns::new(whole.columns.dims());
+        for b in &batches {
+            all.extend_from(b).unwrap();
+        }
+        assert_eq!(all, whole.columns);
+        assert_eq!(read.transitions, whole.columns.len() as u64);
+        assert_eq!(
+            (read.scan, read.decode, read.assembly, read.log_time_span),
+            (
+                whole.scan,
+                whole.decode,
+                whole.assembly,
+                whole.log_time_span
+            )
         );
     }
 

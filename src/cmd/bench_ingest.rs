@@ -49,18 +49,39 @@ pub fn print(b: &BenchReport, json: bool) -> anyhow::Result<()> {
         t.float("transitions per CPU-second, 1 core", cpu);
     }
     t.float("record layer alone (zstd + CRC), s", b.scan_s)
+        .float("blake3 of the file, s", b.hash_s)
         .float(
             "transitions/s, 1 core, with Parquet write",
             b.with_table_write_transitions_per_second,
-        )
-        .float(
-            format!("transitions/s, {} threads", b.threads),
-            b.all_cores_transitions_per_second,
-        )
-        .float(
-            format!("MB/s, {} threads", b.threads),
-            b.all_cores_megabytes_per_second,
         );
+    if let Some(cpu) = b.ingest_transitions_per_cpu_second {
+        t.float(
+            "transitions per CPU-second, 1 core, with Parquet write",
+            cpu,
+        );
+    }
+    if let Some(r) = b.ingest_to_read_cpu_ratio {
+        // Both from this run: the ratio holds on a shared machine where the figures move.
+        t.float("  of the decode-only figure", r);
+    }
+    t.float(
+        "transitions/s, encode on its own thread",
+        b.threaded_ingest_transitions_per_second,
+    );
+    if let Some(cpu) = b.threaded_ingest_cpu_s {
+        t.float(
+            "  transitions per CPU-second, both threads",
+            b.transitions as f64 / cpu,
+        );
+    }
+    t.float(
+        format!("transitions/s, {} threads (decode)", b.threads),
+        b.all_cores_transitions_per_second,
+    )
+    .float(
+        format!("MB/s, {} threads (decode)", b.threads),
+        b.all_cores_megabytes_per_second,
+    );
     println!("{}", t.render());
     Ok(())
 }
