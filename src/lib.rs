@@ -4,6 +4,7 @@
 pub mod cmd;
 pub mod drawing;
 pub mod episodes;
+pub mod experiment;
 pub mod logging;
 pub mod metrics;
 pub mod online_figures;

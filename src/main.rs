@@ -53,6 +53,9 @@ enum Command {
     /// A zenoh router (what `zenohd` is, built in): sessions and vehicles on several hosts
     /// `--connect` to it.
     Router(cmd::router::RouterArgs),
+    /// Experiments of many runs: `table1` runs the paper's Table I (every method, seeds,
+    /// resumable), `report` makes its report again from the run folders.
+    Experiment(cmd::experiment::ExperimentCommand),
     /// Print the crate version.
     Version,
 }
@@ -82,6 +85,7 @@ fn main() -> anyhow::Result<()> {
         Command::Human(args) => cmd::human::run(&args),
         Command::View(args) => cmd::view::run(&args),
         Command::Router(args) => cmd::router::run(&args),
+        Command::Experiment(c) => cmd::experiment::run(&c),
         Command::Online(args) => {
             let r = cmd::online::run_online(&args)?;
             cmd::online::print(&r, args.json)

@@ -18,6 +18,8 @@ const FAMILY: &str = "sans-serif";
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
+    /// A range shaded behind the line in its colour, `(x, low, high)` (e.g. over seeds).
+    pub band: Vec<(f64, f64, f64)>,
 }
 
 /// One chart of the grid.
@@ -47,7 +49,26 @@ impl Panel {
         self.series.push(Series {
             label: label.into(),
             points,
+            band: Vec::new(),
         });
+        self
+    }
+
+    /// [`Panel::line`] with a shaded range `(x, low, high)` behind it.
+    #[must_use]
+    pub fn line_with_band(
+        mut self,
+        label: impl Into<String>,
+        points: Vec<(f64, f64)>,
+        band: Vec<(f64, f64, f64)>,
+    ) -> Self {
+        self = self.line(label, points);
+        if let Some(s) = self.series.last_mut() {
+            s.band = band
+                .into_iter()
+                .filter(|(x, lo, hi)| x.is_finite() && lo.is_finite() && hi.is_finite())
+                .collect();
+        }
         self
     }
 
@@ -157,6 +178,10 @@ where
         y0 = y0.min(*y);
         y1 = y1.max(*y);
     }
+    for (_, lo, hi) in panel.series.iter().flat_map(|s| &s.band) {
+        y0 = y0.min(*lo);
+        y1 = y1.max(*hi);
+    }
     if x1 <= x0 {
         x1 = x0 + 1.0;
     }
@@ -182,6 +207,20 @@ where
         .map_err(|e| err(&e))?;
     for (i, s) in panel.series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
+        if s.band.len() > 1 {
+            let outline: Vec<(f64, f64)> = s
+                .band
+                .iter()
+                .map(|&(x, _, hi)| (x, hi))
+                .chain(s.band.iter().rev().map(|&(x, lo, _)| (x, lo)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    color.mix(0.2).filled(),
+                )))
+                .map_err(|e| err(&e))?;
+        }
         chart
             .draw_series(LineSeries::new(
                 s.points.iter().copied(),

@@ -831,3 +831,105 @@ epochs = 2
         "{err}"
     );
 }
+
+/// `hdsac experiment table1 ARGS -o DIR`.
+fn experiment(args: &[&str], dir: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hdsac"));
+    c.args(["experiment", "table1", "--budget", "quick", "--quiet"])
+        .args(args)
+        .arg("-o")
+        .arg(dir);
+    c
+}
+
+#[test]
+fn table1_runs_every_method_and_seed_resumes_after_a_kill_and_reports_from_its_folders() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("table1");
+    let args = ["--seeds", "1", "--methods", "hdsac,bc", "--jobs", "1"];
+
+    // Killed (its whole process group, as Ctrl-C does) once the first run finished.
+    let mut child = experiment(&args, &exp)
+        .process_group(0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let bc_result = exp.join("bc/seed-1/result.json");
+    let started = std::time::Instant::now();
+    while !bc_result.exists() {
+        assert!(started.elapsed().as_secs() < 300, "bc never finished");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let killed = Command::new("kill")
+        .args(["-KILL", &format!("-{}", child.id())])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    child.wait().unwrap();
+    let kept = std::fs::read(&bc_result).unwrap();
+
+    // Run again: the finished run is kept as it was, the rest runs or resumes.
+    let o = experiment(&args, &exp).output().unwrap();
+    let md = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read(&bc_result).unwrap(),
+        kept,
+        "a finished run is kept"
+    );
+    assert!(md.contains("a smoke run"), "the quick budget is said: {md}");
+    for file in ["report.md", "report.csv", "runs.parquet", "experiment.toml"] {
+        assert!(exp.join(file).is_file(), "{file}");
+    }
+    // The report parsed back: one row per method (and the human's), every run done.
+    let csv = std::fs::read_to_string(exp.join("report.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let names: Vec<&str> = rows.iter().map(|r| r[0]).collect();
+    assert_eq!(names, ["human-demo", "bc", "hdsac"], "{csv}");
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |k: &str| header.iter().position(|h| *h == k).unwrap();
+    for r in &rows {
+        assert_eq!((r[col("runs_done")], r[col("runs")]), ("1", "1"), "{csv}");
+    }
+    let hdsac = &rows[2];
+    assert_eq!(hdsac[col("total_data_mean")], "400", "{csv}");
+    assert_eq!(hdsac[col("test_success_paper_mean")], "0.83", "{csv}");
+    let success: f64 = hdsac[col("test_success_mean")].parse().unwrap();
+    assert!((0.0..=1.0).contains(&success));
+    let summary = read_json(&exp.join("hdsac/seed-1/summary.json"));
+    assert_eq!(summary["summary"]["total_steps"], 400);
+    // `report` makes the same table from the folders alone.
+    let again = Command::new(env!("CARGO_BIN_EXE_hdsac"))
+        .args(["experiment", "report"])
+        .arg(&exp)
+        .output()
+        .unwrap();
+    assert!(again.status.success());
+    assert_eq!(String::from_utf8_lossy(&again.stdout), md);
+
+    // Another experiment in the folder, an unknown method: refused before anything runs.
+    let o = experiment(&["--seeds", "2", "--methods", "hdsac,bc"], &exp)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("holds another experiment"),
+        "{err}"
+    );
+    let fresh = dir.path().join("other");
+    let o = experiment(&["--methods", "hdsac,dqn"], &fresh)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("unknown method \"dqn\""),
+        "{err}"
+    );
+    assert!(!fresh.exists());
+}

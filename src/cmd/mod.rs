@@ -6,6 +6,7 @@ pub mod bench_fleet;
 pub mod bench_ingest;
 pub mod conform;
 pub mod eval;
+pub mod experiment;
 pub mod human;
 pub mod ingest;
 pub mod inspect;
