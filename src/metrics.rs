@@ -111,18 +111,26 @@ impl MetricLogIo for MetricLog {
             let col: Float32Array = self.rows().iter().map(|r| r.values[k]).collect();
             columns.push((n, Arc::new(col)));
         }
-        let batch = RecordBatch::try_from_iter(columns)?;
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = std::path::PathBuf::from(tmp);
-        let file =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let mut writer = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None)?;
-        writer.write(&batch)?;
-        writer.close()?;
-        std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-        Ok(())
+        write_parquet_atomic(path, &RecordBatch::try_from_iter(columns)?)
     }
+}
+
+/// Writes `batch` as a Parquet file at `path`: beside it first, then renamed over it, so a
+/// reader never sees half a file.
+///
+/// # Errors
+/// Parquet or IO failures.
+pub fn write_parquet_atomic(path: &Path, batch: &RecordBatch) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    let file =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let mut writer = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None)?;
+    writer.write(batch)?;
+    writer.close()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -55,14 +55,8 @@ const RUN_DATA: [&str; 6] = [
     BEST_CHECKPOINT,
 ];
 
-/// A run's own files in its folder besides its recordings: what `--force` removes.
-pub const RUN_ENTRIES: [&str; 17] = [
-    "config.toml",
-    PROGRESS_FILE,
-    "summary.json",
-    "replay",
-    "checkpoint",
-    BEST_CHECKPOINT,
+/// A run's other files (logs, curves, figures): `--force` removes them with [`RUN_DATA`].
+pub const RUN_OUTPUTS: [&str; 11] = [
     "workers",
     "validation.csv",
     "validation.png",
@@ -164,7 +158,7 @@ pub struct RunOptions {
     /// Continue the session in `out`.
     pub resume: bool,
     /// Start a new run in an `out` that holds one, removing the old run's files first
-    /// ([`RUN_ENTRIES`] and its recordings; nothing else in the folder).
+    /// (`RUN_DATA`, [`RUN_OUTPUTS`] and its recordings; nothing else in the folder).
     pub force: bool,
     pub workers: Option<u32>,
     pub vehicle: VehicleKind,
@@ -675,7 +669,7 @@ impl SessionRun {
                 )));
             }
             if opts.force {
-                held_entries(&out, &RUN_ENTRIES)?
+                held_entries(&out, &[&RUN_DATA[..], &RUN_OUTPUTS[..]].concat())?
             } else {
                 Vec::new()
             }

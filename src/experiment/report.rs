@@ -325,16 +325,7 @@ pub fn write_runs_parquet(path: &Path, runs: &[RunRow]) -> Result<()> {
         ("test_success", x(|r| r.test_success)),
         ("wall_seconds", x(|r| Some(r.wall_seconds))),
     ])?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    let file =
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let mut writer = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None)?;
-    writer.write(&batch)?;
-    writer.close()?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    crate::metrics::write_parquet_atomic(path, &batch)
 }
 
 /// Each live run's training curve (`curve.csv`): (steps, success rate of the episodes that
