@@ -121,7 +121,13 @@ fn a_killed_metadrive_bridge_is_detected_closed_and_restarted() {
 fn online_and_eval_drive_the_real_metadrive_and_the_recording_ingests_and_trains() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("session.toml");
-    std::fs::write(&cfg, TINY.replace("horizon = 300", "horizon = 120")).unwrap();
+    // Snapshots at updates 20 and 40 of ~52, each judged with the final policy on 2 of
+    // MetaDrive's own validation seeds.
+    let session = TINY
+        .replace("horizon = 300", "horizon = 120")
+        .replace("publish_every = 25", "publish_every = 25\nsnapshot_every = 20")
+        + "\n[validation]\nmetadrive_episodes = 2\n";
+    std::fs::write(&cfg, session).unwrap();
     let out = dir.path().join("run");
     let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))
         .args(["online", "--vehicle", "metadrive", "--steps", "250"])
@@ -136,6 +142,14 @@ fn online_and_eval_drive_the_real_metadrive_and_the_recording_ingests_and_trains
     assert_eq!(v["total_steps"], 250);
     let (_, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
     assert_eq!(cols.len(), 250);
+    // The policy was chosen on MetaDrive: the two snapshots and the final policy, each a
+    // bridge of its own.
+    let validation = std::fs::read_to_string(out.join("validation.csv")).unwrap();
+    assert_eq!(validation.lines().count(), 1 + 3, "{validation}");
+    assert!(v["validation_success_rate"].is_number(), "{v}");
+    for k in 1..=3 {
+        assert!(out.join(format!("workers/validation-{k}.log")).is_file());
+    }
     // The bridge's default simulated human is the native one (hdsac_native) and took over from
     // the fresh policy.
     assert!(v["human_steps"].as_u64().unwrap() > 0, "{v}");

@@ -262,7 +262,21 @@ pub struct ValidationConfig {
     /// Evaluate the best policy on `test` (and report the final one beside it) instead of the
     /// final one alone.
     pub select: bool,
+    /// A MetaDrive session's validation seeds of MetaDrive (disjoint from its `train`
+    /// 100-119, its `test` 1000-1049 and the 2000-2049 of the zero-shot figures).
+    pub metadrive_scenarios: ScenarioSet,
+    /// Episodes per policy on MetaDrive (0: a MetaDrive session chooses no policy). Each
+    /// costs a MetaDrive episode in real time (about 20 s on 2 cores).
+    pub metadrive_episodes: u64,
+    /// The MetaDrive validation judges the final policy and this many of the last snapshots.
+    pub metadrive_snapshots: usize,
 }
+
+/// MetaDrive seeds no other set of the project uses.
+pub const METADRIVE_VALIDATION: ScenarioSet = ScenarioSet {
+    first: 3000,
+    last: 3009,
+};
 
 impl Default for ValidationConfig {
     fn default() -> Self {
@@ -270,6 +284,9 @@ impl Default for ValidationConfig {
             scenarios: ScenarioSet::VALIDATION,
             episodes: 50,
             select: true,
+            metadrive_scenarios: METADRIVE_VALIDATION,
+            metadrive_episodes: 10,
+            metadrive_snapshots: 3,
         }
     }
 }

@@ -9,7 +9,7 @@
 //! | `replay/` | [`SessionRun::ingest`] |
 //! | `checkpoint/` | [`SessionRun::checkpoint`] |
 //! | `validation.csv`, `checkpoint-best/` | [`SessionRun::validate`], [`SessionRun::choose`] |
-//! | `eval-metadrive.log` | [`SessionRun::evaluate`] on MetaDrive |
+//! | `eval-metadrive.log`, `eval-metadrive-final.log` | [`SessionRun::evaluate`] on MetaDrive (the chosen policy, the final one) |
 //! | `progress.json` | [`SessionRun::checkpoint`]: what `checkpoint/` has learned from (its recordings, steps, human steps, cost, updates) |
 //! | `summary.json` | [`SessionRun::finish`] |
 //! | `curve.csv`, `metrics.csv/.parquet`, `fig5.png/.svg`, `validation.png/.svg` | the program's [`RunFigures`] |
@@ -56,12 +56,13 @@ const RUN_DATA: [&str; 6] = [
 ];
 
 /// A run's other files (logs, curves, figures): `--force` removes them with [`RUN_DATA`].
-pub const RUN_OUTPUTS: [&str; 11] = [
+pub const RUN_OUTPUTS: [&str; 12] = [
     "workers",
     "validation.csv",
     "validation.png",
     "validation.svg",
     "eval-metadrive.log",
+    "eval-metadrive-final.log",
     "curve.csv",
     "metrics.csv",
     "metrics.parquet",
@@ -416,7 +417,9 @@ fn check_evaluations(cfg: &SessionConfig, opts: &RunOptions) -> Result<(), RunEr
         opts.eval_episodes,
         true,
     )?;
-    if !metadrive {
+    if metadrive {
+        validation::check_metadrive(&cfg.validation)?;
+    } else {
         validation::check(&cfg.validation)?;
     }
     Ok(())
@@ -900,22 +903,48 @@ impl SessionRun {
     }
 
     /// `[validation]`: every snapshot and the final policy on the held-out maps of the native
-    /// simulator, written to `validation.csv` (none with `episodes = 0`, or on MetaDrive, whose
-    /// policy is judged on MetaDrive alone).
+    /// simulator (none with `episodes = 0`); for a MetaDrive session the final policy and the
+    /// last `metadrive_snapshots` snapshots on MetaDrive's `metadrive_scenarios` (none with
+    /// `metadrive_episodes = 0`; each bridge's output in `workers/validation-<k>.log`).
+    /// Written to `validation.csv`.
     ///
     /// # Errors
     /// Env failures, IO failures.
     pub fn validate(&self, session: &mut SessionResult) -> Result<Option<Validation>, RunError> {
         let v = &self.cfg.validation;
-        if v.episodes == 0 || self.opts.vehicle != VehicleKind::Native {
-            return Ok(None);
-        }
         let at = (
             self.steps_before() + session.learner.report.transitions,
             session.learner.report.updates_total,
         );
         let l = &mut session.learner;
-        let found = validation::validate(l.algo.as_mut(), at, &l.snapshots, &self.cfg.env, v)?;
+        let found = match self.opts.vehicle {
+            VehicleKind::Native if v.episodes > 0 => {
+                validation::validate(l.algo.as_mut(), at, &l.snapshots, &self.cfg.env, v)?
+            }
+            VehicleKind::Metadrive if v.metadrive_episodes > 0 => {
+                // Each policy costs MetaDrive episodes in real time: the final policy and the
+                // last few snapshots only.
+                let keep = l.snapshots.len().saturating_sub(v.metadrive_snapshots);
+                let horizon = metadrive::horizon(&self.cfg.env);
+                let logs = self.out.join(workers::WORKERS_DIR);
+                std::fs::create_dir_all(&logs)
+                    .context(|| format!("creating {}", logs.display()))?;
+                let mut judged = 0;
+                validation::validate_with(l.algo.as_mut(), at, &l.snapshots[keep..], |a| {
+                    judged += 1;
+                    let log = logs.join(format!("validation-{judged}.log"));
+                    metadrive::evaluate(
+                        clone_algorithm(a)?,
+                        v.metadrive_scenarios,
+                        v.metadrive_episodes,
+                        horizon,
+                        false,
+                        &log,
+                    )
+                })?
+            }
+            _ => return Ok(None),
+        };
         validation::write_csv(&self.out, &found)?;
         Ok(Some(found))
     }
@@ -966,15 +995,23 @@ impl SessionRun {
         }
         let last = session.learner.algo.as_mut();
         if self.opts.vehicle == VehicleKind::Metadrive {
-            let eval = metadrive::evaluate(
-                clone_algorithm(last)?,
-                ScenarioSet::TEST,
-                episodes,
-                metadrive::horizon(&self.cfg.env),
-                false,
-                &self.out.join("eval-metadrive.log"),
-            )?;
-            return Ok((Some(eval), None));
+            let on_metadrive = |algo: &mut (dyn Algorithm + Send), log: &str| {
+                metadrive::evaluate(
+                    clone_algorithm(algo)?,
+                    ScenarioSet::TEST,
+                    episodes,
+                    metadrive::horizon(&self.cfg.env),
+                    false,
+                    &self.out.join(log),
+                )
+            };
+            return Ok(match selected {
+                Some(best) => (
+                    Some(on_metadrive(best, "eval-metadrive.log")?),
+                    Some(on_metadrive(last, "eval-metadrive-final.log")?),
+                ),
+                None => (Some(on_metadrive(last, "eval-metadrive.log")?), None),
+            });
         }
         let mut env = Env::generated(self.cfg.env.clone())?;
         Ok(match selected {

@@ -70,6 +70,22 @@ pub fn validate(
 ) -> Result<Validation, RunError> {
     check(cfg)?;
     let mut env = Env::generated(env.clone())?;
+    validate_with(last, last_at, snapshots, |a| {
+        drive_alone(a, &mut env, cfg.scenarios, cfg.episodes)
+    })
+}
+
+/// [`validate`] with another judge of each policy (`judge(policy)`: its figures), e.g.
+/// MetaDrive's.
+///
+/// # Errors
+/// A snapshot that does not fit the algorithm, the judge's failures.
+pub fn validate_with(
+    last: &mut (dyn Algorithm + Send),
+    last_at: (u64, u64),
+    snapshots: &[PolicySnapshot],
+    mut judge: impl FnMut(&mut (dyn Algorithm + Send)) -> Result<RunSummary, RunError>,
+) -> Result<Validation, RunError> {
     let mut points = Vec::with_capacity(snapshots.len() + 1);
     let mut copy = clone_algorithm(last)?;
     for s in snapshots {
@@ -79,7 +95,7 @@ pub fn validate(
             transitions: s.transitions,
             updates: s.updates,
             is_final: false,
-            summary: drive_alone(copy.as_mut(), &mut env, cfg.scenarios, cfg.episodes)?,
+            summary: judge(copy.as_mut())?,
         });
     }
     // The last snapshot may be the final policy itself (updates a multiple of the interval).
@@ -88,7 +104,7 @@ pub fn validate(
             transitions: last_at.0,
             updates: last_at.1,
             is_final: true,
-            summary: drive_alone(last, &mut env, cfg.scenarios, cfg.episodes)?,
+            summary: judge(last)?,
         });
     } else if let Some(p) = points.last_mut() {
         p.is_final = true;
@@ -111,6 +127,23 @@ pub fn check(cfg: &ValidationConfig) -> Result<(), RunError> {
         cfg.scenarios,
         cfg.scenarios.len(),
         cfg.episodes,
+        true,
+    )
+}
+
+/// Refuses a MetaDrive validation of more episodes than its seeds.
+///
+/// # Errors
+/// [`RunError::Refused`].
+pub fn check_metadrive(cfg: &ValidationConfig) -> Result<(), RunError> {
+    if cfg.metadrive_episodes == 0 {
+        return Ok(());
+    }
+    check_episodes(
+        "[validation] metadrive_episodes",
+        cfg.metadrive_scenarios,
+        cfg.metadrive_scenarios.len(),
+        cfg.metadrive_episodes,
         true,
     )
 }
@@ -261,6 +294,45 @@ mod tests {
         };
         let e = check(&more).unwrap_err().to_string();
         assert!(e.contains("[validation] episodes"), "{e}");
+        // MetaDrive's own seeds: 10 by default, disjoint from its train and test sets.
+        assert!(check_metadrive(&cfg).is_ok());
+        let s = cfg.metadrive_scenarios;
+        assert!(s.first > 2049 && s.len() == 10, "{s:?}");
+        let more = ValidationConfig {
+            metadrive_episodes: s.len() + 1,
+            ..ValidationConfig::default()
+        };
+        let e = check_metadrive(&more).unwrap_err().to_string();
+        assert!(e.contains("[validation] metadrive_episodes"), "{e}");
+    }
+
+    #[test]
+    fn another_judge_sees_the_final_policy_and_each_snapshot_once() {
+        let dims = hdsac_dataset::Dims { obs: 3, action: 2 };
+        let cfg = serde_json::json!({"hidden": [4]});
+        let resolved = hdsac_train::resolve_config(hdsac_train::AlgoKind::Bc, Some(&cfg)).unwrap();
+        let mut last = hdsac_train::build(hdsac_train::AlgoKind::Bc, dims, &resolved).unwrap();
+        let policy = crate::policy::update_bytes(last.as_ref()).unwrap();
+        let snapshots: Vec<PolicySnapshot> = [4, 8]
+            .map(|u| PolicySnapshot {
+                transitions: u * 2,
+                updates: u,
+                policy: policy.clone(),
+            })
+            .to_vec();
+        let mut seen = 0;
+        let v = validate_with(last.as_mut(), (20, 9), &snapshots, |_| {
+            seen += 1;
+            // The later the better, so the final policy wins.
+            Ok(RunSummary {
+                success_rate: f64::from(seen) / 10.0,
+                ..RunSummary::default()
+            })
+        })
+        .unwrap();
+        assert_eq!(seen, 3);
+        assert_eq!(v.best, 2);
+        assert!(v.best_point().unwrap().is_final);
     }
 
     #[test]
