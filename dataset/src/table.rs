@@ -25,7 +25,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use arrow_array::cast::AsArray;
@@ -924,8 +924,20 @@ impl std::fmt::Debug for Encoder {
     }
 }
 
+/// Has glibc's allocator keep freed blocks of up to a few MB for reuse instead of handing
+/// them back to the system at once: one 8 MB block allocated and freed raises its dynamic
+/// mmap threshold to 8 MB and the heap trim threshold to 16 MB, as `mallopt` would (no unsafe
+/// code here), and starts the calling thread's arena with that much. Without it the Parquet
+/// column writer's page buffers were mapped (or trimmed) and faulted in again page after
+/// page: 0.5 page faults per transition, a fifth of a large recording's ingest CPU
+/// (`docs/experiments/ingest-throughput.md`). With another allocator: one allocation, freed.
+fn keep_freed_memory() {
+    drop(std::hint::black_box(Vec::<u8>::with_capacity(8 << 20)));
+}
+
 impl Encoder {
     fn create(path: &Path, dims: Dims) -> Result<Self, TableError> {
+        keep_freed_memory();
         let schema = replay_table_schema(dims.obs, dims.action);
         let mut props = writer_properties(&schema)?;
         add_encoded_arrow_schema_to_metadata(&schema, &mut props);
@@ -1311,6 +1323,8 @@ enum Sink {
     Here(Box<Encoder>),
     Thread {
         queue: Option<SyncSender<ToEncoder>>,
+        /// Batches the encoder is done with, emptied, for the caller to fill again.
+        spares: Receiver<Box<TransitionColumns>>,
         encoder: Option<JoinHandle<Result<(), TableError>>>,
     },
 }
@@ -1342,12 +1356,21 @@ impl PartWriter {
         let mut encoder = Encoder::create(path, dims)?;
         let sink = if threaded {
             let (queue, rx) = sync_channel::<ToEncoder>(WRITE_QUEUE);
+            let (give_back, spares) = sync_channel::<Box<TransitionColumns>>(WRITE_QUEUE + 1);
             let handle = std::thread::Builder::new()
                 .name("parquet-encode".into())
                 .spawn(move || {
+                    keep_freed_memory();
                     for message in rx {
                         match message {
-                            ToEncoder::Rows(rows) => encoder.push(&rows)?,
+                            ToEncoder::Rows(mut rows) => {
+                                encoder.push(&rows)?;
+                                // Back to the reader, whose next batch fills it: no batch is
+                                // allocated here and freed there (the allocator then hands
+                                // the memory back to the system and faults it in again).
+                                rows.clear();
+                                let _ = give_back.try_send(rows);
+                            }
                             ToEncoder::Finish => return encoder.finish(),
                         }
                     }
@@ -1357,6 +1380,7 @@ impl PartWriter {
                 .map_err(io_err(path))?;
             Sink::Thread {
                 queue: Some(queue),
+                spares,
                 encoder: Some(handle),
             }
         } else {
@@ -1377,12 +1401,16 @@ impl PartWriter {
         self.rows
     }
 
-    /// Adds `rows` (of the part's dims) to the part.
+    /// Adds `rows` (of the part's dims) to the part, and hands back an emptied batch to fill
+    /// with the next rows when one is free (`rows` itself when encoded here).
     ///
     /// # Errors
     /// [`TableError::DimsMismatch`], [`TableError::Ragged`], or the encoder's error (from its
     /// thread: the first one it met).
-    pub fn push(&mut self, rows: TransitionColumns) -> Result<(), TableError> {
+    pub fn push(
+        &mut self,
+        mut rows: TransitionColumns,
+    ) -> Result<Option<TransitionColumns>, TableError> {
         if rows.dims() != self.dims {
             return Err(TableError::DimsMismatch {
                 table: self.dims,
@@ -1391,22 +1419,27 @@ impl PartWriter {
         }
         rows.validate()?;
         if rows.is_empty() {
-            return Ok(());
+            return Ok(Some(rows));
         }
         self.rows += rows.len() as u64;
         self.human_rows += rows.human_rows() as u64;
         match &mut self.sink {
-            Some(Sink::Here(encoder)) => encoder.push(&rows),
-            Some(Sink::Thread { queue, .. }) => {
+            Some(Sink::Here(encoder)) => {
+                encoder.push(&rows)?;
+                rows.clear();
+                Ok(Some(rows))
+            }
+            Some(Sink::Thread { queue, spares, .. }) => {
                 if queue
                     .as_ref()
                     .is_some_and(|q| q.send(ToEncoder::Rows(Box::new(rows))).is_ok())
                 {
-                    return Ok(());
+                    return Ok(spares.try_recv().ok().map(|b| *b));
                 }
                 // The encoder stopped early: its error says why.
                 self.join()
                     .and(Err(TableError::EncoderPanicked(self.path.clone())))
+                    .map(|()| None)
             }
             None => Err(TableError::EncoderPanicked(self.path.clone())),
         }
@@ -1414,7 +1447,7 @@ impl PartWriter {
 
     /// Waits for the encoder thread (its queue closed first), with its result.
     fn join(&mut self) -> Result<(), TableError> {
-        let Some(Sink::Thread { queue, encoder }) = &mut self.sink else {
+        let Some(Sink::Thread { queue, encoder, .. }) = &mut self.sink else {
             return Ok(());
         };
         drop(queue.take());
@@ -1432,11 +1465,19 @@ impl PartWriter {
     pub fn finish(mut self) -> Result<StagedPart, TableError> {
         match self.sink.take() {
             Some(Sink::Here(encoder)) => encoder.finish()?,
-            Some(Sink::Thread { queue, encoder }) => {
+            Some(Sink::Thread {
+                queue,
+                spares,
+                encoder,
+            }) => {
                 let sent = queue
                     .as_ref()
                     .is_some_and(|q| q.send(ToEncoder::Finish).is_ok());
-                self.sink = Some(Sink::Thread { queue, encoder });
+                self.sink = Some(Sink::Thread {
+                    queue,
+                    spares,
+                    encoder,
+                });
                 self.join()?;
                 if !sent {
                     return Err(TableError::EncoderPanicked(self.path.clone()));

@@ -220,6 +220,15 @@ impl Assembler {
         std::mem::replace(&mut self.out, empty)
     }
 
+    /// [`Self::pop`] that fills `spare` (emptied first) with the next transitions: a reader
+    /// that hands back the buffers it is done with allocates none in the long run.
+    pub fn pop_into(&mut self, mut spare: TransitionColumns) -> TransitionColumns {
+        spare.clear();
+        spare.obs_dim = self.out.obs_dim;
+        spare.action_dim = self.out.action_dim;
+        std::mem::replace(&mut self.out, spare)
+    }
+
     /// Feeds one message.
     pub fn push(&mut self, msg: StreamMessage) {
         // The decoders bound sizes already; these are for messages of any other source, so

@@ -124,9 +124,8 @@ pub fn bench_ingest(cfg: SynthConfig, repeats: usize) -> Result<BenchReport, Ben
             AssemblerConfig::default(),
             &ReadLimits::default(),
             STREAM_BATCH_ROWS,
-            &mut |rows| {
-                std::hint::black_box(rows);
-            },
+            // Handed back for the next batch, as ingest and inspect do.
+            &mut |rows| Some(std::hint::black_box(rows)),
         )
         .transitions
     };

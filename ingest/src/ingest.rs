@@ -264,24 +264,30 @@ fn load(
         STREAM_BATCH_ROWS,
         &mut |rows| {
             if rows.is_empty() || failed.is_some() {
-                return;
+                return Some(rows);
             }
             let found = *dims.get_or_insert(rows.dims());
             // Rows the table cannot take are not written; the caller refuses the file.
             if known_dims.is_some_and(|k| k != found) {
-                return;
+                return Some(rows);
             }
             if part.is_none() {
                 match staging.get().and_then(|s| s.part(found, opts.write_thread)) {
                     Ok(w) => part = Some(w),
                     Err(e) => {
                         failed = Some(e);
-                        return;
+                        return None;
                     }
                 }
             }
-            if let Some(Err(e)) = part.as_mut().map(|w| w.push(rows)) {
-                failed = Some(e);
+            // The writer hands back an emptied batch for the next rows.
+            match part.as_mut().map(|w| w.push(rows)) {
+                Some(Ok(spare)) => spare,
+                Some(Err(e)) => {
+                    failed = Some(e);
+                    None
+                }
+                None => None,
             }
         },
     );

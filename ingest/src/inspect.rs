@@ -157,7 +157,10 @@ pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
         AssemblerConfig::default(),
         &ReadLimits::default(),
         STREAM_BATCH_ROWS,
-        &mut |c| tally.add(&c),
+        &mut |c| {
+            tally.add(&c);
+            Some(c)
+        },
     );
     if let Some(issue) = &read.scan.io_error {
         return Err(read_err(std::io::Error::other(issue.to_string())));

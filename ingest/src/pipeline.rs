@@ -79,6 +79,7 @@ pub fn read_recording(
         usize::MAX,
         &mut |c| {
             columns = Some(c);
+            None
         },
     );
     RecordingRead {
@@ -92,9 +93,11 @@ pub fn read_recording(
 
 /// Reads one recording from `src` (a file: [`crate::mcap_read::FileSource`]) through the
 /// scan's window, handing the completed rows to `on_rows` whenever `batch_rows` of them are
-/// ready, and the rest at the end (that last call may have none). Memory holds the scan's
-/// window and chunk, the assembler's reordering state and one batch, not the recording.
-/// Never panics on bad input: damage shows up in the reports.
+/// ready, and the rest at the end (that last call may have none). `on_rows` may hand back a
+/// buffer it is done with (the batch itself, or an earlier one): the next batch is
+/// assembled into it, so that a long recording does not allocate batch after batch.
+/// Memory holds the scan's window and chunk, the assembler's reordering state and a batch
+/// or two, not the recording. Never panics on bad input: damage shows up in the reports.
 pub fn read_stream<R: ReadAt + ?Sized>(
     src: &R,
     source: &str,
@@ -102,10 +105,11 @@ pub fn read_stream<R: ReadAt + ?Sized>(
     config: AssemblerConfig,
     limits: &ReadLimits,
     batch_rows: usize,
-    on_rows: &mut dyn FnMut(TransitionColumns),
+    on_rows: &mut dyn FnMut(TransitionColumns) -> Option<TransitionColumns>,
 ) -> StreamRead {
     let mut assembler = Assembler::new(config, source);
     let mut transitions = 0u64;
+    let mut spare: Option<TransitionColumns> = None;
     let mut decode = DecodeReport::default();
     // Decoder per channel id, resolved on first sight: the hash lookup by strings happens
     // once per channel, not once per message.
@@ -127,10 +131,13 @@ pub fn read_stream<R: ReadAt + ?Sized>(
                     decode.decoded += 1;
                     assembler.push(msg);
                     if assembler.pending_rows() >= batch_rows {
-                        // A report can complete several rows at once: a little room over.
-                        let rows = assembler.pop_reserving(batch_rows.saturating_add(16));
+                        let rows = match spare.take() {
+                            Some(buffer) => assembler.pop_into(buffer),
+                            // A report can complete several rows at once: a little room over.
+                            None => assembler.pop_reserving(batch_rows.saturating_add(16)),
+                        };
                         transitions += rows.len() as u64;
-                        on_rows(rows);
+                        spare = on_rows(rows);
                     }
                 }
                 Err(DecodeError::Refused { error, .. }) => {
@@ -153,7 +160,7 @@ pub fn read_stream<R: ReadAt + ?Sized>(
     assembler.finish();
     let rows = assembler.pop();
     transitions += rows.len() as u64;
-    on_rows(rows);
+    drop(on_rows(rows));
     StreamRead {
         scan: scan_report,
         decode,
@@ -264,6 +271,7 @@ mod tests {
         let mut batches = Vec::new();
         let read = read_stream(&bytes, "t.mcap", &args.0, args.1, &args.2, 50, &mut |c| {
             batches.push(c);
+            None
         });
         assert!(batches.len() > 3);
         // Handed over once 50 are ready; the last has what finishing the stream released.
@@ -275,6 +283,13 @@ mod tests {
         }
         assert_eq!(all, whole.columns);
         assert_eq!(read.transitions, whole.columns.len() as u64);
+        // Each batch handed back to be refilled: the same rows.
+        let mut copied = TransitionColumns::new(whole.columns.dims());
+        read_stream(&bytes, "t.mcap", &args.0, args.1, &args.2, 50, &mut |c| {
+            copied.extend_from(&c).unwrap();
+            Some(c)
+        });
+        assert_eq!(copied, whole.columns);
         assert_eq!(
             (read.scan, read.decode, read.assembly, read.log_time_span),
             (
