@@ -1534,12 +1534,17 @@ impl StagedPart {
 }
 
 fn read_part(path: &Path, dims: Dims, out: &mut TransitionColumns) -> Result<(), TableError> {
-    read_part_batches(path, dims, &mut |rb| append_batch(path, rb, dims, out))
+    read_part_batches(path, dims, ROW_GROUP_ROWS, &mut |rb| {
+        append_batch(path, rb, dims, out)
+    })
 }
 
-/// Reads a table one record batch (at most [`ROW_GROUP_ROWS`] rows) at a time, in order,
-/// handing each to `each`: memory holds one batch, not the table. Under the table's shared
-/// lock, as [`read_table`].
+/// Rows per batch of [`for_each_batch`]: a few MB of observations, reused by the allocator.
+const SCAN_BATCH_ROWS: usize = 4096;
+
+/// Reads a table one record batch ([`SCAN_BATCH_ROWS`] rows or fewer) at a time, in order,
+/// handing each to `each`: memory holds a batch and the Parquet reader's row group
+/// buffers, not the table. Under the table's shared lock, as [`read_table`].
 ///
 /// # Errors
 /// See [`TableError`]; a part whose schema differs from the contract is refused.
@@ -1549,9 +1554,10 @@ pub fn for_each_batch(
 ) -> Result<TableInfo, TableError> {
     let _lock = read_lock(dir, &mut |_| {})?;
     let info = read_info_unlocked(dir)?;
+    keep_freed_memory();
     for part in &info.parts {
         let path = dir.join(DATA_DIR).join(&part.file);
-        read_part_batches(&path, info.dims, &mut |rb| {
+        read_part_batches(&path, info.dims, SCAN_BATCH_ROWS, &mut |rb| {
             let mut rows = TransitionColumns::new(info.dims);
             append_batch(&path, rb, info.dims, &mut rows)?;
             rows.validate()?;
@@ -1565,6 +1571,7 @@ pub fn for_each_batch(
 fn read_part_batches(
     path: &Path,
     dims: Dims,
+    batch_rows: usize,
     on_batch: &mut dyn FnMut(&RecordBatch) -> Result<(), TableError>,
 ) -> Result<(), TableError> {
     let pq = |source| TableError::Parquet {
@@ -1574,7 +1581,7 @@ fn read_part_batches(
     let file = File::open(path).map_err(io_err(path))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(pq)?
-        .with_batch_size(ROW_GROUP_ROWS)
+        .with_batch_size(batch_rows)
         .build()
         .map_err(pq)?;
     let expected = replay_table_schema(dims.obs, dims.action);
@@ -2128,7 +2135,7 @@ mod tests {
         let mut batches = TransitionColumns::new(c.dims());
         let mut n = 0;
         for_each_batch(&memory, &mut |b| {
-            assert!(b.len() <= ROW_GROUP_ROWS);
+            assert!(b.len() <= SCAN_BATCH_ROWS);
             n += 1;
             batches.extend_from(&b).expect("dims");
         })
