@@ -66,6 +66,8 @@ const WRITE_QUEUE: usize = 2;
 /// default level 1 (157.0 against 156.3 MB for 100k synthetic transitions) in about half the
 /// time; the observation columns are most of the bytes and most of the encode.
 const ZSTD_LEVEL: i32 = -1;
+/// See [`writer_properties`]: 3-4% less CPU for a 1 GB recording's ingest than 1024.
+const WRITE_BATCH_LEVELS: usize = 32_768;
 
 /// Where one recording's rows came from.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -747,7 +749,11 @@ fn writer_properties(schema: &arrow_schema::Schema) -> Result<WriterProperties, 
     })?;
     let mut props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(level))
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS));
+        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        // Levels per mini-batch of the column writer (default 1024: one 259-float row, with
+        // its per-batch bookkeeping, at a time). Pages may run over their 1 MB limit by one
+        // mini-batch.
+        .set_write_batch_size(WRITE_BATCH_LEVELS);
     // Per-column settings need the full leaf path (obs.list.item or whatever the converter
     // names it): take it from the Parquet schema itself rather than spelling it out.
     let descr = ArrowSchemaConverter::new()
