@@ -123,10 +123,10 @@ fn online_and_eval_drive_the_real_metadrive_and_the_recording_ingests_and_trains
     let cfg = dir.path().join("session.toml");
     // Snapshots at updates 20 and 40 of ~52, each judged with the final policy on 2 of
     // MetaDrive's own validation seeds.
-    let session = TINY
-        .replace("horizon = 300", "horizon = 120")
-        .replace("publish_every = 25", "publish_every = 25\nsnapshot_every = 20")
-        + "\n[validation]\nmetadrive_episodes = 2\n";
+    let session = TINY.replace("horizon = 300", "horizon = 120").replace(
+        "publish_every = 25",
+        "publish_every = 25\nsnapshot_every = 20",
+    ) + "\n[validation]\nmetadrive_episodes = 2\n";
     std::fs::write(&cfg, session).unwrap();
     let out = dir.path().join("run");
     let o = Command::new(env!("CARGO_BIN_EXE_hdsac"))

@@ -576,7 +576,6 @@ mod tests {
                     header: header.clone(),
                     values: vec![0.1, 0.2],
                     dims: 2,
-                    ..Default::default()
                 }
                 .encode_to_vec(),
                 v1::StepReport {
