@@ -354,14 +354,30 @@ fn train_refuses_unknown_algorithms_and_config_typos() {
     let o = hdsac(&[
         "train",
         "--algo",
-        "ppo",
+        "dqn",
         "--replay",
         t,
         "-o",
         out.to_str().unwrap(),
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("ppo"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown algorithm \"dqn\""));
+    // PPO learns from its own rollouts, live: refused offline, nothing written.
+    let o = hdsac(&[
+        "train",
+        "--algo",
+        "ppo",
+        "--replay",
+        t,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("ppo is on-policy"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a refused run writes nothing");
 
     let cfg = tmp.path().join("x.toml");
     std::fs::write(&cfg, "[algo]\nproxy_bownd = 1.0\n").unwrap();

@@ -342,6 +342,13 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         )
         .collect();
     let (mut algo, mut log) = open_algorithm(args, &set, dims, &provenance)?;
+    // Refused before the run folder is made: a table is not an on-policy learner's rollouts.
+    if algo.on_policy().is_some() {
+        return Err(TrainError::OnPolicy {
+            algorithm: algo.name(),
+        }
+        .into());
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
 
