@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use hdsac_dataset::TransitionColumns;
-use hdsac_schemas::{MESSAGE_ENCODING_PROTOBUF, Topic, VehicleId};
+use hdsac_schemas::{MESSAGE_ENCODING_PROTOBUF, Topic, VehicleId, limits};
 
 use crate::assemble::{Assembler, AssemblerConfig, AssemblyReport};
 use crate::decode::{DecodeError, Decoder, DecoderRegistry, is_known_unused};
@@ -126,7 +126,16 @@ pub fn read_stream<R: ReadAt + ?Sized>(
         }
         let route = routes[idx].get_or_insert_with(|| Route::of(registry, m.channel));
         match route {
-            Route::Decode(decoder) => match decoder.decode(m.data) {
+            Route::Decode(decoder, key_vehicle) => match decoder.decode(m.data) {
+                // Streams are assembled by the header's vehicle: one naming another vehicle
+                // than its channel's topic would write into that vehicle's stream.
+                Ok(msg)
+                    if let Some(v) = key_vehicle
+                        && let Err(error) =
+                            limits::check_header_vehicle(msg.header(), v.as_str()) =>
+                {
+                    assembler.refuse(v.as_str(), &error);
+                }
                 Ok(msg) => {
                     decode.decoded += 1;
                     assembler.push(msg);
@@ -172,7 +181,8 @@ pub fn read_stream<R: ReadAt + ?Sized>(
 
 #[derive(Clone, Debug)]
 enum Route {
-    Decode(Arc<dyn Decoder>),
+    /// A decoder, and the vehicle the channel's topic names (`None`: not an hdsac topic).
+    Decode(Arc<dyn Decoder>, Option<VehicleId>),
     Ignore,
     Unknown(String),
 }
@@ -188,7 +198,7 @@ impl Route {
             return Route::Unknown(format!("{}:{}", channel.message_encoding, schema.name));
         }
         match registry.get(&schema.encoding, &schema.name) {
-            Some(d) => Route::Decode(d),
+            Some(d) => Route::Decode(d, Topic::parse(&channel.topic).map(|(v, _)| v)),
             None if is_known_unused(&schema.encoding, &schema.name) => Route::Ignore,
             None => Route::Unknown(format!("{}:{}", schema.encoding, schema.name)),
         }
@@ -384,6 +394,65 @@ mod tests {
             (1, 1)
         );
         assert!(r.decode.malformed.is_empty(), "{:?}", r.decode);
+        assert_eq!(r.assembly.late_or_duplicate, 0);
+    }
+
+    #[test]
+    fn a_header_naming_another_vehicle_than_its_channel_is_refused() {
+        use crate::synth::synthetic_messages;
+        use prost::Message;
+        let cfg = SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 1,
+            steps_per_episode: 20,
+            obs_dim: 6,
+            ..SynthConfig::default()
+        };
+        let mut rec =
+            Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
+        let mut forged_count = 0;
+        for m in synthetic_messages(cfg) {
+            rec.write_encoded(
+                &m.topic,
+                m.schema_name,
+                m.descriptor_set,
+                m.log_time_ns,
+                &m.data,
+            )
+            .unwrap();
+            // veh-0's channel carries copies of its reports that say they are veh-1's.
+            if m.topic == "hdsac/v1/veh-0/step" && forged_count < 5 {
+                let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
+                if let Some(h) = forged.header.as_mut() {
+                    h.vehicle_id = "veh-1".into();
+                }
+                forged.reward = 1e30;
+                rec.write_encoded(
+                    &m.topic,
+                    names::STEP_REPORT,
+                    HDSAC_V1_DESCRIPTOR_SET,
+                    m.log_time_ns,
+                    &forged.encode_to_vec(),
+                )
+                .unwrap();
+                forged_count += 1;
+            }
+        }
+        let bytes = rec.finish().unwrap().into_inner();
+        let r = read_recording(
+            &bytes,
+            "t.mcap",
+            &DecoderRegistry::hdsac(),
+            AssemblerConfig::default(),
+            &ReadLimits::default(),
+        );
+        assert_eq!(r.columns.len() as u64, expected_stats(&cfg).transitions);
+        assert!(
+            r.columns.reward.iter().all(|&x| x < 1e20),
+            "a forged row entered"
+        );
+        assert_eq!(r.assembly.refused["veh-0"].foreign_vehicle_headers, 5);
+        assert!(!r.assembly.refused.contains_key("veh-1"));
         assert_eq!(r.assembly.late_or_duplicate, 0);
     }
 }
