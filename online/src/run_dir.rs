@@ -71,6 +71,25 @@ pub const RUN_OUTPUTS: [&str; 12] = [
     "initial-policy.safetensors",
 ];
 
+/// What a new run in `out` removes first: nothing in a folder without a run; a run's files
+/// with `force`; without it a folder that holds a run is refused. A new run never writes over
+/// an old one: `--resume` continues it, `--force` replaces it.
+fn to_replace(out: &Path, force: bool) -> Result<Vec<PathBuf>, RunError> {
+    if force {
+        return held_entries(out, &[&RUN_DATA[..], &RUN_OUTPUTS[..]].concat());
+    }
+    let held = held_entries(out, &RUN_DATA)?;
+    if !held.is_empty() {
+        let names: Vec<String> = held.iter().map(|p| file_name(p)).collect();
+        return Err(RunError::refused(format!(
+            "{} already holds a run ({}); pass --resume to continue it, --force to replace it, or choose another --out",
+            out.display(),
+            names.join(", ")
+        )));
+    }
+    Ok(Vec::new())
+}
+
 /// The run's files that exist in `out` among `names`, and its recordings, sorted.
 fn held_entries(out: &Path, names: &[&str]) -> Result<Vec<PathBuf>, RunError> {
     let mut held: Vec<PathBuf> = names
@@ -658,24 +677,10 @@ impl SessionRun {
                 "--resume continues the run in --out and --force replaces it: give one",
             ));
         }
-        // A new run never writes over an old one: --resume continues it, --force replaces it.
         let replaced = if opts.resume {
             Vec::new()
         } else {
-            let held = held_entries(&out, &RUN_DATA)?;
-            if !held.is_empty() && !opts.force {
-                let names: Vec<String> = held.iter().map(|p| file_name(p)).collect();
-                return Err(RunError::refused(format!(
-                    "{} already holds a run ({}); pass --resume to continue it, --force to replace it, or choose another --out",
-                    out.display(),
-                    names.join(", ")
-                )));
-            }
-            if opts.force {
-                held_entries(&out, &[&RUN_DATA[..], &RUN_OUTPUTS[..]].concat())?
-            } else {
-                Vec::new()
-            }
+            to_replace(&out, opts.force)?
         };
         let prev = if opts.resume {
             Some(previous(&out)?)
