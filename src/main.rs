@@ -32,9 +32,9 @@ enum Command {
     Ingest(cmd::ingest::IngestArgs),
     /// Show what a recording (.mcap) or replay table (directory) holds.
     Inspect(cmd::inspect::InspectArgs),
-    /// A live H-DSAC session over zenoh with the simulated human (embedded vehicle, --workers
-    /// processes, or --vehicles elsewhere), then its replay table, checkpoint and an
-    /// evaluation on `test`.
+    /// A live session over zenoh: H-DSAC (or `--algo` another learner) with the simulated
+    /// human (or `--human none|input`), on the embedded vehicle, --workers processes or
+    /// --vehicles elsewhere; then its replay table, checkpoint and an evaluation on `test`.
     Online(cmd::online::OnlineArgs),
     /// The policy file of an onboard actor (a vehicle that runs the policy itself): `init`
     /// writes a session's initial policy, `act` prints the Rust actor's actions from one.

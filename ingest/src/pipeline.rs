@@ -314,21 +314,15 @@ mod tests {
     /// Issue 22's sequence probe through ingest: a recording with a forged report far ahead
     /// (and a forged descriptor) mid-stream keeps every genuine row; both are counted for the
     /// channel's vehicle, not as malformed.
-    #[test]
-    fn a_recording_with_a_forged_jump_loses_no_rows() {
-        use crate::synth::synthetic_messages;
-        use prost::Message;
-        let cfg = SynthConfig {
-            vehicles: 2,
-            episodes_per_vehicle: 2,
-            steps_per_episode: 30,
-            obs_dim: 6,
-            ..SynthConfig::default()
-        };
+    /// A synthetic session of `cfg` recorded with, after each message, what `forge` makes of
+    /// it: (topic, schema name, bytes) of hdsac.v1 messages to write next.
+    fn record_forging(
+        cfg: SynthConfig,
+        mut forge: impl FnMut(&crate::synth::SynthMessage) -> Vec<(String, &'static str, Vec<u8>)>,
+    ) -> Vec<u8> {
         let mut rec =
             Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
-        let mut steps = 0;
-        for m in synthetic_messages(cfg) {
+        for m in crate::synth::synthetic_messages(cfg) {
             rec.write_encoded(
                 &m.topic,
                 m.schema_name,
@@ -337,45 +331,63 @@ mod tests {
                 &m.data,
             )
             .unwrap();
-            if m.topic == "hdsac/v1/veh-0/step" {
-                steps += 1;
-            }
-            if steps == 10 && m.topic == "hdsac/v1/veh-0/step" {
-                let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
-                if let Some(h) = forged.header.as_mut() {
-                    h.sequence = 1_000_000_000_000_000;
-                    h.step += 1;
-                }
-                forged.reward = 1e30;
-                let hb = hdsac_schemas::v1::Heartbeat {
-                    header: forged.header.clone(),
-                    role: "vehicle".into(),
-                    descriptor: Some(hdsac_schemas::v1::StreamDescriptor {
-                        obs_dim: 4_000_000_000,
-                        action_dim: 2,
-                        obs_layout: String::new(),
-                    }),
-                    ..Default::default()
-                };
+            for (topic, schema, bytes) in forge(&m) {
                 rec.write_encoded(
-                    &m.topic,
-                    names::STEP_REPORT,
+                    &topic,
+                    schema,
                     HDSAC_V1_DESCRIPTOR_SET,
                     m.log_time_ns,
-                    &forged.encode_to_vec(),
-                )
-                .unwrap();
-                rec.write_encoded(
-                    "hdsac/v1/veh-0/heartbeat",
-                    names::HEARTBEAT,
-                    HDSAC_V1_DESCRIPTOR_SET,
-                    m.log_time_ns,
-                    &hb.encode_to_vec(),
+                    &bytes,
                 )
                 .unwrap();
             }
         }
-        let bytes = rec.finish().unwrap().into_inner();
+        rec.finish().unwrap().into_inner()
+    }
+
+    #[test]
+    fn a_recording_with_a_forged_jump_loses_no_rows() {
+        use prost::Message;
+        let cfg = SynthConfig {
+            vehicles: 2,
+            episodes_per_vehicle: 2,
+            steps_per_episode: 30,
+            obs_dim: 6,
+            ..SynthConfig::default()
+        };
+        let mut steps = 0;
+        let bytes = record_forging(cfg, |m| {
+            if m.topic == "hdsac/v1/veh-0/step" {
+                steps += 1;
+            }
+            if steps != 10 || m.topic != "hdsac/v1/veh-0/step" {
+                return Vec::new();
+            }
+            let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
+            if let Some(h) = forged.header.as_mut() {
+                h.sequence = 1_000_000_000_000_000;
+                h.step += 1;
+            }
+            forged.reward = 1e30;
+            let hb = hdsac_schemas::v1::Heartbeat {
+                header: forged.header.clone(),
+                role: "vehicle".into(),
+                descriptor: Some(hdsac_schemas::v1::StreamDescriptor {
+                    obs_dim: 4_000_000_000,
+                    action_dim: 2,
+                    obs_layout: String::new(),
+                }),
+                ..Default::default()
+            };
+            vec![
+                (m.topic.clone(), names::STEP_REPORT, forged.encode_to_vec()),
+                (
+                    "hdsac/v1/veh-0/heartbeat".into(),
+                    names::HEARTBEAT,
+                    hb.encode_to_vec(),
+                ),
+            ]
+        });
         let r = read_recording(
             &bytes,
             "t.mcap",
@@ -399,7 +411,6 @@ mod tests {
 
     #[test]
     fn a_header_naming_another_vehicle_than_its_channel_is_refused() {
-        use crate::synth::synthetic_messages;
         use prost::Message;
         let cfg = SynthConfig {
             vehicles: 2,
@@ -408,37 +419,20 @@ mod tests {
             obs_dim: 6,
             ..SynthConfig::default()
         };
-        let mut rec =
-            Recorder::new(std::io::Cursor::new(Vec::new()), RecorderOptions::default()).unwrap();
+        // veh-0's channel carries copies of its reports that say they are veh-1's.
         let mut forged_count = 0;
-        for m in synthetic_messages(cfg) {
-            rec.write_encoded(
-                &m.topic,
-                m.schema_name,
-                m.descriptor_set,
-                m.log_time_ns,
-                &m.data,
-            )
-            .unwrap();
-            // veh-0's channel carries copies of its reports that say they are veh-1's.
-            if m.topic == "hdsac/v1/veh-0/step" && forged_count < 5 {
-                let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
-                if let Some(h) = forged.header.as_mut() {
-                    h.vehicle_id = "veh-1".into();
-                }
-                forged.reward = 1e30;
-                rec.write_encoded(
-                    &m.topic,
-                    names::STEP_REPORT,
-                    HDSAC_V1_DESCRIPTOR_SET,
-                    m.log_time_ns,
-                    &forged.encode_to_vec(),
-                )
-                .unwrap();
-                forged_count += 1;
+        let bytes = record_forging(cfg, |m| {
+            if m.topic != "hdsac/v1/veh-0/step" || forged_count == 5 {
+                return Vec::new();
             }
-        }
-        let bytes = rec.finish().unwrap().into_inner();
+            forged_count += 1;
+            let mut forged = hdsac_schemas::v1::StepReport::decode(m.data.as_slice()).unwrap();
+            if let Some(h) = forged.header.as_mut() {
+                h.vehicle_id = "veh-1".into();
+            }
+            forged.reward = 1e30;
+            vec![(m.topic.clone(), names::STEP_REPORT, forged.encode_to_vec())]
+        });
         let r = read_recording(
             &bytes,
             "t.mcap",

@@ -23,7 +23,8 @@ use crate::net::{ProtoPublisher, Received, now_ns, subscribe};
 /// How an actor runs.
 #[derive(Clone, Debug)]
 pub struct ActorSettings {
-    /// Act with the policy's mean instead of sampling.
+    /// Act with the policy's mean instead of sampling (also when the algorithm does not
+    /// sample live, [`Algorithm::samples_live`]).
     pub deterministic: bool,
     /// Period of its heartbeats (the first goes out at start).
     pub heartbeat_ms: u64,
@@ -146,9 +147,8 @@ impl Actor {
             }
         };
         self.action.resize(dims.action, 0.0);
-        let deterministic = self.settings.deterministic || !self.algo.samples_live();
         self.algo
-            .act_into(&obs.values, deterministic, &mut self.action);
+            .act_into(&obs.values, self.settings.deterministic, &mut self.action);
         let h = obs.header.unwrap_or_default();
         let cmd = v1::ActionCommand {
             header: Some(v1::Header {
@@ -237,8 +237,11 @@ impl ActorHandle {
         session: &zenoh::Session,
         vehicle: &VehicleId,
         algo: Box<dyn Algorithm + Send>,
-        settings: ActorSettings,
+        mut settings: ActorSettings,
     ) -> Result<Self, OnlineError> {
+        // A policy fitted to its mean alone (BC's MSE) drives with its mean, decided once: the
+        // algorithm's kind does not change with its weights.
+        settings.deterministic |= !algo.samples_live();
         let (obs_sub, obs_rx) = subscribe(session, Topic::Obs.key_expr(vehicle))?;
         let (policy_sub, policy_rx) = subscribe(session, Topic::Policy.key_expr(vehicle))?;
         let actor = Actor {

@@ -148,6 +148,9 @@ struct Learner {
     snapshots: Vec<PolicySnapshot>,
     /// An on-policy algorithm's rows since its last rollout was learned (unused otherwise).
     rollout: TransitionColumns,
+    /// An on-policy algorithm's rollout length (`None`: the algorithm learns from replay
+    /// minibatches at the update ratio); fixed with the algorithm.
+    rollout_len: Option<usize>,
 }
 
 /// One message off the wire into `assembler`, as the learner takes it: decoded (and bounded)
@@ -215,17 +218,11 @@ impl Learner {
         }
         self.buffers.extend_from_columns(&cols)?;
         self.live.extend_from(&cols)?;
-        if self.algo.on_policy().is_some() {
+        if self.rollout_len.is_some() {
             self.rollout.extend_from(&cols)?;
         }
         self.report.transitions += cols.len() as u64;
         Ok(())
-    }
-
-    /// An on-policy algorithm's rollout length (`None`: the algorithm learns from replay
-    /// minibatches at the update ratio).
-    fn rollout_len(&mut self) -> Option<usize> {
-        self.algo.on_policy().map(|p| p.rollout_len())
     }
 
     /// Learns the complete rollout (an on-policy algorithm): its gradient steps count as
@@ -278,8 +275,8 @@ impl Learner {
 
     /// Transitions received whose owed updates are not all done yet: for an on-policy
     /// algorithm, a complete rollout not learned yet (the vehicles wait for its policy).
-    fn lag(&mut self) -> u64 {
-        if let Some(len) = self.rollout_len() {
+    fn lag(&self) -> u64 {
+        if let Some(len) = self.rollout_len {
             let n = self.rollout.len();
             return if n >= len { n as u64 } else { 0 };
         }
@@ -391,7 +388,7 @@ impl Learner {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if let Some(len) = self.rollout_len() {
+            if let Some(len) = self.rollout_len {
                 if self.rollout.len() >= len {
                     self.learn_rollout()?;
                     continue;
@@ -419,7 +416,7 @@ impl Learner {
         self.absorb()?;
         self.report.updates_live = self.updates - self.updates_before;
         // An on-policy learner owes nothing for a partial rollout: it is not learned.
-        if self.cfg.catch_up && self.rollout_len().is_none() {
+        if self.cfg.catch_up && self.rollout_len.is_none() {
             while self.updates < self.due() {
                 self.update_once()?;
             }
@@ -459,7 +456,7 @@ impl LearnerHandle {
     pub fn spawn(
         session: &zenoh::Session,
         vehicles: &[VehicleId],
-        algo: Box<dyn Algorithm + Send>,
+        mut algo: Box<dyn Algorithm + Send>,
         cfg: LearnerConfig,
         source: &str,
         resume: Option<Resume>,
@@ -515,6 +512,7 @@ impl LearnerHandle {
             metrics: MetricLog::new(),
             snapshots: Vec::new(),
             rollout: TransitionColumns::new(dims),
+            rollout_len: algo.on_policy().map(|p| p.rollout_len()),
             algo,
         };
         let stop = Arc::new(AtomicBool::new(false));

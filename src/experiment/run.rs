@@ -131,15 +131,9 @@ impl Runner {
     }
 
     /// The human's drives (for the offline methods' table) and the human's own row.
-    fn human_demo_steps(&self) -> Result<Vec<Step>> {
+    fn human_demo_steps(&self) -> Vec<Step> {
         let d = self.dir.join(HUMAN_DEMO_DIR);
-        std::fs::create_dir_all(&d)?;
-        // A killed ingest leaves a partial table: derived from the recording, so made again.
         let table = d.join("replay");
-        if table.exists() {
-            std::fs::remove_dir_all(&table)
-                .with_context(|| format!("removing the partial {}", table.display()))?;
-        }
         // The expert's episodes on `train` are about 300 steps.
         let episodes = self.plan.budget.human_transitions().div_ceil(300);
         let mut drive = self.hdsac();
@@ -164,7 +158,7 @@ impl Runner {
         let mut test = self.hdsac();
         test.args(["sim", "--scenarios", "test", "--driver", "expert", "--json"])
             .args(["--episodes", &self.plan.vehicle.test_seeds().to_string()]);
-        Ok(vec![
+        vec![
             Step {
                 what: "the human drives the train maps",
                 command: drive,
@@ -180,7 +174,7 @@ impl Runner {
                 command: test,
                 stdout_to: Some(d.join("test.json")),
             },
-        ])
+        ]
     }
 
     /// The live session of a human-in-the-loop or RL run (resumed when it was started).
@@ -294,9 +288,16 @@ impl Runner {
             return Ok(r);
         }
         let started = Instant::now();
-        let done = self
-            .human_demo_steps()
-            .and_then(|s| self.execute(&d, s))
+        // A killed ingest leaves a partial table: derived from the recording, so made again.
+        let table = d.join("replay");
+        let cleared = if table.exists() {
+            std::fs::remove_dir_all(&table)
+                .with_context(|| format!("removing the partial {}", table.display()))
+        } else {
+            Ok(())
+        };
+        let done = cleared
+            .and_then(|()| self.execute(&d, self.human_demo_steps()))
             .and_then(|()| human_demo_result(&d, started));
         settle(&d, done)
     }

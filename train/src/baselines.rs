@@ -14,7 +14,7 @@ use crate::checkpoint::CheckpointError;
 use crate::dist::TanhGaussian;
 use crate::nn::{Activation, Adam, Mlp, polyak};
 
-fn sizes(input: usize, hidden: &[usize], out: usize) -> Vec<usize> {
+pub(crate) fn sizes(input: usize, hidden: &[usize], out: usize) -> Vec<usize> {
     let mut s = vec![input];
     s.extend(hidden);
     s.push(out);
@@ -399,18 +399,11 @@ impl Algorithm for Sac {
     }
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
-        if deterministic {
-            let out = self.pi.forward(obs, 1);
-            self.head.mean_action(out, 1, action);
-        } else {
-            let mut eps = vec![0.0; self.dims.action];
-            normal(&mut self.rng, &mut eps);
-            self.act_with_noise(obs, &eps, action);
-        }
+        self.head
+            .act(&mut self.pi, &mut self.rng, obs, deterministic, action);
     }
     fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
-        let out = self.pi.forward(obs, 1);
-        self.head.sample(out, eps, action, &mut [0.0]);
+        self.head.act_with_noise(&mut self.pi, obs, eps, action);
     }
     fn policy_spec(&self) -> PolicySpec {
         self.head.policy_spec(self.cfg.activation)
@@ -1017,18 +1010,11 @@ impl Algorithm for Bc {
     }
 
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
-        if deterministic {
-            let out = self.pi.forward(obs, 1);
-            self.head.mean_action(out, 1, action);
-        } else {
-            let mut eps = vec![0.0; self.dims.action];
-            normal(&mut self.rng, &mut eps);
-            self.act_with_noise(obs, &eps, action);
-        }
+        self.head
+            .act(&mut self.pi, &mut self.rng, obs, deterministic, action);
     }
     fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
-        let out = self.pi.forward(obs, 1);
-        self.head.sample(out, eps, action, &mut [0.0]);
+        self.head.act_with_noise(&mut self.pi, obs, eps, action);
     }
     fn policy_spec(&self) -> PolicySpec {
         self.head.policy_spec(self.cfg.activation)

@@ -1,7 +1,11 @@
 //! The tanh-squashed Gaussian policy head and the DSAC-T Gaussian critic loss term.
 
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
 use crate::algo::{PolicyHead, PolicySpec};
-use crate::nn::Activation;
+use crate::nn::{Activation, Mlp};
 
 /// `log(1 + exp(x))`, stable for large |x|.
 #[inline]
@@ -16,7 +20,8 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-const HALF_LN_2PI: f32 = 0.918_938_5;
+/// ln(sqrt(2 pi)).
+pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
 const LN_2: f32 = std::f32::consts::LN_2;
 
 /// A tanh-squashed diagonal Gaussian read from a network output row `[mean(A), log_std(A)]`.
@@ -52,7 +57,8 @@ impl TanhGaussian {
         2 * self.act_dim
     }
 
-    fn log_std(&self, raw: f32) -> (f32, f32) {
+    /// The clamped log std of a raw output and whether the clamp passes gradients (1 or 0).
+    pub(crate) fn log_std(&self, raw: f32) -> (f32, f32) {
         let c = raw.clamp(self.log_std_min, self.log_std_max);
         let live = if raw > self.log_std_min && raw < self.log_std_max {
             1.0
@@ -60,6 +66,48 @@ impl TanhGaussian {
             0.0
         };
         (c, live)
+    }
+
+    /// The Gaussian log-probability of pre-tanh actions `u` under one output row `out`
+    /// (without the tanh Jacobian, which cancels in a ratio of two policies at one action).
+    #[must_use]
+    pub fn pre_tanh_log_prob(&self, out: &[f32], u: &[f32]) -> f32 {
+        let ad = self.act_dim;
+        (0..ad)
+            .map(|j| {
+                let (ls, _) = self.log_std(out[ad + j]);
+                let z = (u[j] - out[j]) / ls.exp();
+                -0.5 * z * z - ls - HALF_LN_2PI
+            })
+            .sum()
+    }
+
+    /// The action of policy network `pi` at one observation: `tanh(mean)`, or a sample with
+    /// a standard-normal draw per action taken from `rng` (what [`Self::act_with_noise`] does
+    /// with that draw). Every tanh-Gaussian learner acts this way.
+    pub fn act(
+        &self,
+        pi: &mut Mlp,
+        rng: &mut ChaCha8Rng,
+        obs: &[f32],
+        deterministic: bool,
+        action: &mut [f32],
+    ) {
+        if deterministic {
+            let out = pi.forward(obs, 1);
+            self.mean_action(out, 1, action);
+        } else {
+            let eps: Vec<f32> = (0..self.act_dim)
+                .map(|_| rng.sample(StandardNormal))
+                .collect();
+            self.act_with_noise(pi, obs, &eps, action);
+        }
+    }
+
+    /// The stochastic action of `pi` at one observation for a given draw `eps`.
+    pub fn act_with_noise(&self, pi: &mut Mlp, obs: &[f32], eps: &[f32], action: &mut [f32]) {
+        let out = pi.forward(obs, 1);
+        self.sample(out, eps, action, &mut [0.0]);
     }
 
     /// Reparameterised samples `a = tanh(mean + std * eps)` and their log-probabilities.

@@ -14,17 +14,15 @@ use hdsac_dataset::{Batch, BatchSplit, Dims, TransitionColumns};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 
 use crate::algo::{
     AlgoState, Algorithm, ConfigCheck, ConfigError, PolicySpec, Range, RngState, UpdateMetrics,
 };
+use crate::baselines::sizes;
 use crate::checkpoint::CheckpointError;
-use crate::dist::TanhGaussian;
+use crate::dist::{HALF_LN_2PI, TanhGaussian};
 use crate::nn::{Activation, Adam, Mlp};
 
-/// ln(sqrt(2 pi)).
-const HALF_LN_2PI: f32 = 0.918_938_5;
 /// Actions are clamped inside (-1, 1) before `atanh` (a saturated tanh gives exactly 1).
 const ACTION_LIMIT: f32 = 0.999_999;
 
@@ -204,14 +202,10 @@ pub fn ppo_loss(
     let mut t = PpoTerms::default();
     for r in 0..n {
         let o = &out[r * 2 * ad..(r + 1) * 2 * ad];
-        let mut logp = 0.0;
-        let mut entropy = 0.0;
-        for j in 0..ad {
-            let (ls, _) = log_std(head, o[ad + j]);
-            let z = (pre_tanh[r * ad + j] - o[j]) / ls.exp();
-            logp += -0.5 * z * z - ls - HALF_LN_2PI;
-            entropy += ls + 0.5 + HALF_LN_2PI;
-        }
+        let logp = head.pre_tanh_log_prob(o, &pre_tanh[r * ad..(r + 1) * ad]);
+        let entropy: f32 = (0..ad)
+            .map(|j| head.log_std(o[ad + j]).0 + 0.5 + HALF_LN_2PI)
+            .sum();
         let ratio = (logp - old_logp[r]).exp();
         let a = adv[r];
         let unclipped = ratio * a;
@@ -227,7 +221,7 @@ pub fn ppo_loss(
         }
         let d_logp = if through { -a * ratio * inv } else { 0.0 };
         for j in 0..ad {
-            let (ls, live) = log_std(head, o[ad + j]);
+            let (ls, live) = head.log_std(o[ad + j]);
             let std = ls.exp();
             let z = (pre_tanh[r * ad + j] - o[j]) / std;
             // d logp / d mean = z / std, d logp / d log_std = z^2 - 1; the entropy bonus
@@ -242,17 +236,6 @@ pub fn ppo_loss(
     }
     t.total = t.policy + params.value_coef * t.value - params.entropy_coef * t.entropy;
     t
-}
-
-/// The clamped log std and whether the clamp passes gradients (as the head does).
-fn log_std(head: &TanhGaussian, raw: f32) -> (f32, f32) {
-    let c = raw.clamp(head.log_std_min, head.log_std_max);
-    let live = if raw > head.log_std_min && raw < head.log_std_max {
-        1.0
-    } else {
-        0.0
-    };
-    (c, live)
 }
 
 /// Standardises `adv` in place (mean 0, std 1 with the n - 1 std of stable-baselines3); a
@@ -327,13 +310,6 @@ pub struct Ppo {
     rng: ChaCha8Rng,
 }
 
-fn sizes(input: usize, hidden: &[usize], out: usize) -> Vec<usize> {
-    let mut s = vec![input];
-    s.extend(hidden);
-    s.push(out);
-    s
-}
-
 /// Rows `idx` of a row-major matrix with `cols` columns.
 fn gather(src: &[f32], cols: usize, idx: &[usize]) -> Vec<f32> {
     let mut out = Vec::with_capacity(idx.len() * cols);
@@ -395,13 +371,8 @@ impl Ppo {
             let out = self.pi.forward(&obs[a * d..b * d], b - a);
             for r in 0..b - a {
                 let o = &out[r * 2 * ad..(r + 1) * 2 * ad];
-                let mut acc = 0.0;
-                for j in 0..ad {
-                    let (ls, _) = log_std(&self.head, o[ad + j]);
-                    let z = (pre_tanh[(a + r) * ad + j] - o[j]) / ls.exp();
-                    acc += -0.5 * z * z - ls - HALF_LN_2PI;
-                }
-                lp.push(acc);
+                let u = &pre_tanh[(a + r) * ad..(a + r + 1) * ad];
+                lp.push(self.head.pre_tanh_log_prob(o, u));
             }
             a = b;
         }
@@ -548,19 +519,11 @@ impl Algorithm for Ppo {
         Some(self)
     }
     fn act_into(&mut self, obs: &[f32], deterministic: bool, action: &mut [f32]) {
-        if deterministic {
-            let out = self.pi.forward(obs, 1);
-            self.head.mean_action(out, 1, action);
-        } else {
-            let eps: Vec<f32> = (0..self.dims.action)
-                .map(|_| rand::Rng::sample(&mut self.rng, StandardNormal))
-                .collect();
-            self.act_with_noise(obs, &eps, action);
-        }
+        self.head
+            .act(&mut self.pi, &mut self.rng, obs, deterministic, action);
     }
     fn act_with_noise(&mut self, obs: &[f32], eps: &[f32], action: &mut [f32]) {
-        let out = self.pi.forward(obs, 1);
-        self.head.sample(out, eps, action, &mut [0.0]);
+        self.head.act_with_noise(&mut self.pi, obs, eps, action);
     }
     fn policy_spec(&self) -> PolicySpec {
         self.head.policy_spec(self.cfg.activation)
