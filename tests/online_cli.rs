@@ -844,14 +844,14 @@ fn experiment(args: &[&str], dir: &Path) -> Command {
 
 #[test]
 fn table1_runs_every_method_and_seed_resumes_after_a_kill_and_reports_from_its_folders() {
-    use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
     let exp = dir.path().join("table1");
     let args = ["--seeds", "1", "--methods", "hdsac,bc", "--jobs", "1"];
 
-    // Killed (its whole process group, as Ctrl-C does) once the first run finished.
+    // Killed once the first run finished: the runner held still (SIGSTOP, so it starts no
+    // new run), its running command and then itself killed (SIGKILL), as a machine going down
+    // would. Process by process: no signal to a group or a pid a mistake could widen.
     let mut child = experiment(&args, &exp)
-        .process_group(0)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -862,11 +862,12 @@ fn table1_runs_every_method_and_seed_resumes_after_a_kill_and_reports_from_its_f
         assert!(started.elapsed().as_secs() < 300, "bc never finished");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let killed = Command::new("kill")
-        .args(["-KILL", &format!("-{}", child.id())])
-        .status()
-        .unwrap();
-    assert!(killed.success());
+    let runner = child.id().to_string();
+    let signal = |args: &[&str]| Command::new(args[0]).args(&args[1..]).status().unwrap();
+    assert!(signal(&["kill", "-STOP", &runner]).success());
+    // pkill exits 1 when the runner had no command running at that moment.
+    signal(&["pkill", "-KILL", "-P", &runner]);
+    child.kill().unwrap();
     child.wait().unwrap();
     let kept = std::fs::read(&bc_result).unwrap();
 
@@ -895,7 +896,13 @@ fn table1_runs_every_method_and_seed_resumes_after_a_kill_and_reports_from_its_f
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let col = |k: &str| header.iter().position(|h| *h == k).unwrap();
     for r in &rows {
-        assert_eq!((r[col("runs_done")], r[col("runs")]), ("1", "1"), "{csv}");
+        let why =
+            std::fs::read_to_string(exp.join(r[0]).join("seed-1/failed.txt")).unwrap_or_default();
+        assert_eq!(
+            (r[col("runs_done")], r[col("runs")]),
+            ("1", "1"),
+            "{csv}\n{why}"
+        );
     }
     let hdsac = &rows[2];
     assert_eq!(hdsac[col("total_data_mean")], "400", "{csv}");
@@ -932,4 +939,48 @@ fn table1_runs_every_method_and_seed_resumes_after_a_kill_and_reports_from_its_f
         "{err}"
     );
     assert!(!fresh.exists());
+}
+
+#[test]
+fn a_session_killed_before_its_first_transition_resumes_from_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    // What such a session leaves: its config.toml and a recording of a header alone, or an
+    // empty file when it was killed before the recorder's first write.
+    for header in [true, false] {
+        let out = dir.path().join(format!("run-{header}"));
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::write(out.join("config.toml"), QUICK_SESSION).unwrap();
+        let recording = out.join("session.mcap");
+        if header {
+            hdsac_ingest::Recorder::create(&recording, hdsac_ingest::RecorderOptions::default())
+                .unwrap()
+                .finish()
+                .unwrap();
+        } else {
+            std::fs::write(&recording, b"").unwrap();
+        }
+        let o = online(
+            &[
+                "--resume",
+                "--steps",
+                "60",
+                "--eval-episodes",
+                "0",
+                "--json",
+            ],
+            None,
+            &out,
+        );
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(err.contains("its 0 recorded transitions"), "{err}");
+        let v = printed_json(&o);
+        assert_eq!(v["total_steps"], 60, "{v}");
+        let (info, cols) = hdsac_dataset::read_table(&out.join("replay")).unwrap();
+        assert_eq!(cols.len(), 60);
+        assert_eq!(
+            info.recordings.len(),
+            1,
+            "the empty recording added nothing"
+        );
+    }
 }

@@ -107,6 +107,14 @@ pub fn is_mcap(bytes: &[u8]) -> bool {
     bytes.starts_with(MAGIC) || bytes.ends_with(MAGIC)
 }
 
+/// Whether `bytes` are what a recorder killed before its first write leaves: nothing, or a
+/// start of the MCAP magic. Such a file recorded nothing (it is not "not MCAP": a session
+/// killed at once may leave one).
+#[must_use]
+pub fn is_unstarted_recording(bytes: &[u8]) -> bool {
+    bytes.len() <= MAGIC.len() && MAGIC.starts_with(bytes)
+}
+
 /// [`is_mcap`] of a source, reading only its first and last bytes.
 ///
 /// # Errors
@@ -517,6 +525,15 @@ fn load_all(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_nothing_or_a_start_of_the_magic_is_an_unstarted_recording() {
+        assert!(is_unstarted_recording(b""));
+        assert!(is_unstarted_recording(&MAGIC[..3]));
+        assert!(is_unstarted_recording(MAGIC));
+        assert!(!is_unstarted_recording(b"\x89MCAX"));
+        assert!(!is_unstarted_recording(b"hello"));
+    }
     use crate::RecorderOptions;
     use crate::assemble::AssemblerConfig;
     use crate::decode::DecoderRegistry;

@@ -19,7 +19,7 @@ pub mod synth;
 
 pub use assemble::{Assembler, AssemblerConfig, AssemblyReport};
 pub use decode::{Decoder, DecoderRegistry, StreamMessage};
-pub use ingest::{IngestError, IngestReport, ingest_files};
+pub use ingest::{IngestError, IngestReport, ingest_files, is_unstarted_recording};
 pub use inspect::{Summary, inspect_path};
 pub use mcap_read::{ReadLimits, ScanReport, scan};
 pub use pipeline::{RecordingRead, read_recording};

@@ -521,12 +521,28 @@ fn previous(out: &Path) -> Result<Previous, RunError> {
         .cloned()
         .collect();
     let table = out.join("replay");
-    if !unseen.is_empty() {
-        let append = table.join(hdsac_dataset::table::INFO_FILE).exists();
-        hdsac_ingest::ingest_files(&unseen, &table, append)
-            .context(|| "ingesting the recordings of the sessions stopped before their end")?;
+    let has_table = table.join(hdsac_dataset::table::INFO_FILE).exists();
+    // A recorder killed before its first write left nothing to read (not even the magic).
+    let started: Vec<PathBuf> = unseen.iter().filter(|p| !unstarted(p)).cloned().collect();
+    if !started.is_empty() {
+        match hdsac_ingest::ingest_files(&started, &table, has_table) {
+            // A session killed before its first transition recorded only a header: nothing
+            // to recover, and with no table yet no table to make.
+            Err(hdsac_ingest::IngestError::NoDims) if !has_table => {}
+            done => {
+                done.context(
+                    || "ingesting the recordings of the sessions stopped before their end",
+                )?;
+            }
+        }
     }
-    let (_, columns) = read_table(&table).context(|| "reading the session's table")?;
+    let columns = if table.join(hdsac_dataset::table::INFO_FILE).exists() {
+        read_table(&table)
+            .context(|| "reading the session's table")?
+            .1
+    } else {
+        hdsac_dataset::TransitionColumns::default()
+    };
     let mut recovered = Vec::new();
     for path in &unseen {
         let name = file_name(path);
@@ -543,6 +559,13 @@ fn previous(out: &Path) -> Result<Previous, RunError> {
         recordings: recordings.len(),
         recovered,
     })
+}
+
+/// Whether the recording at `path` is one a recorder killed before its first write left
+/// (read only when it is that small; an unreadable file is left to the ingest to report).
+fn unstarted(path: &Path) -> bool {
+    std::fs::metadata(path).is_ok_and(|m| m.len() <= 8)
+        && std::fs::read(path).is_ok_and(|b| hdsac_ingest::is_unstarted_recording(&b))
 }
 
 /// Adds the rows of recording `source` to the counters (steps, human steps, cost, and its
