@@ -149,19 +149,28 @@ pub fn resolve_config(
     {
         for (k, v) in over {
             if !base.contains_key(k) {
-                let mut known: Vec<&str> = base.keys().map(String::as_str).collect();
-                known.sort_unstable();
-                return Err(RegistryError::UnknownKey {
-                    algorithm: kind.name(),
-                    key: k.clone(),
-                    known: known.join(", "),
-                });
+                return Err(unknown_key(kind, base, k));
             }
             base.insert(k.clone(), v.clone());
         }
     }
     // Round-trip through the typed config so a wrong type is reported here.
     build(kind, Dims { obs: 1, action: 1 }, &config).map(|_| config)
+}
+
+/// [`RegistryError::UnknownKey`] for `key`, listing the keys `kind` does have.
+fn unknown_key(
+    kind: AlgoKind,
+    own: &serde_json::Map<String, serde_json::Value>,
+    key: &str,
+) -> RegistryError {
+    let mut known: Vec<&str> = own.keys().map(String::as_str).collect();
+    known.sort_unstable();
+    RegistryError::UnknownKey {
+        algorithm: kind.name(),
+        key: key.to_owned(),
+        known: known.join(", "),
+    }
 }
 
 /// The full config `preset` names (H-DSAC's `default` or `paper`); the other algorithms have
@@ -205,6 +214,15 @@ pub fn build(
             algorithm: kind.name(),
             source,
         })
+    }
+    // A full config holds only the algorithm's own keys: another algorithm's config under
+    // this name (say a SAC policy file relabelled `ppo`) is refused, not half-read.
+    if let (serde_json::Value::Object(given), serde_json::Value::Object(own)) =
+        (config, kind.default_config())
+    {
+        if let Some(k) = given.keys().find(|k| !own.contains_key(k.as_str())) {
+            return Err(unknown_key(kind, &own, k));
+        }
     }
     Ok(match kind {
         AlgoKind::Hdsac | AlgoKind::Dsac => {
@@ -275,6 +293,15 @@ mod tests {
         assert!(matches!(
             resolve_config(AlgoKind::Hdsac, Some(&typo)),
             Err(RegistryError::UnknownKey { .. })
+        ));
+        // A full config of another algorithm is refused under this one's name.
+        let sac = AlgoKind::Sac.default_config();
+        assert!(matches!(
+            build(AlgoKind::Ppo, Dims { obs: 1, action: 1 }, &sac),
+            Err(RegistryError::UnknownKey {
+                algorithm: "ppo",
+                ..
+            })
         ));
         let wrong_type = serde_json::json!({ "proxy_bound": "five" });
         assert!(matches!(
