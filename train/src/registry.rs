@@ -219,10 +219,9 @@ pub fn build(
     // this name (say a SAC policy file relabelled `ppo`) is refused, not half-read.
     if let (serde_json::Value::Object(given), serde_json::Value::Object(own)) =
         (config, kind.default_config())
+        && let Some(k) = given.keys().find(|k| !own.contains_key(k.as_str()))
     {
-        if let Some(k) = given.keys().find(|k| !own.contains_key(k.as_str())) {
-            return Err(unknown_key(kind, &own, k));
-        }
+        return Err(unknown_key(kind, &own, k));
     }
     Ok(match kind {
         AlgoKind::Hdsac | AlgoKind::Dsac => {
