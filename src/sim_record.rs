@@ -119,7 +119,11 @@ impl SimRecorder {
             steps: self.steps_total,
             ..convert::VehicleCounters::default()
         };
-        let msg = convert::vehicle_heartbeat(self.header(Topic::Heartbeat, step), counters);
+        let msg = convert::vehicle_heartbeat(
+            self.header(Topic::Heartbeat, step),
+            counters,
+            convert::sim_descriptor(),
+        );
         self.write(Topic::Heartbeat, &msg);
     }
 }

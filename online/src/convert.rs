@@ -125,11 +125,15 @@ pub struct VehicleCounters {
 
 /// The native simulator's heartbeat: its descriptor and counters.
 #[must_use]
-pub fn vehicle_heartbeat(header: Option<v1::Header>, c: VehicleCounters) -> v1::Heartbeat {
+pub fn vehicle_heartbeat(
+    header: Option<v1::Header>,
+    c: VehicleCounters,
+    descriptor: v1::StreamDescriptor,
+) -> v1::Heartbeat {
     v1::Heartbeat {
         header,
         role: ROLE_VEHICLE.into(),
-        descriptor: Some(sim_descriptor()),
+        descriptor: Some(descriptor),
         trained_through: 0,
         steps: c.steps,
         stale_actions: c.stale_actions,

@@ -48,6 +48,7 @@ pub mod security;
 pub mod session;
 pub mod validation;
 pub mod vehicle;
+mod vehicle_wire;
 pub mod view;
 pub mod workers;
 
