@@ -6,3 +6,4 @@ pub mod cdr;
 pub mod keys;
 pub mod msgs;
 pub mod observation;
+pub mod ugv;
