@@ -42,6 +42,7 @@ pub mod net;
 pub mod policy;
 pub mod policy_driver;
 pub mod recorder;
+pub mod ros2_net;
 pub mod run_dir;
 pub mod scene;
 pub mod security;

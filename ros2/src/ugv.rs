@@ -7,7 +7,8 @@
 //! `[steer, throttle_brake]` in [-1, 1]², steer > 0 to the left, as MetaDrive's.
 
 use crate::msgs::{
-    AckermannDrive, Detection3DArray, Odometry, OrientedBoxArray, Pose, Quaternion, Route, Time,
+    AckermannDrive, AckermannDriveStamped, Bool, Detection3DArray, Odometry, OrientedBoxArray,
+    Pose, Quaternion, RosMessage, Route, SteerThrottleBrake, Time,
 };
 use crate::observation::{self, Checkpoint, DrivingCommand, EgoState, ObstacleBox};
 
@@ -49,6 +50,48 @@ impl Default for UgvTopics {
             executed: "/cmd_executed".into(),
             autopilot: "/autopilot".into(),
             driver_override: "/driver_override".into(),
+        }
+    }
+}
+
+/// What a topic carries: its name, type name and type hash.
+pub type TopicType = (String, &'static str, &'static str);
+
+fn typed<M: RosMessage>(topic: &str) -> TopicType {
+    (topic.to_owned(), M::TYPE_NAME, M::TYPE_HASH)
+}
+
+impl UgvTopics {
+    /// The topics the vehicle side reads, with their types: odometry, detections, route,
+    /// executed command (when named), autopilot, driver override.
+    #[must_use]
+    pub fn inputs(&self) -> Vec<TopicType> {
+        let mut v = vec![
+            typed::<Odometry>(&self.odometry),
+            match self.detections_type {
+                DetectionsType::VisionMsgs => typed::<Detection3DArray>(&self.detections),
+                DetectionsType::OrientedBoxes => typed::<OrientedBoxArray>(&self.detections),
+            },
+            typed::<Route>(&self.route),
+            typed::<Bool>(&self.autopilot),
+            typed::<Bool>(&self.driver_override),
+        ];
+        if !self.executed.is_empty() {
+            v.push(self.command_topic_type(&self.executed));
+        }
+        v
+    }
+
+    /// The command topic hdsac publishes, with its type.
+    #[must_use]
+    pub fn command(&self) -> TopicType {
+        self.command_topic_type(&self.command)
+    }
+
+    fn command_topic_type(&self, topic: &str) -> TopicType {
+        match self.command_type {
+            CommandType::Ackermann => typed::<AckermannDriveStamped>(topic),
+            CommandType::SteerThrottleBrake => typed::<SteerThrottleBrake>(topic),
         }
     }
 }
@@ -520,6 +563,29 @@ mod tests {
             route_from_msg(&msg),
             Err(UgvError::NonFinite { .. })
         ));
+    }
+
+    #[test]
+    fn the_inputs_name_their_types() {
+        let mut t = UgvTopics::default();
+        let names: Vec<&str> = t.inputs().iter().map(|i| i.1).collect();
+        assert_eq!(
+            names,
+            [
+                "nav_msgs/msg/Odometry",
+                "vision_msgs/msg/Detection3DArray",
+                "hdsac_msgs/msg/Route",
+                "std_msgs/msg/Bool",
+                "std_msgs/msg/Bool",
+                "ackermann_msgs/msg/AckermannDriveStamped",
+            ]
+        );
+        t.executed = String::new();
+        t.detections_type = DetectionsType::OrientedBoxes;
+        t.command_type = CommandType::SteerThrottleBrake;
+        assert_eq!(t.inputs().len(), 5);
+        assert_eq!(t.inputs()[1].1, "hdsac_msgs/msg/OrientedBoxArray");
+        assert_eq!(t.command().1, "hdsac_msgs/msg/SteerThrottleBrake");
     }
 
     #[test]
