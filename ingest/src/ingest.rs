@@ -8,7 +8,7 @@
 
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock, PoisonError};
+use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::time::Instant;
 
 use hdsac_dataset::Dims;
@@ -20,10 +20,11 @@ use hdsac_dataset::table::{
 use crate::assemble::{AssemblerConfig, AssemblyReport};
 use crate::decode::DecoderRegistry;
 use crate::mcap_read::{FileSource, MAGIC, ReadAt, ReadLimits, ScanReport};
-use crate::pipeline::{DecodeReport, STREAM_BATCH_ROWS, StreamRead, read_stream};
+use crate::pipeline::{DecodeReport, STREAM_BATCH_ROWS, StreamRead, read_stream_with};
+use crate::ros2_bag::{Ros2BagConfig, Ros2BagReport};
 
 /// Ingest settings.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct IngestOptions {
     pub assembler: AssemblerConfig,
     pub limits: ReadLimits,
@@ -32,6 +33,8 @@ pub struct IngestOptions {
     /// Each file's Parquet encode on a thread of its own, fed through a bounded queue (else
     /// in the thread that reads the file).
     pub write_thread: bool,
+    /// How ROS 2 bags are read (`hdsac ingest --ros2-config`; [`crate::load_ros2_config`]).
+    pub ros2: Arc<Ros2BagConfig>,
 }
 
 impl Default for IngestOptions {
@@ -41,6 +44,7 @@ impl Default for IngestOptions {
             limits: ReadLimits::default(),
             threads: std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
             write_thread: true,
+            ros2: Arc::new(Ros2BagConfig::default()),
         }
     }
 }
@@ -59,6 +63,8 @@ pub struct FileReport {
     pub scan: Option<ScanReport>,
     pub decode: Option<DecodeReport>,
     pub assembly: Option<AssemblyReport>,
+    /// A ROS 2 bag's topics and drive.
+    pub ros2: Option<Ros2BagReport>,
 }
 
 /// What an ingest did.
@@ -161,7 +167,8 @@ pub fn provenance(
         issues: read.scan.issue_counts.values().sum::<u64>()
             + read.decode.malformed.values().sum::<u64>()
             + a.rejected_total()
-            + a.gap_count,
+            + a.gap_count
+            + read.ros2.as_ref().map_or(0, Ros2BagReport::issues),
     }
 }
 
@@ -263,12 +270,13 @@ fn load(
     let mut part: Option<PartWriter> = None;
     let mut dims = None;
     let mut failed = None;
-    let read = read_stream(
+    let read = read_stream_with(
         &src,
         &source,
         &DecoderRegistry::hdsac(),
         opts.assembler,
         &opts.limits,
+        &opts.ros2,
         STREAM_BATCH_ROWS,
         &mut |rows| {
             if rows.is_empty() || failed.is_some() {
@@ -436,7 +444,7 @@ pub fn ingest_files_waiting(
     let files = loaded
         .into_iter()
         .map(|l| {
-            let (transitions, scan, decode, assembly) = match l.read {
+            let (transitions, scan, decode, assembly, ros2) = match l.read {
                 Some(LoadedRead {
                     provenance: p,
                     read: r,
@@ -450,9 +458,10 @@ pub fn ingest_files_waiting(
                         Some(r.scan),
                         Some(r.decode),
                         Some(r.assembly),
+                        r.ros2,
                     )
                 }
-                None => (0, None, None, None),
+                None => (0, None, None, None, None),
             };
             FileReport {
                 skipped_duplicate: !l.not_mcap && (scan.is_none() || !added.contains(&l.hash)),
@@ -464,6 +473,7 @@ pub fn ingest_files_waiting(
                 scan,
                 decode,
                 assembly,
+                ros2,
             }
         })
         .collect();

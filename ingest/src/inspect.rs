@@ -12,7 +12,8 @@ use crate::assemble::AssemblerConfig;
 use crate::decode::DecoderRegistry;
 use crate::ingest::{is_mcap_source, provenance};
 use crate::mcap_read::{FileSource, ReadAt, ReadLimits};
-use crate::pipeline::{STREAM_BATCH_ROWS, read_stream};
+use crate::pipeline::{STREAM_BATCH_ROWS, read_stream_with};
+use crate::ros2_bag::{Ros2BagConfig, Ros2BagReport};
 
 /// What a recording or table holds, in the terms of learning.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -39,6 +40,8 @@ pub struct Summary {
     /// Problems skipped while reading (recordings).
     pub issues: Option<u64>,
     pub recordings: Option<u64>,
+    /// A ROS 2 bag's topics (type, messages, use) and drive (ticks, episodes, refusals).
+    pub ros2: Option<Ros2BagReport>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -120,16 +123,26 @@ impl Tally {
             messages: None,
             issues: None,
             recordings: None,
+            ros2: None,
         }
     }
 }
 
-/// Summarises an MCAP file (a file) or a replay table (a directory).
+/// Summarises an MCAP file (a file) or a replay table (a directory); a ROS 2 bag is read with
+/// the default [`Ros2BagConfig`].
 ///
 /// # Errors
 /// [`InspectError`] when the path cannot be read or is not an MCAP file
 /// ([`InspectError::NotMcap`]); damage inside a recording is counted in `issues`.
 pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
+    inspect_path_with(path, &Ros2BagConfig::default())
+}
+
+/// [`inspect_path`] reading a ROS 2 bag with `ros2`.
+///
+/// # Errors
+/// See [`inspect_path`].
+pub fn inspect_path_with(path: &Path, ros2: &Ros2BagConfig) -> Result<Summary, InspectError> {
     let mut tally = Tally::default();
     if path.is_dir() {
         let info = table::for_each_batch(path, &mut |c| tally.add(&c))?;
@@ -150,12 +163,13 @@ pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
     let source = path
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-    let read = read_stream(
+    let read = read_stream_with(
         &src,
         &source,
         &DecoderRegistry::hdsac(),
         AssemblerConfig::default(),
         &ReadLimits::default(),
+        ros2,
         STREAM_BATCH_ROWS,
         &mut |c| {
             tally.add(&c);
@@ -169,5 +183,6 @@ pub fn inspect_path(path: &Path) -> Result<Summary, InspectError> {
     let mut s = tally.summary("recording", path, p.successes);
     s.messages = Some(read.scan.messages);
     s.issues = Some(p.issues);
+    s.ros2 = read.ros2;
     Ok(s)
 }

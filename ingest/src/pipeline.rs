@@ -10,6 +10,7 @@ use hdsac_schemas::{MESSAGE_ENCODING_PROTOBUF, Topic, VehicleId, limits};
 use crate::assemble::{Assembler, AssemblerConfig, AssemblyReport};
 use crate::decode::{DecodeError, Decoder, DecoderRegistry, is_known_unused};
 use crate::mcap_read::{ReadAt, ReadLimits, ScanReport, scan};
+use crate::ros2_bag::{Ros2Bag, Ros2BagConfig, Ros2BagReport, TopicUse, is_ros2_channel};
 
 /// What decoding skipped.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -27,6 +28,21 @@ pub struct DecodeReport {
     pub malformed_offsets: Vec<u64>,
 }
 
+impl DecodeReport {
+    /// Counts a message of `schema` at file offset `offset` that failed to decode.
+    pub(crate) fn malformed_at(&mut self, schema: &str, offset: u64) {
+        match self.malformed.get_mut(schema) {
+            Some(n) => *n += 1,
+            None => {
+                self.malformed.insert(schema.to_owned(), 1);
+            }
+        }
+        if self.malformed_offsets.len() < MAX_LISTED_OFFSETS {
+            self.malformed_offsets.push(offset);
+        }
+    }
+}
+
 /// Everything read from one recording.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordingRead {
@@ -36,6 +52,8 @@ pub struct RecordingRead {
     pub assembly: AssemblyReport,
     /// Log time span of the messages read (ns), if any.
     pub log_time_span: Option<(u64, u64)>,
+    /// A ROS 2 bag's topics and drive ([`crate::ros2_bag`]), if the file has ROS 2 channels.
+    pub ros2: Option<Ros2BagReport>,
 }
 
 /// Everything read from one recording but its rows, which [`read_stream`] handed over.
@@ -48,6 +66,8 @@ pub struct StreamRead {
     pub log_time_span: Option<(u64, u64)>,
     /// Rows handed over.
     pub transitions: u64,
+    /// A ROS 2 bag's topics and drive ([`crate::ros2_bag`]), if the file has ROS 2 channels.
+    pub ros2: Option<Ros2BagReport>,
 }
 
 /// Rows [`read_stream`] hands over at a time when streaming. Small on purpose: a batch's
@@ -68,14 +88,35 @@ pub fn read_recording(
     config: AssemblerConfig,
     limits: &ReadLimits,
 ) -> RecordingRead {
-    let mut columns = None;
-    // One batch: the rows come over once, at the end, as the assembler holds them.
-    let read = read_stream(
+    read_recording_with(
         bytes,
         source,
         registry,
         config,
         limits,
+        &Ros2BagConfig::default(),
+    )
+}
+
+/// [`read_recording`] reading a ROS 2 bag with `ros2`.
+#[must_use]
+pub fn read_recording_with(
+    bytes: &[u8],
+    source: &str,
+    registry: &DecoderRegistry,
+    config: AssemblerConfig,
+    limits: &ReadLimits,
+    ros2: &Ros2BagConfig,
+) -> RecordingRead {
+    let mut columns = None;
+    // One batch: the rows come over once, at the end, as the assembler holds them.
+    let read = read_stream_with(
+        bytes,
+        source,
+        registry,
+        config,
+        limits,
+        ros2,
         usize::MAX,
         &mut |c| {
             columns = Some(c);
@@ -88,6 +129,7 @@ pub fn read_recording(
         decode: read.decode,
         assembly: read.assembly,
         log_time_span: read.log_time_span,
+        ros2: read.ros2,
     }
 }
 
@@ -98,6 +140,7 @@ pub fn read_recording(
 /// assembled into it, so that a long recording does not allocate batch after batch.
 /// Memory holds the scan's window and chunk, the assembler's reordering state and a batch
 /// or two, not the recording. Never panics on bad input: damage shows up in the reports.
+/// A ROS 2 bag is read with the default [`Ros2BagConfig`] ([`read_stream_with`]).
 pub fn read_stream<R: ReadAt + ?Sized>(
     src: &R,
     source: &str,
@@ -107,7 +150,34 @@ pub fn read_stream<R: ReadAt + ?Sized>(
     batch_rows: usize,
     on_rows: &mut dyn FnMut(TransitionColumns) -> Option<TransitionColumns>,
 ) -> StreamRead {
+    read_stream_with(
+        src,
+        source,
+        registry,
+        config,
+        limits,
+        &Ros2BagConfig::default(),
+        batch_rows,
+        on_rows,
+    )
+}
+
+/// [`read_stream`] reading the ROS 2 channels of a file (a ROS 2 bag) with `ros2`: their
+/// messages drive [`crate::ros2_bag`], whose hdsac messages join the same assembler.
+#[allow(clippy::too_many_arguments)] // read_stream's, and the bag's settings
+pub fn read_stream_with<R: ReadAt + ?Sized>(
+    src: &R,
+    source: &str,
+    registry: &DecoderRegistry,
+    config: AssemblerConfig,
+    limits: &ReadLimits,
+    ros2: &Ros2BagConfig,
+    batch_rows: usize,
+    on_rows: &mut dyn FnMut(TransitionColumns) -> Option<TransitionColumns>,
+) -> StreamRead {
     let mut assembler = Assembler::new(config, source);
+    // Made at the first ROS 2 channel: a file of hdsac channels reports none.
+    let mut bag: Option<Ros2Bag> = None;
     let mut transitions = 0u64;
     let mut spare: Option<TransitionColumns> = None;
     let mut decode = DecodeReport::default();
@@ -124,7 +194,16 @@ pub fn read_stream<R: ReadAt + ?Sized>(
         if routes.len() <= idx {
             routes.resize(idx + 1, None);
         }
-        let route = routes[idx].get_or_insert_with(|| Route::of(registry, m.channel));
+        let route = routes[idx].get_or_insert_with(|| {
+            if is_ros2_channel(m.channel) {
+                let (used, key) = bag
+                    .get_or_insert_with(|| Ros2Bag::new(ros2, source))
+                    .channel_use(m.channel);
+                Route::Ros2(used, key)
+            } else {
+                Route::of(registry, m.channel)
+            }
+        });
         match route {
             Route::Decode(decoder, key_vehicle) => match decoder.decode(m.data) {
                 // Streams are assembled by the header's vehicle: one naming another vehicle
@@ -139,15 +218,6 @@ pub fn read_stream<R: ReadAt + ?Sized>(
                 Ok(msg) => {
                     decode.decoded += 1;
                     assembler.push(msg);
-                    if assembler.pending_rows() >= batch_rows {
-                        let rows = match spare.take() {
-                            Some(buffer) => assembler.pop_into(buffer),
-                            // A report can complete several rows at once: a little room over.
-                            None => assembler.pop_reserving(batch_rows.saturating_add(16)),
-                        };
-                        transitions += rows.len() as u64;
-                        spare = on_rows(rows);
-                    }
                 }
                 Err(DecodeError::Refused { error, .. }) => {
                     // Counted for the channel's vehicle: a header's id is the peer's to forge.
@@ -156,16 +226,29 @@ pub fn read_stream<R: ReadAt + ?Sized>(
                 }
                 Err(DecodeError::Malformed { .. }) => {
                     let schema = m.channel.schema.as_ref().map_or("", |s| s.name.as_str());
-                    *decode.malformed.entry(schema.to_owned()).or_insert(0) += 1;
-                    if decode.malformed_offsets.len() < MAX_LISTED_OFFSETS {
-                        decode.malformed_offsets.push(m.offset);
-                    }
+                    decode.malformed_at(schema, m.offset);
                 }
             },
+            Route::Ros2(used, key) => {
+                if let Some(b) = bag.as_mut() {
+                    b.message(*used, key, &m, &mut assembler, &mut decode);
+                }
+            }
             Route::Ignore => decode.ignored += 1,
             Route::Unknown(key) => *decode.unknown_schema.entry(key.clone()).or_insert(0) += 1,
         }
+        if assembler.pending_rows() >= batch_rows {
+            let rows = match spare.take() {
+                Some(buffer) => assembler.pop_into(buffer),
+                // A report can complete several rows at once: a little room over.
+                None => assembler.pop_reserving(batch_rows.saturating_add(16)),
+            };
+            transitions += rows.len() as u64;
+            spare = on_rows(rows);
+        }
     });
+    // The bag's open episode closes before the assembler releases what it holds.
+    let ros2_report = bag.map(|b| b.finish(&mut assembler));
     assembler.finish();
     let rows = assembler.pop();
     transitions += rows.len() as u64;
@@ -176,6 +259,7 @@ pub fn read_stream<R: ReadAt + ?Sized>(
         assembly: assembler.report().clone(),
         log_time_span: span,
         transitions,
+        ros2: ros2_report,
     }
 }
 
@@ -183,6 +267,8 @@ pub fn read_stream<R: ReadAt + ?Sized>(
 enum Route {
     /// A decoder, and the vehicle the channel's topic names (`None`: not an hdsac topic).
     Decode(Arc<dyn Decoder>, Option<VehicleId>),
+    /// A ROS 2 channel: how the bag uses it, and its topic's key in the bag's report.
+    Ros2(TopicUse, String),
     Ignore,
     Unknown(String),
 }

@@ -3,6 +3,7 @@
 //! of zenoh-bridge-ros2dds, and the paper's UGV observation built from those messages.
 
 pub mod cdr;
+pub mod drive;
 pub mod keys;
 pub mod msgs;
 pub mod observation;
