@@ -56,6 +56,10 @@ enum Command {
     /// Experiments of many runs: `table1` runs the paper's Table I (every method, seeds,
     /// resumable), `report` makes its report again from the run folders.
     Experiment(cmd::experiment::ExperimentCommand),
+    /// Vehicle-side programs of a ROS 2 vehicle: `ros2` is the adapter between its topics (on
+    /// rmw_zenoh or zenoh-bridge-ros2dds keys) and hdsac.v1, `ros2-standin` the native
+    /// simulator behind those same topics.
+    Vehicle(cmd::vehicle::VehicleCommand),
     /// Print the crate version.
     Version,
 }
@@ -81,6 +85,7 @@ fn main() -> anyhow::Result<()> {
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Record(args) => cmd::record::run(&args),
         Command::Policy(c) => cmd::policy::run(&c),
+        Command::Vehicle(c) => cmd::vehicle::run(&c),
         Command::Schemas(args) => cmd::schemas::run(&args),
         Command::Human(args) => cmd::human::run(&args),
         Command::View(args) => cmd::view::run(&args),

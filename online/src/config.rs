@@ -316,6 +316,9 @@ pub struct SessionConfig {
     pub validation: ValidationConfig,
     /// Overrides of the H-DSAC config (e.g. `hidden = [64, 64]`); unknown keys are refused.
     pub algo: serde_json::Map<String, serde_json::Value>,
+    /// A ROS 2 vehicle's side (`hdsac vehicle ros2` and its stand-in); the session itself
+    /// does not read it.
+    pub ugv: crate::ugv::UgvConfig,
 }
 
 impl Default for SessionConfig {
@@ -335,6 +338,7 @@ impl Default for SessionConfig {
             fleet: FleetConfig::default(),
             validation: ValidationConfig::default(),
             algo: serde_json::Map::new(),
+            ugv: crate::ugv::UgvConfig::default(),
         }
     }
 }

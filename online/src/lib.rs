@@ -47,6 +47,7 @@ pub mod run_dir;
 pub mod scene;
 pub mod security;
 pub mod session;
+pub mod ugv;
 pub mod ugv_standin;
 pub mod validation;
 pub mod vehicle;

@@ -930,7 +930,8 @@ impl SessionRun {
         self.prev.as_ref().map_or(&[], |p| p.recovered.as_slice())
     }
 
-    /// `[validation]`: every snapshot and the final policy on the held-out maps of the native
+    /// `[validation]` (none for vehicles whose stream no simulator here drives, e.g. a UGV's
+    /// `ugv-307`): every snapshot and the final policy on the held-out maps of the native
     /// simulator (none with `episodes = 0`); for a MetaDrive session the final policy and the
     /// last `metadrive_snapshots` snapshots on MetaDrive's `metadrive_scenarios` (none with
     /// `metadrive_episodes = 0`; each bridge's output in `workers/validation-<k>.log`).
@@ -944,6 +945,9 @@ impl SessionRun {
             self.steps_before() + session.learner.report.transitions,
             session.learner.report.updates_total,
         );
+        if !simulators_drive(&session.announced) {
+            return Ok(None);
+        }
         let l = &mut session.learner;
         let found = match self.opts.vehicle {
             VehicleKind::Native if v.episodes > 0 => {
@@ -1005,7 +1009,8 @@ impl SessionRun {
         Ok(best)
     }
 
-    /// The evaluation on `test` (`eval_episodes`, none with 0): of `selected` when validation
+    /// The evaluation on `test` (`eval_episodes`, none with 0, none for vehicles whose stream
+    /// no simulator here drives, e.g. a UGV's `ugv-307`): of `selected` when validation
     /// chose a snapshot, else of the final policy; on MetaDrive's held-out seeds for a
     /// MetaDrive run. Returns it and, when a snapshot was chosen, the final policy's too (on
     /// the same env: each episode resets it from its seed).
@@ -1018,7 +1023,7 @@ impl SessionRun {
         selected: Option<&mut (dyn Algorithm + Send + 'static)>,
     ) -> Result<(Option<RunSummary>, Option<RunSummary>), RunError> {
         let episodes = self.opts.eval_episodes;
-        if episodes == 0 {
+        if episodes == 0 || !simulators_drive(&session.announced) {
             return Ok((None, None));
         }
         let last = session.learner.algo.as_mut();
@@ -1182,6 +1187,16 @@ impl SessionRun {
         };
         self.finish(session, evaluated)
     }
+}
+
+/// Whether the vehicles' stream is the one the native simulator and MetaDrive give (so a
+/// policy of this session can be validated and evaluated on them). A UGV's stream (its own
+/// layout and size) has no simulator here: its sessions report no test figures.
+/// Nothing announced (a resumed session that drove no more) keeps the evaluation.
+fn simulators_drive(announced: &crate::session::Announced) -> bool {
+    let sim = crate::convert::sim_descriptor();
+    announced.obs_dim == 0
+        || (announced.obs_layout == sim.obs_layout && announced.obs_dim == sim.obs_dim as usize)
 }
 
 #[cfg(test)]

@@ -25,7 +25,7 @@ use crate::msgs::{RosMessage, dds_type_name};
 
 /// How topics map to zenoh keys; both are selectable in the adapter's config, e.g. in TOML
 /// `style = "rmw_zenoh"` with `domain_id = 0` (the default), or `style = "bridge_ros2dds"`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(tag = "style", rename_all = "snake_case", deny_unknown_fields)]
 pub enum KeyStyle {
     /// ROS 2's zenoh middleware (Jazzy and later): typed keys and a per-sample attachment.

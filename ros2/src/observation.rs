@@ -94,7 +94,7 @@ pub fn ugv_obs_layout() -> [ObsField; 6] {
 }
 
 /// Scales of the observation.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct UgvObservationConfig {
     /// Ray length; 50 m as MetaDrive's lidar, which the paper's representation follows.

@@ -19,6 +19,7 @@ pub mod schemas;
 pub mod serve;
 pub mod sim;
 pub mod train;
+pub mod vehicle;
 pub mod view;
 
 use std::path::Path;
