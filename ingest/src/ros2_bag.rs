@@ -106,7 +106,12 @@ impl Default for Ros2BagConfig {
         Self {
             vehicle_id: None,
             period_ms: DEFAULT_PERIOD_MS,
-            topics: UgvTopics::default(),
+            // A team's bag logs the command its base executed; a bag with a separate
+            // executed topic names it in the configuration.
+            topics: UgvTopics {
+                executed: String::new(),
+                ..UgvTopics::default()
+            },
             observation: UgvObservationConfig::default(),
             freshness: FreshnessLimits::default(),
             control: ControlLimits::default(),

@@ -22,6 +22,23 @@ pub struct IngestArgs {
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// How ROS 2 bags among the inputs are read: a TOML file with `vehicle_id`, `period_ms`,
+    /// [topics], [observation], [freshness] and [control], or a session file with a [ugv]
+    /// table (docs/examples/ugv.toml). Default: the UGV topics of `hdsac vehicle ros2`, the
+    /// command topic taken as what the vehicle executed.
+    #[arg(long, value_name = "FILE.toml")]
+    pub ros2_config: Option<PathBuf>,
+}
+
+/// The ROS 2 bag settings of `--ros2-config` (the defaults without it).
+///
+/// # Errors
+/// An unreadable or invalid file.
+pub fn ros2_config(path: Option<&std::path::Path>) -> anyhow::Result<hdsac_ingest::Ros2BagConfig> {
+    Ok(match path {
+        Some(p) => hdsac_ingest::load_ros2_config(p)?,
+        None => hdsac_ingest::Ros2BagConfig::default(),
+    })
 }
 
 /// Another ingest writing the same table is waited for (saying so on stderr); inputs that are
@@ -36,7 +53,10 @@ pub fn run(args: &IngestArgs) -> anyhow::Result<IngestReport> {
         &args.inputs,
         &args.output,
         args.append,
-        &IngestOptions::default(),
+        &IngestOptions {
+            ros2: std::sync::Arc::new(ros2_config(args.ros2_config.as_deref())?),
+            ..IngestOptions::default()
+        },
         &mut |lock| {
             if !said {
                 said = true;

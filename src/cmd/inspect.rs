@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use hdsac_ingest::Summary as Inspection;
-use hdsac_ingest::inspect::{InspectError, inspect_path};
+use hdsac_ingest::inspect::{InspectError, inspect_path_with};
 
 use crate::report::Summary;
 
@@ -16,13 +16,17 @@ pub struct InspectArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// How a ROS 2 bag is read (as `hdsac ingest --ros2-config`).
+    #[arg(long, value_name = "FILE.toml")]
+    pub ros2_config: Option<PathBuf>,
 }
 
 /// # Errors
 /// When the path cannot be read or is not an MCAP file (damage inside a recording is
 /// counted, not an error).
 pub fn run(args: &InspectArgs) -> anyhow::Result<Inspection> {
-    match inspect_path(&args.path) {
+    let ros2 = crate::cmd::ingest::ros2_config(args.ros2_config.as_deref())?;
+    match inspect_path_with(&args.path, &ros2) {
         // "x.txt is not an MCAP file (no MCAP magic)" already names the path.
         Err(e @ InspectError::NotMcap { .. }) => Err(e.into()),
         r => r.with_context(|| format!("inspecting {}", args.path.display())),
@@ -61,5 +65,32 @@ pub fn print(s: &Inspection, json: bool) -> anyhow::Result<()> {
         t.row("recordings", r);
     }
     println!("{}", t.render());
+    if let Some(r) = &s.ros2 {
+        let mut topics = Summary::new(format!("ROS 2 bag, vehicle {}", r.vehicle_id));
+        for (name, topic) in &r.topics {
+            topics.row(
+                name,
+                format!(
+                    "{} x {} ({:?})",
+                    topic.messages, topic.type_name, topic.used
+                ),
+            );
+        }
+        let d = &r.drive;
+        topics
+            .row(
+                "ticks / steps / episodes",
+                format!("{} / {} / {}", d.ticks, d.steps, d.episodes),
+            )
+            .row(
+                "ticks without an observation",
+                format!("{:?}", d.not_ready_ticks),
+            )
+            .row("waiting to start", format!("{:?}", d.waiting));
+        if let Some(e) = &r.config_error {
+            topics.row("not driven", e);
+        }
+        println!("{}", topics.render());
+    }
     Ok(())
 }
