@@ -28,7 +28,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
-use hdsac_ros2::drive::{DriveInputs, FreshnessLimits, NotReady, Taken};
+use hdsac_ros2::drive::{DriveInputs, FreshnessLimits, Taken};
 use hdsac_ros2::keys::KeyStyle;
 use hdsac_ros2::msgs::{
     AckermannDriveStamped, Header, RosMessage, Route, SteerThrottleBrake, Time,
@@ -301,15 +301,6 @@ pub struct UgvAdapter {
     _liveness: Liveness,
 }
 
-/// A refusal's counting key: its kind, without the values.
-fn reason_key(e: &impl std::fmt::Debug) -> String {
-    let s = format!("{e:?}");
-    s.split([' ', '{', '('])
-        .next()
-        .unwrap_or_default()
-        .to_owned()
-}
-
 impl UgvAdapter {
     /// Declares the adapter's ROS 2 subscriptions and command publisher, its hdsac.v1
     /// publishers and subscriptions, and starts its heartbeats.
@@ -381,7 +372,7 @@ impl UgvAdapter {
             *self
                 .report
                 .refused_inputs
-                .entry("TypeHashMismatch".into())
+                .entry("type_hash_mismatch".into())
                 .or_default() += 1;
             return (false, false);
         }
@@ -413,7 +404,7 @@ impl UgvAdapter {
                 *self
                     .report
                     .refused_inputs
-                    .entry(reason_key(&e))
+                    .entry(e.reason().into())
                     .or_default() += 1;
                 (false, false)
             }
@@ -549,8 +540,15 @@ impl UgvAdapter {
         on_step: &mut dyn FnMut(&UgvReport),
     ) -> Result<UgvReport, OnlineError> {
         let s = self.settings.clone();
-        if s.wait_for_actor && !self.control.wait_actor(stop) {
-            return Ok(self.report);
+        // Waiting for the actor, the inputs are kept current (and their channel drained), so
+        // the first tick acts on the newest of them.
+        while s.wait_for_actor && !self.control.actor_heard_within(Duration::from_millis(20)) {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(self.report);
+            }
+            while let Ok(sample) = self.inbox.rx.try_recv() {
+                self.take(&sample);
+            }
         }
         let started = Instant::now();
         let period = Duration::from_millis(s.period_ms);
@@ -592,9 +590,13 @@ impl UgvAdapter {
                     Err(RecvTimeoutError::Disconnected) => break,
                 }
             }
+            // What else is queued is taken too; a newer pose among it is the tick's.
             while let Ok(sample) = self.inbox.rx.try_recv() {
-                let (_, changed) = self.take(&sample);
+                let (pose, changed) = self.take(&sample);
                 route_changed |= changed;
+                if pose && trigger.is_some() {
+                    trigger = Some(sample.arrived_ns);
+                }
             }
             let tick = Instant::now();
             if let Some(prev) = last_tick
@@ -617,12 +619,7 @@ impl UgvAdapter {
             let progress = match observed {
                 Ok(p) => p,
                 Err(why) => {
-                    let key = match &why {
-                        NotReady::Missing { input } => format!("missing {input}"),
-                        NotReady::Stale { input, .. } => format!("stale {input}"),
-                        NotReady::Observation(e) => reason_key(e),
-                    };
-                    *self.report.not_ready.entry(key).or_default() += 1;
+                    *self.report.not_ready.entry(why.key()).or_default() += 1;
                     self.command.put(BRAKE, 0.0, &s)?;
                     self.human_seen = false;
                     if let Some(ep) = episode.take() {

@@ -113,6 +113,19 @@ impl Control {
         false
     }
 
+    /// Whether an actor's heartbeat was heard, waiting up to `wait` for one (for a caller that
+    /// has other things to attend to while it waits).
+    pub(crate) fn actor_heard_within(&mut self, wait: Duration) -> bool {
+        self.drain();
+        if !self.heard.actor_heard
+            && let Ok(r) = self.rx.recv_timeout(wait)
+        {
+            self.take(&r);
+            self.drain();
+        }
+        self.heard.actor_heard
+    }
+
     /// Waits for an actor's heartbeat; `false` when told to stop first.
     pub(crate) fn wait_actor(&mut self, stop: &AtomicBool) -> bool {
         loop {

@@ -1057,13 +1057,13 @@ fn without_fresh_odometry_the_adapter_brakes_and_starts_a_new_episode() {
     );
     assert_eq!(
         r.not_ready.keys().collect::<Vec<_>>(),
-        ["stale odometry"],
+        ["stale_odometry"],
         "{r:?}"
     );
-    assert!(r.not_ready["stale odometry"] >= 2, "{r:?}");
+    assert!(r.not_ready["stale_odometry"] >= 2, "{r:?}");
     assert!(run.world.sent_old_odometry > 20);
     assert_eq!(
-        r.refused_inputs.get("Stale").copied(),
+        r.refused_inputs.get("stale_on_arrival").copied(),
         Some(run.world.sent_old_odometry),
         "every old pose refused: {r:?}"
     );
@@ -1094,13 +1094,13 @@ fn stale_detections_brake_and_end_the_episode_until_fresh_ones_come() {
     );
     assert_eq!(
         r.not_ready.keys().collect::<Vec<_>>(),
-        ["stale detections"],
+        ["stale_detections"],
         "{r:?}"
     );
-    assert!(r.not_ready["stale detections"] >= 2, "{r:?}");
+    assert!(r.not_ready["stale_detections"] >= 2, "{r:?}");
     assert!(run.world.sent_old_detections > 20);
     assert_eq!(
-        r.refused_inputs.get("Stale").copied(),
+        r.refused_inputs.get("stale_on_arrival").copied(),
         Some(run.world.sent_old_detections),
         "{r:?}"
     );
@@ -1216,10 +1216,10 @@ fn bad_odometry_is_refused_counted_and_never_used() {
     let r = &run.report;
     eprintln!("{r:?}");
     let want: BTreeMap<String, u64> = [
-        ("Cdr", BAD),
-        ("Future", BAD),
-        ("TypeHashMismatch", BAD),
-        ("Value", BAD),
+        ("undecodable", BAD),
+        ("future_stamp", BAD),
+        ("type_hash_mismatch", BAD),
+        ("invalid_value", BAD),
     ]
     .into_iter()
     .map(|(k, n)| (k.to_owned(), n))
@@ -1328,15 +1328,11 @@ fn stopping_completes_the_step_as_truncated_ends_the_episode_and_brakes() {
 
 // ---- latency ----------------------------------------------------------------------------------
 
-/// `observation_latency_us` is documented as the newest pose's arrival to the Observation
-/// published. At the first tick the adapter's inbox holds every ROS 2 sample that came while it
-/// waited for the actor, and the tick's trigger is the *oldest* pose of that backlog, so the
-/// first value is the whole wait (about 150 ms here; minutes on a vehicle started long before
-/// its actor), while the observation itself is built from the newest pose.
+/// `observation_latency_us` is the newest pose's arrival to the Observation published, from
+/// the first tick on: what came while the adapter waited for the actor is taken as it comes,
+/// and a newer pose queued behind the tick's trigger is the tick's (the first value was the
+/// whole wait for the actor, about 150 ms here, before that was so).
 #[test]
-#[ignore = "bug: ugv.rs run_until (trigger at line 584, latency at line 679) measures the first \
-            tick's observation latency from the oldest pose queued while waiting for the actor, \
-            not the newest: ~150 ms instead of < 1 ms"]
 fn observation_latency_counts_from_the_newest_pose() {
     let run = drive(RMW, 5, &steady, &mut |c| c.wait_finished());
     let lat = &run.report.observation_latency_us;
