@@ -125,5 +125,8 @@ fn a_real_time_session_drives_the_ros2_stand_in_through_the_adapter() {
     let full: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(full["announced"]["obs_layout"], "ugv-307", "{full}");
-    assert_eq!(full["fleet"]["vehicles"][0]["obs_layout"], "ugv-307", "{full}");
+    assert_eq!(
+        full["fleet"]["vehicles"][0]["obs_layout"], "ugv-307",
+        "{full}"
+    );
 }

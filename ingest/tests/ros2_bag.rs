@@ -305,9 +305,13 @@ fn ingest_and_inspect_read_the_bag_and_list_its_topics() {
     let t = inspect_path(&table).unwrap();
     assert_eq!((t.transitions, t.human_transitions), (29, 11));
 
-    // With the defaults the executed topic (/cmd_executed) is not in the bag: no episode, and
-    // the report says why.
+    // With the defaults a bag's command topic is what its vehicle executed: the same steps.
     let s = inspect_path(&bag_path()).unwrap();
+    assert_eq!((s.transitions, s.human_transitions), (29, 11));
+    // A separate executed topic the bag does not hold: no episode, and the report says why.
+    let mut separate = Ros2BagConfig::default();
+    separate.topics.executed = "/cmd_executed".into();
+    let s = inspect_path_with(&bag_path(), &separate).unwrap();
     assert_eq!(s.transitions, 0);
     let waiting = &s.ros2.as_ref().unwrap().drive.waiting;
     assert_eq!(waiting.get("missing_executed"), Some(&30), "{waiting:?}");

@@ -419,12 +419,7 @@ impl UgvAdapter {
             invalid_actions: r.invalid_actions,
             watchdog_stops: r.watchdog_stops,
         };
-        let episode_id = self.headers.episode_id;
-        self.beat.update(|st| {
-            st.episode_id = episode_id;
-            st.step = step;
-            st.counters = counters;
-        });
+        self.beat.mark(self.headers.episode_id, step, counters);
     }
 
     fn start_episode(&mut self) -> Result<Episode, OnlineError> {

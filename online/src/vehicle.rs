@@ -269,12 +269,7 @@ impl VehicleNode {
             invalid_actions: r.invalid_actions,
             watchdog_stops: r.watchdog_stops,
         };
-        let episode_id = self.headers.episode_id;
-        self.beat.update(|st| {
-            st.episode_id = episode_id;
-            st.step = step;
-            st.counters = counters;
-        });
+        self.beat.mark(self.headers.episode_id, step, counters);
     }
 
     fn heartbeat(&mut self, step: u32) -> Result<(), OnlineError> {

@@ -175,7 +175,16 @@ impl Beat {
         })
     }
 
-    pub(crate) fn update(&self, f: impl FnOnce(&mut BeatState)) {
+    /// Where the heartbeats stand: the episode, step and counters they report.
+    pub(crate) fn mark(&self, episode_id: u64, step: u32, counters: VehicleCounters) {
+        self.update(|st| {
+            st.episode_id = episode_id;
+            st.step = step;
+            st.counters = counters;
+        });
+    }
+
+    fn update(&self, f: impl FnOnce(&mut BeatState)) {
         // A poisoned lock means a heartbeat thread panicked mid-update; the counters are
         // plain numbers, still usable.
         let mut st = self

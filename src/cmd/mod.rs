@@ -23,6 +23,8 @@ pub mod vehicle;
 pub mod view;
 
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use hdsac_sim::rollout::{Driver, ExpertDriver, RandomDriver, ZeroDriver};
@@ -102,4 +104,23 @@ pub fn parse_seconds(s: &str) -> Result<f64, String> {
     } else {
         Err(format!("{s} s is outside 0..={MAX_SECONDS:e} s"))
     }
+}
+
+/// The stop flag of a long-running vehicle process: set by Ctrl-C, SIGTERM and, with
+/// `--stop-with-parent PID`, that process's death (Linux).
+///
+/// # Errors
+/// The handler cannot be installed, or the parent is already gone.
+pub fn stop_flag(stop_with_parent: Option<u32>) -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    // Ctrl-C and SIGTERM (the `termination` feature) both stop after the current step.
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C/SIGTERM handler")?;
+    if let Some(parent) = stop_with_parent
+        && !hdsac_online::fleet::stop_with_parent(parent)
+    {
+        bail!("the parent process {parent} is gone (or its death cannot be watched)");
+    }
+    Ok(stop)
 }

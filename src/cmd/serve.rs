@@ -3,14 +3,12 @@
 //! several machines can run them against one learner through a zenoh router.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use hdsac_online::net;
 use hdsac_online::session::run_id;
 use hdsac_online::vehicle::{VehicleNode, VehicleSettings};
-use hdsac_online::{fleet, net};
 use hdsac_schemas::VehicleId;
 
 use crate::report::Summary;
@@ -67,16 +65,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     let vehicle = VehicleId::new(args.vehicle_id.as_str())
         .with_context(|| format!("--vehicle-id {:?}", args.vehicle_id))?;
     let cfg = hdsac_online::run_dir::read_config(args.config.as_deref())?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    // Ctrl-C and SIGTERM (the `termination` feature) both stop after the current step.
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C/SIGTERM handler")?;
-    if let Some(parent) = args.stop_with_parent
-        && !fleet::stop_with_parent(parent)
-    {
-        bail!("the parent process {parent} is gone (or its death cannot be watched)");
-    }
+    let stop = crate::cmd::stop_flag(args.stop_with_parent)?;
     let session = net::open(&args.security.net(&args.listen, &args.connect))
         .context("opening the zenoh session")?;
     let settings = VehicleSettings {

@@ -5,14 +5,14 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
+use hdsac_online::net;
 use hdsac_online::session::run_id;
 use hdsac_online::ugv::{UgvAdapter, UgvReport};
 use hdsac_online::ugv_standin::run_standin;
-use hdsac_online::{fleet, net};
 
 use crate::report::Summary;
 
@@ -88,15 +88,7 @@ fn open(args: &VehicleArgs) -> Result<(Arc<AtomicBool>, zenoh::Session)> {
     if args.connect.is_empty() && args.listen.is_empty() {
         bail!("nobody to talk to: give --connect ENDPOINT and/or --listen ENDPOINT");
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C/SIGTERM handler")?;
-    if let Some(parent) = args.stop_with_parent
-        && !fleet::stop_with_parent(parent)
-    {
-        bail!("the parent process {parent} is gone (or its death cannot be watched)");
-    }
+    let stop = crate::cmd::stop_flag(args.stop_with_parent)?;
     let session = net::open(&args.security.net(&args.listen, &args.connect))
         .context("opening the zenoh session")?;
     Ok((stop, session))
