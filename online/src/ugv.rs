@@ -28,11 +28,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
-use hdsac_ros2::drive::{DriveInputs, FreshnessLimits, Taken};
+use hdsac_ros2::drive::{DriveConfig, DriveInputs, FreshnessLimits, Taken};
 use hdsac_ros2::keys::KeyStyle;
-use hdsac_ros2::msgs::{
-    AckermannDriveStamped, Header, RosMessage, Route, SteerThrottleBrake, Time,
-};
+use hdsac_ros2::msgs::{AckermannDriveStamped, Header, SteerThrottleBrake, Time};
 use hdsac_ros2::observation::{
     LIDAR, RouteProgress, UGV_OBS_DIM, UGV_OBS_LAYOUT, UgvObservationConfig,
 };
@@ -295,7 +293,6 @@ pub struct UgvAdapter {
     control: Control,
     headers: Headers,
     report: UgvReport,
-    route_checkpoints: Option<Vec<(f64, f64, u8)>>,
     /// A sample since the last tick said the human drove (autopilot off, or an override).
     human_seen: bool,
     _liveness: Liveness,
@@ -317,14 +314,13 @@ impl UgvAdapter {
                     .into(),
             ));
         }
-        settings
-            .limits
-            .validate()
-            .map_err(|e| bad(format!("control: {e}")))?;
-        settings
-            .observation
-            .validate()
-            .map_err(|e| bad(format!("observation: {e}")))?;
+        let drive = DriveConfig {
+            topics: settings.topics.clone(),
+            observation: settings.observation.clone(),
+            freshness: settings.freshness,
+            control: settings.limits,
+        };
+        drive.validate().map_err(|e| bad(e.to_string()))?;
         if settings.period_ms == 0 || settings.action_deadline_ms == 0 {
             return Err(bad(
                 "period_ms and action_deadline_ms must be positive".into()
@@ -339,12 +335,7 @@ impl UgvAdapter {
         let beat = Arc::new(Beat::new(session, v, ugv_descriptor())?);
         let liveness = Liveness::start(&beat, Duration::from_millis(settings.heartbeat_ms))?;
         Ok(Self {
-            inputs: DriveInputs::new(
-                settings.topics.clone(),
-                settings.observation.clone(),
-                settings.freshness,
-                settings.limits,
-            ),
+            inputs: drive.inputs(),
             inbox,
             input_topics,
             command: CommandOut::new(session, &settings)?,
@@ -357,7 +348,6 @@ impl UgvAdapter {
             control,
             headers: Headers::new(v.clone()),
             report: UgvReport::default(),
-            route_checkpoints: None,
             human_seen: false,
             settings,
             _liveness: liveness,
@@ -385,20 +375,7 @@ impl UgvAdapter {
                 self.human_seen = true;
                 (false, false)
             }
-            Ok(Taken::Route) => {
-                // The route was decoded once already; its checkpoints say whether it is new.
-                let checkpoints = Route::from_cdr(&sample.payload).ok().map(|r| {
-                    r.checkpoints
-                        .iter()
-                        .map(|c| (c.position.x, c.position.y, c.command))
-                        .collect::<Vec<_>>()
-                });
-                let changed = checkpoints.is_some() && checkpoints != self.route_checkpoints;
-                if changed {
-                    self.route_checkpoints = checkpoints;
-                }
-                (false, changed)
-            }
+            Ok(Taken::Route { changed }) => (false, changed),
             Ok(_) => (false, false),
             Err(e) => {
                 *self

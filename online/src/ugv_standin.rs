@@ -41,7 +41,7 @@
 //! - route: [`route_checkpoints`].
 
 use std::collections::VecDeque;
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::PI;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -63,6 +63,9 @@ use hdsac_sim::rollout::{DEFAULT_STEP_CAP, SimulatedHuman, mix_human};
 use hdsac_sim::traffic::TrafficVehicle;
 use hdsac_sim::vehicle::ENV_DT;
 use hdsac_sim::{Env, EnvConfig, ScenarioSet};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 
 use crate::config::{HumanConfig, HumanSource, SessionConfig};
 use crate::error::OnlineError;
@@ -396,31 +399,18 @@ pub fn route_checkpoints(map: &Map) -> Vec<RouteCheckpoint> {
 
 // ---- noise -------------------------------------------------------------------------------
 
-/// A seeded Gaussian stream: SplitMix64 through Box-Muller (the noise needs to be reproducible
-/// per seed, not of any particular generator, and the crate has no rand).
+/// A seeded Gaussian stream (ChaCha8, as the simulator's own draws): the noise is reproducible
+/// per seed.
 #[derive(Debug)]
 struct Gaussian {
-    state: u64,
+    rng: ChaCha8Rng,
 }
 
 impl Gaussian {
     fn new(seed: u64) -> Self {
         Self {
-            state: seed ^ 0x6e6f_6973_6500_0000,
+            rng: ChaCha8Rng::seed_from_u64(seed),
         }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in (0, 1] (never 0: its log is taken).
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
     }
 
     /// A draw of N(0, std²); exactly 0 without drawing when `std` is 0.
@@ -428,8 +418,7 @@ impl Gaussian {
         if std <= 0.0 {
             return 0.0;
         }
-        let (u1, u2) = (self.uniform(), self.uniform());
-        std * (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+        std * self.rng.sample::<f64, _>(StandardNormal)
     }
 }
 

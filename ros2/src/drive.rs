@@ -133,7 +133,10 @@ pub enum DriveConfigError {
 pub enum Taken {
     Odometry,
     Detections,
-    Route,
+    /// `changed`: its checkpoints differ from the last route's (or it is the first).
+    Route {
+        changed: bool,
+    },
     Autopilot(bool),
     Override(bool),
     /// The executed command, as hdsac's action (also the command topic when `executed` is
@@ -518,14 +521,15 @@ impl DriveInputs {
                 Self::newer(topic, self.route.as_ref(), stamp)?;
                 // The same route sent again keeps the progress along it (a loop route would
                 // otherwise snap back to its start); another one starts from its beginning.
-                if self.route.as_ref().is_none_or(|r| r.value != route) {
+                let changed = self.route.as_ref().is_none_or(|r| r.value != route);
+                if changed {
                     self.search_from = 0;
                 }
                 self.route = Some(Stamped {
                     stamp_ns: stamp,
                     value: route,
                 });
-                Ok(Taken::Route)
+                Ok(Taken::Route { changed })
             }
             Role::Autopilot | Role::Override => {
                 let m = Bool::from_cdr(payload).map_err(cdr)?;

@@ -357,6 +357,21 @@ fn obstacle(
     })
 }
 
+/// The boxes of `(centre, size)` pairs, in the map frame, into `out`.
+fn boxes_into<'a>(
+    message: &'static str,
+    boxes: impl Iterator<Item = (&'a Pose, &'a crate::msgs::Vector3)>,
+    frame: DetectionsFrame,
+    ego: &EgoState,
+    out: &mut Vec<ObstacleBox>,
+) -> Result<(), UgvError> {
+    out.clear();
+    for (center, size) in boxes {
+        out.push(obstacle(message, frame, ego, center, size.x, size.y)?);
+    }
+    Ok(())
+}
+
 /// The obstacle boxes of a vision_msgs detection array, in the map frame (`size.x` is the
 /// length along the box's heading, `size.y` its width).
 ///
@@ -368,19 +383,11 @@ pub fn boxes_from_detections(
     ego: &EgoState,
     out: &mut Vec<ObstacleBox>,
 ) -> Result<(), UgvError> {
-    out.clear();
-    for d in &msg.detections {
-        let b = &d.bbox;
-        out.push(obstacle(
-            "Detection3D",
-            frame,
-            ego,
-            &b.center,
-            b.size.x,
-            b.size.y,
-        )?);
-    }
-    Ok(())
+    let boxes = msg
+        .detections
+        .iter()
+        .map(|d| (&d.bbox.center, &d.bbox.size));
+    boxes_into("Detection3D", boxes, frame, ego, out)
 }
 
 /// The obstacle boxes of an `hdsac_msgs/OrientedBoxArray`, in the map frame.
@@ -393,18 +400,8 @@ pub fn boxes_from_oriented(
     ego: &EgoState,
     out: &mut Vec<ObstacleBox>,
 ) -> Result<(), UgvError> {
-    out.clear();
-    for b in &msg.boxes {
-        out.push(obstacle(
-            "OrientedBox",
-            frame,
-            ego,
-            &b.center,
-            b.size.x,
-            b.size.y,
-        )?);
-    }
-    Ok(())
+    let boxes = msg.boxes.iter().map(|b| (&b.center, &b.size));
+    boxes_into("OrientedBox", boxes, frame, ego, out)
 }
 
 /// The observation's route of a route message.

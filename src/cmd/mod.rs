@@ -124,3 +124,50 @@ pub fn stop_flag(stop_with_parent: Option<u32>) -> Result<Arc<AtomicBool>> {
     }
     Ok(stop)
 }
+
+/// How a vehicle process (`sim serve`, `vehicle ros2`, `vehicle ros2-standin`) reaches the
+/// network, and when it stops.
+#[derive(Debug, Clone, clap::Args)]
+pub struct VehicleLinkArgs {
+    /// Zenoh endpoints to connect to: the learner's session or a router (e.g.
+    /// `tcp/10.0.0.5:7447`); repeat for several.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on so that a session can connect here instead (e.g.
+    /// `tcp/0.0.0.0:7448`).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Stop (as on SIGTERM) when the process with this id, which started this one, dies
+    /// (Linux; `hdsac online --workers` passes its own id so no worker outlives it).
+    #[arg(long, value_name = "PID")]
+    pub stop_with_parent: Option<u32>,
+    #[command(flatten)]
+    pub security: record::NetSecurityArgs,
+}
+
+impl VehicleLinkArgs {
+    /// The stop flag ([`stop_flag`]) and the zenoh session.
+    ///
+    /// # Errors
+    /// No endpoint, the stop flag's errors, a session that does not open.
+    pub fn open(&self) -> Result<(Arc<AtomicBool>, zenoh::Session)> {
+        if self.connect.is_empty() && self.listen.is_empty() {
+            bail!("nobody to drive for: give --connect ENDPOINT and/or --listen ENDPOINT");
+        }
+        let stop = stop_flag(self.stop_with_parent)?;
+        let session = hdsac_online::net::open(&self.security.net(&self.listen, &self.connect))
+            .context("opening the zenoh session")?;
+        Ok((stop, session))
+    }
+
+    /// The endpoints, for a process's first line.
+    #[must_use]
+    pub fn endpoints(&self) -> String {
+        self.connect
+            .iter()
+            .chain(&self.listen)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use hdsac_online::net;
 use hdsac_online::session::run_id;
@@ -20,14 +20,8 @@ pub struct ServeArgs {
     /// ([A-Za-z0-9_-], at most 64 bytes). Every vehicle of one network needs its own.
     #[arg(long)]
     pub vehicle_id: String,
-    /// Zenoh endpoints of the learner's session or of a router to connect to (e.g.
-    /// `tcp/10.0.0.5:7447`); repeat for several.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Endpoints to listen on so that a session can connect here instead (e.g.
-    /// `tcp/0.0.0.0:7448`).
-    #[arg(long)]
-    pub listen: Vec<String>,
+    #[command(flatten)]
+    pub link: crate::cmd::VehicleLinkArgs,
     /// TOML session file: its [env], [human], [clock], `scenarios`, `heartbeat_every` and
     /// [fleet] heartbeat_ms are used (the rest belongs to the learning side).
     #[arg(long)]
@@ -43,15 +37,9 @@ pub struct ServeArgs {
     /// watchdog brakes until actions come).
     #[arg(long)]
     pub no_wait_for_actor: bool,
-    /// Stop (as on SIGTERM) when the process with this id, which started this one, dies
-    /// (Linux; `hdsac online --workers` passes its own id so no worker outlives it).
-    #[arg(long, value_name = "PID")]
-    pub stop_with_parent: Option<u32>,
     /// Print the vehicle's report as one JSON object at the end.
     #[arg(long)]
     pub json: bool,
-    #[command(flatten)]
-    pub security: crate::cmd::record::NetSecurityArgs,
 }
 
 /// `hdsac sim serve`.
@@ -59,15 +47,10 @@ pub struct ServeArgs {
 /// # Errors
 /// A bad vehicle id, config or endpoint, a simulator or zenoh failure.
 pub fn run(args: &ServeArgs) -> Result<()> {
-    if args.connect.is_empty() && args.listen.is_empty() {
-        bail!("nobody to drive for: give --connect ENDPOINT and/or --listen ENDPOINT");
-    }
     let vehicle = VehicleId::new(args.vehicle_id.as_str())
         .with_context(|| format!("--vehicle-id {:?}", args.vehicle_id))?;
     let cfg = hdsac_online::run_dir::read_config(args.config.as_deref())?;
-    let stop = crate::cmd::stop_flag(args.stop_with_parent)?;
-    let session = net::open(&args.security.net(&args.listen, &args.connect))
-        .context("opening the zenoh session")?;
+    let (stop, session) = args.link.open()?;
     let settings = VehicleSettings {
         vehicle: vehicle.clone(),
         steps: args.steps.unwrap_or(u64::MAX),
@@ -85,12 +68,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     eprintln!(
         "vehicle {vehicle} (pid {}): announcing on {}, {}",
         std::process::id(),
-        args.connect
-            .iter()
-            .chain(&args.listen)
-            .cloned()
-            .collect::<Vec<_>>()
-            .join(", "),
+        args.link.endpoints(),
         args.steps
             .map_or("until Ctrl-C/SIGTERM".to_owned(), |n| format!("{n} steps"))
     );

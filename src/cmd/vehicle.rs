@@ -4,10 +4,8 @@
 //! real-time session runs through the adapter on one machine.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use hdsac_online::net;
 use hdsac_online::session::run_id;
@@ -48,13 +46,10 @@ pub struct VehicleArgs {
     /// /cmd, /cmd_executed, /autopilot, /driver_override).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Zenoh endpoints to connect to (the learner's session, a router, the vehicle's ROS 2
-    /// zenoh router); repeat for several.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Endpoints to listen on so that others can connect here.
-    #[arg(long)]
-    pub listen: Vec<String>,
+    /// The network (the learner's session, a router, the vehicle's ROS 2 zenoh router) and
+    /// when to stop.
+    #[command(flatten)]
+    pub link: crate::cmd::VehicleLinkArgs,
     /// Steps to drive, then stop (default: until Ctrl-C or SIGTERM).
     #[arg(long)]
     pub steps: Option<u64>,
@@ -62,14 +57,9 @@ pub struct VehicleArgs {
     /// brakes until actions come).
     #[arg(long)]
     pub no_wait_for_actor: bool,
-    /// Stop (as on SIGTERM) when the process with this id dies (Linux).
-    #[arg(long, value_name = "PID")]
-    pub stop_with_parent: Option<u32>,
     /// Print the report as one JSON object at the end.
     #[arg(long)]
     pub json: bool,
-    #[command(flatten)]
-    pub security: crate::cmd::record::NetSecurityArgs,
 }
 
 /// `hdsac vehicle`.
@@ -81,17 +71,6 @@ pub fn run(cmd: &VehicleCommand) -> Result<()> {
         VehicleSub::Ros2(args) => adapter(args),
         VehicleSub::Ros2Standin(args) => standin(args),
     }
-}
-
-/// The stop flag (Ctrl-C, SIGTERM, the parent's death) and the zenoh session.
-fn open(args: &VehicleArgs) -> Result<(Arc<AtomicBool>, zenoh::Session)> {
-    if args.connect.is_empty() && args.listen.is_empty() {
-        bail!("nobody to talk to: give --connect ENDPOINT and/or --listen ENDPOINT");
-    }
-    let stop = crate::cmd::stop_flag(args.stop_with_parent)?;
-    let session = net::open(&args.security.net(&args.listen, &args.connect))
-        .context("opening the zenoh session")?;
-    Ok((stop, session))
 }
 
 fn quantile_ms(series: &[u64], q: f64) -> String {
@@ -110,7 +89,7 @@ fn adapter(args: &VehicleArgs) -> Result<()> {
         )
         .context("[ugv]")?;
     let vehicle = settings.vehicle.clone();
-    let (stop, session) = open(args)?;
+    let (stop, session) = args.link.open()?;
     eprintln!(
         "ros2 adapter {vehicle} (pid {}): {} -> hdsac/v1/{vehicle}, commands on {}",
         std::process::id(),
@@ -178,7 +157,7 @@ fn adapter(args: &VehicleArgs) -> Result<()> {
 fn standin(args: &VehicleArgs) -> Result<()> {
     let cfg = hdsac_online::run_dir::read_config(args.config.as_deref())?;
     let settings = hdsac_online::ugv::standin_settings(&cfg, args.steps.unwrap_or(u64::MAX));
-    let (stop, session) = open(args)?;
+    let (stop, session) = args.link.open()?;
     eprintln!(
         "ros2 stand-in (pid {}): publishing {}, {}, {}; executing {}",
         std::process::id(),
